@@ -1,0 +1,61 @@
+"""PPO, MaskablePPO and RecurrentPPO with what the CTDE policies need from the algorithm.
+
+SB3 sets every optimizer parameter group to the schedule's learning rate at each ``train()``, which
+silently merges the actor's and the critic's rates (SB3-STACK.md, trap 6). :class:`GroupLRMixin`
+re-applies each group's ``lr_scale`` right after, so the actor trains at ``schedule(progress)`` and the
+critic at ``schedule(progress) * critic_lr_scale`` through any schedule and after save/load (the scale
+is stored in the optimizer's state). It also normalises the value targets when the policy asks for
+it (``normalize_value=True``) and logs both rates (``train/learning_rate_actor``,
+``train/learning_rate_critic``).
+
+Nothing else of SB3's algorithms is changed: same losses, same minibatching, same schedules.
+"""
+
+from __future__ import annotations
+
+from sb3_contrib import MaskablePPO, RecurrentPPO
+from stable_baselines3 import PPO
+
+
+class GroupLRMixin:
+    """Per-parameter-group learning-rate scales and value-target normalisation for on-policy SB3."""
+
+    def _update_learning_rate(self, optimizers) -> None:  # type: ignore[override]
+        super()._update_learning_rate(optimizers)  # type: ignore[misc]
+        if not isinstance(optimizers, list):
+            optimizers = [optimizers]
+        base = self.lr_schedule(self._current_progress_remaining)  # type: ignore[attr-defined]
+        for opt in optimizers:
+            for group in opt.param_groups:
+                group["lr"] = base * group.get("lr_scale", 1.0)
+                if "name" in group:
+                    self.logger.record(f"train/learning_rate_{group['name']}", group["lr"])  # type: ignore[attr-defined]
+
+    def train(self) -> None:
+        policy = self.policy  # type: ignore[attr-defined]
+        if getattr(policy, "normalize_value", False):
+            buf = self.rollout_buffer  # type: ignore[attr-defined]
+            policy.update_value_norm(buf.returns)
+            buf.returns = policy.normalize_returns(buf.returns)
+            buf.values = policy.normalize_returns(buf.values)
+        super().train()  # type: ignore[misc]
+
+
+class CTDEPPO(GroupLRMixin, PPO):
+    """SB3 PPO with per-group learning rates (use with :class:`fv_sb3.policies.CTDEActorCriticPolicy`)."""
+
+
+class CTDEMaskablePPO(GroupLRMixin, MaskablePPO):
+    """sb3-contrib MaskablePPO with per-group learning rates (:class:`fv_sb3.policies.CTDEMaskablePolicy`)."""
+
+
+class CTDERecurrentPPO(GroupLRMixin, RecurrentPPO):
+    """sb3-contrib RecurrentPPO with per-group learning rates (:class:`fv_sb3.policies.CTDERecurrentPolicy`)."""
+
+
+def current_learning_rates(model) -> dict[str, float]:
+    """Learning rate of each named parameter group of ``model``'s optimizer (``actor``, ``critic``)."""
+    return {g.get("name", str(i)): float(g["lr"]) for i, g in enumerate(model.policy.optimizer.param_groups)}
+
+
+__all__ = ["CTDEPPO", "CTDEMaskablePPO", "CTDERecurrentPPO", "GroupLRMixin", "current_learning_rates"]

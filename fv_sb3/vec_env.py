@@ -1,0 +1,329 @@
+"""The SB3 ``VecEnv`` of FieldVision: parameter sharing, one slot per drone.
+
+:func:`make_vec_env` builds it for any scenario and env options. ``n_envs`` copies of the PettingZoo
+``ParallelEnv`` each contribute N slots (one per drone, in ``possible_agents`` order), so SB3 sees
+``n_envs * N`` environments and counts one *agent-step* per slot-step: one simulator step of all
+copies is ``n_envs * N`` SB3 timesteps.
+
+Slot observation (``obs_layout="ctde"``)::
+
+    local (16) | agent one-hot (N) | global state (16 N + 7)
+
+Slot reward: ``reward_mode="team"`` gives every drone of a copy the team reward (the sum of the
+drones' rewards, the paper's shared reward of eq. 3); ``"own"`` gives each drone its own reward.
+
+Slot ``info`` (a fresh dict every step; the env's dicts are never modified): the env's per-drone
+info (``reward``, ``completed``, ``latencies``, ``failed_transfers``, ``action_mask``), plus
+``team_reward`` and ``agent_index``; on the last step of an episode ``kpi`` (the env's episode KPI
+dict, moved from ``episode`` because :class:`~stable_baselines3.common.vec_env.VecMonitor` writes its
+own ``episode``), ``terminal_observation`` and ``TimeLimit.truncated`` (True when the episode hit
+``max_steps`` without terminating, so PPO bootstraps there). The env's ``action_mask`` of the current
+observation is served by ``env_method("action_masks")`` for MaskablePPO.
+
+Seeds. Training episode ``k`` of copy ``j`` in a run with seed ``s`` resets on
+:func:`train_episode_seed` ``(s, j, k) = 1_000_000_000 * (s + 1) + 1_000_000 * j + k``: every copy
+and every episode gets its own seed, all >= 1e9. Held-out evaluation of learned methods uses seeds
+``EVAL_SEED_BASE + i = 10_000 + i`` and the heuristics' protocol ``42 + i``, both below 1e9, so
+evaluation never replays a training episode.
+
+Two backends give the same slots, rewards, infos and seeds (first episode of each copy):
+
+- ``"native"`` (default): a thin loop over the copies, written for this env (about 2x less overhead
+  per step than SuperSuit, see ``benchmarks/train_throughput.py``); it seeds *every* episode.
+- ``"supersuit"``: SuperSuit's ``pettingzoo_env_to_vec_env_v1`` + ``concat_vec_envs_v1`` (in-process,
+  gymnasium base class) adapted to SB3 (SB3-STACK.md traps 1-5); later episodes of a copy continue
+  the env's own generator (SuperSuit resets without a seed).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv, VecMonitor
+
+REWARD_MODES = ("team", "own")
+BACKENDS = ("native", "supersuit")
+EVAL_SEED_BASE = 10_000
+"""First seed of held-out evaluation episodes of learned methods (episode i: 10_000 + i)."""
+_RUN_STRIDE = 1_000_000_000
+_COPY_STRIDE = 1_000_000
+
+
+def train_episode_seed(run_seed: int, copy: int, episode: int) -> int:
+    """Env seed of training episode ``episode`` of env copy ``copy`` in a run seeded ``run_seed``."""
+    if run_seed < 0:
+        raise ValueError(f"seed={run_seed} must be >= 0")
+    if not 0 <= copy < _RUN_STRIDE // _COPY_STRIDE:
+        raise ValueError(f"env copy {copy} out of range: n_envs must be <= {_RUN_STRIDE // _COPY_STRIDE}")
+    if not 0 <= episode < _COPY_STRIDE:
+        raise ValueError(f"episode {episode} of env copy {copy}: more than {_COPY_STRIDE} episodes per copy")
+    return _RUN_STRIDE * (run_seed + 1) + _COPY_STRIDE * copy + episode
+
+
+def default_env_fn(scenario: str, env_overrides: Mapping[str, Any] | None = None) -> Callable[[], Any]:
+    """Factory of CTDE-layout FieldVision ParallelEnvs for ``scenario`` with ``env_overrides``."""
+    from fv_sb3.env import parallel_env
+
+    overrides = dict(env_overrides or {})
+    overrides.pop("obs_layout", None)
+
+    def make():
+        return parallel_env(scenario=scenario, obs_layout="ctde", **overrides)
+
+    return make
+
+
+def _slot_info(info: Mapping[str, Any], k: int, team: float) -> dict[str, Any]:
+    d = dict(info)
+    if "episode" in d:
+        d["kpi"] = d.pop("episode")
+    d["team_reward"] = team
+    d["agent_index"] = k
+    return d
+
+
+class FieldVisionVecEnv(VecEnv):
+    """``n_envs`` copies of a PettingZoo ParallelEnv as ``n_envs * N`` SB3 slots (native backend).
+
+    :param env_fn: builds one ParallelEnv (CTDE layout); called once per copy
+    :param n_envs: number of copies
+    :param reward_mode: ``team`` or ``own``
+    :param seed: run seed (can be changed by ``seed()``, as ``PPO(seed=...)`` does)
+    """
+
+    def __init__(self, env_fn: Callable[[], Any], n_envs: int, reward_mode: str = "team", seed: int = 0) -> None:
+        self.envs: list[Any] = []
+        try:
+            for _ in range(n_envs):
+                self.envs.append(env_fn())
+        except BaseException:
+            self.close()
+            raise
+        env0 = self.envs[0]
+        self.agents = list(env0.possible_agents)
+        self.n_agents = len(self.agents)
+        self.n_copies = n_envs
+        self.reward_mode = reward_mode
+        obs_space = env0.observation_space(self.agents[0])
+        act_space = env0.action_space(self.agents[0])
+        for a in self.agents:
+            if env0.observation_space(a).shape != obs_space.shape or env0.action_space(a) != act_space:
+                raise ValueError(f"agent {a} has other spaces than {self.agents[0]}: parameter sharing needs equal spaces")
+        super().__init__(n_envs * self.n_agents, obs_space, act_space)
+        self.run_seed = int(seed)
+        self._episode_index = np.zeros(n_envs, dtype=np.int64)
+        self._obs = np.zeros((self.num_envs, *obs_space.shape), dtype=np.float32)
+        self._rews = np.zeros(self.num_envs, dtype=np.float32)
+        self._dones = np.zeros(self.num_envs, dtype=bool)
+        n_act = act_space.n if isinstance(act_space, spaces.Discrete) else 1
+        self._masks = np.ones((self.num_envs, n_act), dtype=bool)
+        self._actions: np.ndarray | None = None
+
+    # ---- seeding ----------------------------------------------------------------------------------
+
+    def seed(self, seed: int | None = None):  # type: ignore[override]
+        """Set the run seed; the next ``reset()`` restarts every copy's seed sequence from it."""
+        if seed is not None:
+            self.run_seed = int(seed)
+        self._episode_index[:] = 0
+        return [train_episode_seed(self.run_seed, j, 0) for j in range(self.n_copies)]
+
+    def _reset_copy(self, j: int) -> None:
+        env = self.envs[j]
+        s = train_episode_seed(self.run_seed, j, int(self._episode_index[j]))
+        self._episode_index[j] += 1
+        obs, infos = env.reset(seed=s)
+        base = j * self.n_agents
+        for k, a in enumerate(self.agents):
+            self._obs[base + k] = obs[a]
+            m = infos.get(a, {}).get("action_mask")
+            self._masks[base + k] = True if m is None else np.asarray(m, dtype=bool)
+        self.reset_infos[base : base + self.n_agents] = [
+            _slot_info(infos.get(a, {}), k, 0.0) for k, a in enumerate(self.agents)
+        ]
+
+    def reset(self) -> np.ndarray:
+        self._episode_index[:] = 0
+        for j in range(self.n_copies):
+            self._reset_copy(j)
+        return self._obs.copy()
+
+    # ---- stepping ---------------------------------------------------------------------------------
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions).reshape(self.num_envs)
+
+    def step_wait(self):
+        assert self._actions is not None, "step_async must be called before step_wait"
+        acts = self._actions.tolist()
+        n = self.n_agents
+        infos_out: list[dict[str, Any]] = [None] * self.num_envs  # type: ignore[list-item]
+        team_mode = self.reward_mode == "team"
+        for j, env in enumerate(self.envs):
+            base = j * n
+            obs, rews, terms, truncs, infos = env.step({a: acts[base + k] for k, a in enumerate(self.agents)})
+            own = [float(rews[a]) for a in self.agents]
+            team = float(sum(own))
+            done = all(terms[a] or truncs[a] for a in self.agents)
+            for k, a in enumerate(self.agents):
+                i = base + k
+                self._rews[i] = team if team_mode else own[k]
+                d = _slot_info(infos.get(a, {}), k, team)
+                if done:
+                    d["terminal_observation"] = np.asarray(obs[a], dtype=np.float32)
+                    d["TimeLimit.truncated"] = bool(truncs[a]) and not bool(terms[a])
+                else:
+                    self._obs[i] = obs[a]
+                    m = d.get("action_mask")
+                    if m is not None:
+                        self._masks[i] = np.asarray(m, dtype=bool)
+                infos_out[i] = d
+            self._dones[base : base + n] = done
+            if done:
+                self._reset_copy(j)
+        return self._obs.copy(), self._rews.copy(), self._dones.copy(), infos_out
+
+    # ---- masks, attributes ------------------------------------------------------------------------
+
+    def action_masks(self) -> np.ndarray:
+        """Mask of the current observation of every slot (True: the action may succeed)."""
+        return self._masks.copy()
+
+    def close(self) -> None:
+        for env in self.envs:
+            try:
+                env.close()
+            except Exception:  # noqa: BLE001 - closing is best effort
+                pass
+
+    def _indices(self, indices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        if isinstance(indices, int):
+            return [indices]
+        return list(indices)
+
+    def has_attr(self, attr_name: str) -> bool:
+        return attr_name == "action_masks" or hasattr(self.envs[0], attr_name)
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [getattr(self.envs[i // self.n_agents], attr_name) for i in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        for j in sorted({i // self.n_agents for i in self._indices(indices)}):
+            setattr(self.envs[j], attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        idx = self._indices(indices)
+        if method_name == "action_masks":
+            return list(self._masks[idx])
+        return [getattr(self.envs[i // self.n_agents], method_name)(*method_args, **method_kwargs) for i in idx]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False for _ in self._indices(indices)]
+
+    def get_images(self):
+        return [None for _ in range(self.num_envs)]
+
+
+class SuperSuitVecEnv(FieldVisionVecEnv):
+    """The same slots through SuperSuit's vector env (``backend="supersuit"``)."""
+
+    def __init__(self, env_fn: Callable[[], Any], n_envs: int, reward_mode: str = "team", seed: int = 0) -> None:
+        import supersuit as ss
+
+        par = env_fn()
+        try:
+            markov = ss.pettingzoo_env_to_vec_env_v1(par)
+            self.concat = ss.concat_vec_envs_v1(markov, n_envs, num_cpus=0, base_class="gymnasium")
+        except BaseException:
+            par.close()
+            raise
+        self.envs = [ve.par_env for ve in self.concat.vec_envs]
+        self.agents = list(par.possible_agents)
+        self.n_agents = len(self.agents)
+        self.n_copies = n_envs
+        self.reward_mode = reward_mode
+        VecEnv.__init__(self, self.concat.num_envs, self.concat.observation_space, self.concat.action_space)
+        self.run_seed = int(seed)
+        self._episode_index = np.zeros(n_envs, dtype=np.int64)
+        self._masks = np.ones((self.num_envs, self.action_space.n), dtype=bool)
+        self._actions = None
+
+    def reset(self) -> np.ndarray:
+        # each copy on its own seed (ConcatVecEnv would use seed + i)
+        obs_list, infos = [], []
+        for j, ve in enumerate(self.concat.vec_envs):
+            o, inf = ve.reset(seed=train_episode_seed(self.run_seed, j, 0))
+            obs_list.append(o)
+            infos.extend(inf)
+        self._episode_index[:] = 1
+        for i, inf in enumerate(infos):
+            m = inf.get("action_mask")
+            self._masks[i] = True if m is None else np.asarray(m, dtype=bool)
+        self.reset_infos = [_slot_info(inf, i % self.n_agents, 0.0) for i, inf in enumerate(infos)]
+        return np.asarray(self.concat.concat_obs(obs_list), dtype=np.float32)
+
+    def step_wait(self):
+        obs, rews, terms, truncs, infos = self.concat.step(self._actions)
+        n = self.n_agents
+        rews = np.asarray(rews, dtype=np.float32)
+        team = rews.reshape(-1, n).sum(axis=1)
+        terms = np.asarray(terms, dtype=bool)
+        truncs = np.asarray(truncs, dtype=bool)
+        dones = terms | truncs
+        out = []
+        for i, inf in enumerate(infos):
+            d = _slot_info(inf, i % n, float(team[i // n]))
+            if dones[i]:
+                d["TimeLimit.truncated"] = bool(truncs[i]) and not bool(terms[i])
+                self._episode_index[i // n] += i % n == 0
+            m = d.get("action_mask")  # after a reset SuperSuit merged the reset info in: the new mask
+            if m is not None:
+                self._masks[i] = np.asarray(m, dtype=bool)
+            out.append(d)
+        r = np.repeat(team, n).astype(np.float32) if self.reward_mode == "team" else rews
+        return np.asarray(obs, dtype=np.float32), r, dones, out
+
+    def close(self) -> None:
+        self.concat.close()
+
+
+def make_vec_env(
+    scenario: str = "network_aware",
+    n_envs: int = 8,
+    seed: int = 0,
+    reward_mode: str = "team",
+    env_overrides: Mapping[str, Any] | None = None,
+    backend: str = "native",
+    monitor: bool = True,
+    env_fn: Callable[[], Any] | None = None,
+) -> VecEnv:
+    """Build the SB3 VecEnv of FieldVision (see the module docstring).
+
+    :param scenario: env preset name
+    :param n_envs: number of env copies (each gives N slots)
+    :param seed: run seed; training episodes use :func:`train_episode_seed`
+    :param reward_mode: ``team`` (sum of the drones' rewards) or ``own``
+    :param env_overrides: env options overriding the preset (``n_drones=8``...)
+    :param backend: ``native`` or ``supersuit``
+    :param monitor: wrap in ``VecMonitor`` (episode statistics; one episode per slot)
+    :param env_fn: factory of one ParallelEnv (CTDE layout); default from ``scenario`` and
+        ``env_overrides`` (tests pass a mock)
+    """
+    if reward_mode not in REWARD_MODES:
+        raise ValueError(f"reward_mode={reward_mode!r} is not allowed; allowed values: {', '.join(REWARD_MODES)}")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend={backend!r} is not allowed; allowed values: {', '.join(BACKENDS)}")
+    if not isinstance(n_envs, int) or n_envs < 1:
+        raise ValueError(f"n_envs={n_envs!r} must be an integer >= 1")
+    train_episode_seed(seed, n_envs - 1, 0)  # validates seed and n_envs
+    fn = env_fn or default_env_fn(scenario, env_overrides)
+    cls = FieldVisionVecEnv if backend == "native" else SuperSuitVecEnv
+    venv: VecEnv = cls(fn, n_envs, reward_mode=reward_mode, seed=seed)
+    if monitor:
+        venv = VecMonitor(venv)
+    return venv
