@@ -1,0 +1,406 @@
+"""Typed, validated options of the FieldVision simulator.
+
+Every option of the simulator is one field of :class:`EnvConfig`: its type, default, help text and
+validation rule live there and nowhere else. Presets (:mod:`fv_sb3.env.presets`), YAML files and the
+command-line flags of every script are derived from these fields.
+
+Options have globally unique, flat names (``n_drones``, ``edge_busy_prob``, ``reward_offload``...)
+grouped in sections (``fleet``, ``network``, ``tasks``, ``episode``, ``repairs``, ``reward``) for
+``--help`` and YAML readability. A YAML file may be flat or nested by section.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+DRONE_CLASSES = ("MPD", "LPD")
+"""Known drone classes: high-capability (MPD) and low-capability (LPD), Table I."""
+
+SECTIONS = ("fleet", "network", "tasks", "episode", "repairs", "reward")
+
+
+class ConfigError(ValueError):
+    """An option has an invalid value or does not exist."""
+
+
+def _opt(default: Any, help: str, section: str, check: str | None = None, choices: tuple | None = None):
+    """Declare an option: ``check`` is one of ``positive``, ``nonneg``, ``prob``, ``int_pos``, ``int_nonneg``."""
+    meta = {"help": help, "section": section, "check": check, "choices": choices}
+    if isinstance(default, (list, tuple)):
+        return field(default_factory=lambda: tuple(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """All options of the FieldVision simulator (see ``../shared/SPEC.md``).
+
+    Defaults are the ``network_aware`` reference preset, the scenario of the paper's Table III.
+    """
+
+    # ---- fleet (Table I) ---------------------------------------------------------------------
+    n_drones: int = _opt(4, "number of drones (agents)", "fleet", "int_pos")
+    drone_classes: tuple[str, ...] = _opt(
+        (), "class of each drone in agent order (MPD or LPD); empty: first half MPD, rest LPD", "fleet"
+    )
+    mpd_speed_mb: float = _opt(20.0, "MPD compute speed, MB per step (per slot)", "fleet", "positive")
+    mpd_max_load_mb: float = _opt(20.0, "MPD max load, MB (only scales the load feature)", "fleet", "positive")
+    mpd_slots: int = _opt(1, "MPD compute slots", "fleet", "int_pos")
+    mpd_drain_per_mb: float = _opt(0.005, "MPD battery drain per MB computed", "fleet", "nonneg")
+    lpd_speed_mb: float = _opt(5.0, "LPD compute speed, MB per step (per slot)", "fleet", "positive")
+    lpd_max_load_mb: float = _opt(10.0, "LPD max load, MB (only scales the load feature)", "fleet", "positive")
+    lpd_slots: int = _opt(1, "LPD compute slots", "fleet", "int_pos")
+    lpd_drain_per_mb: float = _opt(0.010, "LPD battery drain per MB computed", "fleet", "nonneg")
+    edge_speed_mb: float = _opt(40.0, "edge server compute speed, MB per step per slot", "fleet", "positive")
+    edge_max_load_mb: float = _opt(40.0, "edge max load, MB (scales the global edge-load feature)", "fleet", "positive")
+    edge_slots: int = _opt(4, "edge server slots", "fleet", "int_pos")
+    cloud_speed_mb: float = _opt(100.0, "cloud compute speed, MB per step per slot", "fleet", "positive")
+    cloud_max_load_mb: float = _opt(1000.0, "cloud max load, MB (scales the global cloud-load feature)", "fleet", "positive")
+    cloud_slots: int = _opt(8, "cloud slots", "fleet", "int_pos")
+    battery_min: float = _opt(0.01, "battery at or below which a drone cannot compute and pays the empty penalty", "fleet", "prob")
+
+    # ---- network (eq. 1, 5, 6) ---------------------------------------------------------------
+    network_model: str = _opt("sinusoid", "drone-to-ground link model", "network", choices=("sinusoid",))
+    baseline_mbps: float = _opt(5.0, "baseline bandwidth of a drone link, Mbit/s", "network", "nonneg")
+    amplitude_mbps: float = _opt(4.0, "amplitude of the bandwidth sinusoid, Mbit/s", "network", "nonneg")
+    wavelength_steps: float = _opt(12.0, "period of the bandwidth sinusoid, steps", "network", "positive")
+    noise_std_mbps: float = _opt(2.0, "std of the Gaussian bandwidth noise, Mbit/s", "network", "nonneg")
+    connect_threshold_mbps: float = _opt(0.1, "a link is connected when bandwidth exceeds this, Mbit/s", "network", "nonneg")
+    latency_base_ms: float = _opt(30.0, "link latency at full bandwidth, ms", "network", "nonneg")
+    latency_span_ms: float = _opt(50.0, "extra latency as bandwidth falls to 0, ms", "network", "nonneg")
+    latency_noise_ms: float = _opt(10.0, "std of the Gaussian latency noise, ms", "network", "nonneg")
+    latency_min_ms: float = _opt(5.0, "floor of the link latency, ms", "network", "nonneg")
+    loss_max: float = _opt(0.05, "loss rate as bandwidth falls to 0", "network", "prob")
+    disconnected_latency_ms: float = _opt(2000.0, "latency reported while disconnected, ms", "network", "nonneg")
+    disconnected_loss: float = _opt(0.3, "loss rate reported while disconnected", "network", "prob")
+    cloud_bw_mean_mbps: float = _opt(200.0, "ground-to-cloud bandwidth mean, Mbit/s", "network", "positive")
+    cloud_bw_std_mbps: float = _opt(20.0, "ground-to-cloud bandwidth std, Mbit/s", "network", "nonneg")
+    cloud_bw_min_mbps: float = _opt(100.0, "ground-to-cloud bandwidth lower clip, Mbit/s", "network", "positive")
+    cloud_bw_max_mbps: float = _opt(300.0, "ground-to-cloud bandwidth upper clip, Mbit/s", "network", "positive")
+    cloud_latency_mean_ms: float = _opt(90.0, "ground-to-cloud latency mean, ms", "network", "nonneg")
+    cloud_latency_std_ms: float = _opt(10.0, "ground-to-cloud latency std, ms", "network", "nonneg")
+    cloud_latency_min_ms: float = _opt(50.0, "ground-to-cloud latency lower clip, ms", "network", "nonneg")
+    cloud_latency_max_ms: float = _opt(150.0, "ground-to-cloud latency upper clip, ms", "network", "nonneg")
+
+    # ---- tasks ---------------------------------------------------------------------------------
+    task_model: str = _opt(
+        "mosaic",
+        "mosaic: one mission of equal chunks per drone (release); paper: tasks of 15-25 MB chunks with "
+        "priorities, priority-scaled deadlines and per-drone arrival rates (repair 4)",
+        "tasks",
+        choices=("mosaic", "paper"),
+    )
+    chunks_per_drone: int = _opt(12, "mosaic: chunks in each drone's mission", "tasks", "int_pos")
+    chunk_size_mb: float = _opt(14.0, "mosaic: size of every chunk, MB", "tasks", "positive")
+    base_deadline: int = _opt(20, "mosaic: a chunk's deadline, steps", "tasks", "int_pos")
+    chunk_priority: float = _opt(0.7, "mosaic: priority of every chunk", "tasks", "prob")
+    streaming: bool = _opt(True, "mosaic: chunks stream in (else all are queued at reset)", "tasks")
+    stream_interval: int = _opt(3, "steps between streamed chunk arrivals (after the first at step 1)", "tasks", "int_pos")
+    mission_deadline_slack: int = _opt(10, "mosaic: mission deadline = base_deadline + this, steps", "tasks", "int_nonneg")
+    tasks_per_drone: int = _opt(4, "paper: tasks generated by each drone per episode", "tasks", "int_pos")
+    chunks_per_task_min: int = _opt(2, "paper: fewest chunks in a task", "tasks", "int_pos")
+    chunks_per_task_max: int = _opt(4, "paper: most chunks in a task", "tasks", "int_pos")
+    chunk_size_min_mb: float = _opt(15.0, "paper: smallest chunk, MB (uniform)", "tasks", "positive")
+    chunk_size_max_mb: float = _opt(25.0, "paper: largest chunk, MB (uniform)", "tasks", "positive")
+    task_interval_steps: float = _opt(
+        30.0, "paper: mean steps between a drone's task arrivals (exponential), before its rate factor", "tasks", "positive"
+    )
+    arrival_rate_spread: float = _opt(
+        0.5, "paper: drone i's arrival rate factor spreads linearly over [1 - s/2, 1 + s/2]", "tasks", "nonneg"
+    )
+    priority_values: tuple[float, ...] = _opt((1.0, 0.7, 0.4), "paper: priority of high, medium, low tasks", "tasks")
+    deadline_scales: tuple[float, ...] = _opt(
+        (1.5, 2.0, 3.0),
+        "paper: deadline = scale x nominal time (upload at baseline bandwidth + edge compute), for high, medium, low",
+        "tasks",
+    )
+
+    # ---- episode -----------------------------------------------------------------------------
+    max_steps: int = _opt(300, "truncation limit, steps", "episode", "int_pos")
+
+    # ---- repairs of the released simulator (SPEC section 9) ----------------------------------
+    deadline_mode: str = _opt(
+        "queue",
+        "queue: deadlines count down only while a chunk waits in its drone's queue (release); "
+        "wallclock: a deadline is a time, checked when the result is ready (repair 1)",
+        "repairs",
+        choices=("queue", "wallclock"),
+    )
+    completion_mode: str = _opt(
+        "dispatch",
+        "dispatch: a chunk completes when dispatched locally or when its upload arrives (release); "
+        "compute: when its compute finishes, with FIFO slot queues at edge and cloud (repair 2)",
+        "repairs",
+        choices=("dispatch", "compute"),
+    )
+    edge_busy_prob: float = _opt(0.0, "probability per step that the edge refuses new work (repair 3; Table I: 0.3)", "repairs", "prob")
+    link_overheads: bool = _opt(
+        False, "uploads pay the RTT (eq. 6) incl. the cloud link's latency, and loss cuts goodput (repair 5)", "repairs"
+    )
+    transmit_energy_per_mb: float = _opt(0.0, "battery drained per MB uploaded (repair 6)", "repairs", "nonneg")
+    mission_deadline_mode: str = _opt(
+        "fixed",
+        "fixed: mission deadline at base_deadline + slack (release; can fall before the last arrival); "
+        "feasible: last arrival + base_deadline + slack (repair 7)",
+        "repairs",
+        choices=("fixed", "feasible"),
+    )
+
+    # ---- reward (Table II; every coefficient is tunable) -------------------------------------
+    reward_local: float = _opt(10.0, "scale of the local-processing reward", "reward")
+    reward_local_floor: float = _opt(0.3, "fraction of reward_local kept however slow the compute", "reward", "prob")
+    reward_local_time_ref_s: float = _opt(2.0, "compute time at which the local reward reaches its floor, s", "reward", "positive")
+    penalty_slow_drone: float = _opt(2.0, "extra penalty for computing on a slow drone", "reward")
+    slow_drone_speed_mb: float = _opt(10.0, "a drone slower than this (MB/step) pays penalty_slow_drone", "reward", "nonneg")
+    delay_coef: float = _opt(0.5, "processing-delay penalty per second of compute", "reward", "nonneg")
+    delay_cap: float = _opt(5.0, "cap of the processing-delay penalty", "reward", "nonneg")
+    reward_offload: float = _opt(8.0, "reward when an offload is accepted (paid at once)", "reward")
+    priority_coef: float = _opt(2.0, "reward per unit priority of an accepted chunk", "reward")
+    wait_coef: float = _opt(0.1, "reward per step a chunk's deadline counted down before acceptance", "reward")
+    cloud_cost: float = _opt(5.0, "cloud cost per task, paid half at start and half at arrival", "reward", "nonneg")
+    penalty_transfer_failed: float = _opt(15.0, "penalty when a transfer fails (the chunk is lost)", "reward", "nonneg")
+    penalty_invalid: float = _opt(1.0, "penalty for cannot-process / cannot-offload", "reward", "nonneg")
+    queue_coef: float = _opt(0.1, "penalty per queued chunk per step", "reward", "nonneg")
+    battery_coef: float = _opt(0.5, "penalty per step x (1 - battery)", "reward", "nonneg")
+    penalty_battery_empty: float = _opt(10.0, "penalty per step while battery <= battery_min", "reward", "nonneg")
+    reward_task_complete: float = _opt(40.0, "team bonus when a mission/task completes (split over drones)", "reward")
+    penalty_deadline_miss: float = _opt(30.0, "team penalty when a mission/task deadline passes unfinished", "reward", "nonneg")
+    w_latency: float = _opt(0.5, "eq. 3 weight w_L: latency terms (delay, queue, deadline miss) scale by 2 w_L", "reward", "prob")
+    w_energy: float = _opt(0.5, "eq. 3 weight w_E = 1 - w_L: energy terms (battery) scale by 2 w_E", "reward", "prob")
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    # ---- derived values --------------------------------------------------------------------
+    @property
+    def classes(self) -> tuple[str, ...]:
+        """The class of each drone, in agent order."""
+        if self.drone_classes:
+            return tuple(self.drone_classes)
+        n_mpd = (self.n_drones + 1) // 2
+        return ("MPD",) * n_mpd + ("LPD",) * (self.n_drones - n_mpd)
+
+    @property
+    def agent_names(self) -> tuple[str, ...]:
+        """Agent names ``MPD_0, MPD_1, LPD_0, ...`` (numbered within each class)."""
+        counts: dict[str, int] = {}
+        names = []
+        for c in self.classes:
+            names.append(f"{c}_{counts.get(c, 0)}")
+            counts[c] = counts.get(c, 0) + 1
+        return tuple(names)
+
+    def to_dict(self, nested: bool = False) -> dict[str, Any]:
+        """Plain ``dict`` of the options (nested by section if asked), ready for YAML."""
+        flat = {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        if not nested:
+            return flat
+        out: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}
+        for f in dataclasses.fields(self):
+            out[f.metadata["section"]][f.name] = flat[f.name]
+        return out
+
+    def replace(self, **overrides: Any) -> EnvConfig:
+        """A copy with some options changed (validated)."""
+        return build_config(self, overrides)
+
+
+def _plain(v: Any) -> Any:
+    return list(v) if isinstance(v, tuple) else v
+
+
+FIELDS: dict[str, dataclasses.Field] = {f.name: f for f in dataclasses.fields(EnvConfig)}
+
+
+def _fail(name: str, value: Any, allowed: str) -> None:
+    raise ConfigError(f"invalid option {name}={value!r}: allowed {allowed}")
+
+
+def validate(cfg: EnvConfig) -> None:
+    """Check every option; raise :class:`ConfigError` naming the option, the value and what is allowed."""
+    for name, f in FIELDS.items():
+        v = getattr(cfg, name)
+        check, choices = f.metadata["check"], f.metadata["choices"]
+        if choices is not None and v not in choices:
+            _fail(name, v, "one of " + ", ".join(map(str, choices)))
+        if check is None:
+            if isinstance(v, float) and not math.isfinite(v):
+                _fail(name, v, "a finite number")
+            continue
+        if check.startswith("int") and (isinstance(v, bool) or not isinstance(v, int)):
+            _fail(name, v, "an integer")
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+            _fail(name, v, "a finite number")
+        if check in ("positive", "int_pos") and not v > 0:
+            _fail(name, v, "a value > 0")
+        if check in ("nonneg", "int_nonneg") and not v >= 0:
+            _fail(name, v, "a value >= 0")
+        if check == "prob" and not 0.0 <= v <= 1.0:
+            _fail(name, v, "a probability in [0, 1]")
+    if cfg.drone_classes:
+        bad = [c for c in cfg.drone_classes if c not in DRONE_CLASSES]
+        if bad:
+            _fail("drone_classes", list(cfg.drone_classes), f"entries from {DRONE_CLASSES}")
+        if len(cfg.drone_classes) != cfg.n_drones:
+            _fail(
+                "drone_classes",
+                list(cfg.drone_classes),
+                f"one class per drone: n_drones={cfg.n_drones} (set one of the two, or both consistently)",
+            )
+    if abs(cfg.w_latency + cfg.w_energy - 1.0) > 1e-6:
+        _fail("w_latency + w_energy", cfg.w_latency + cfg.w_energy, "exactly 1 (eq. 3)")
+    if cfg.chunks_per_task_min > cfg.chunks_per_task_max:
+        _fail("chunks_per_task_min", cfg.chunks_per_task_min, f"<= chunks_per_task_max={cfg.chunks_per_task_max}")
+    if cfg.chunk_size_min_mb > cfg.chunk_size_max_mb:
+        _fail("chunk_size_min_mb", cfg.chunk_size_min_mb, f"<= chunk_size_max_mb={cfg.chunk_size_max_mb}")
+    if cfg.cloud_bw_min_mbps > cfg.cloud_bw_max_mbps:
+        _fail("cloud_bw_min_mbps", cfg.cloud_bw_min_mbps, f"<= cloud_bw_max_mbps={cfg.cloud_bw_max_mbps}")
+    for name in ("priority_values", "deadline_scales"):
+        v = getattr(cfg, name)
+        if len(v) != 3 or not all(isinstance(x, (int, float)) and x > 0 for x in v):
+            _fail(name, list(v), "three positive numbers (high, medium, low)")
+    if cfg.arrival_rate_spread >= 2.0:
+        _fail("arrival_rate_spread", cfg.arrival_rate_spread, "a value in [0, 2)")
+
+
+# ---- building configs from presets, keywords, YAML and the command line ----------------------
+
+
+def _coerce(name: str, value: Any) -> Any:
+    """Convert a value (possibly a string from the CLI or YAML) to the option's type."""
+    f = FIELDS[name]
+    default = EnvConfig.__dataclass_fields__[name]
+    proto = default.default if default.default is not dataclasses.MISSING else default.default_factory()
+    try:
+        if isinstance(proto, bool):
+            if isinstance(value, str):
+                low = value.strip().lower()
+                if low in ("1", "true", "yes", "on"):
+                    return True
+                if low in ("0", "false", "no", "off"):
+                    return False
+                raise ValueError
+            if isinstance(value, (bool, int)) and value in (0, 1):
+                return bool(value)
+            raise ValueError
+        if isinstance(proto, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            if isinstance(value, bool):
+                raise ValueError
+            return int(value) if isinstance(value, str) else value
+        if isinstance(proto, float):
+            if isinstance(value, bool):
+                raise ValueError
+            return float(value) if isinstance(value, (str, int)) else value
+        if isinstance(proto, tuple):
+            if isinstance(value, str):
+                items = [x.strip() for x in value.split(",") if x.strip()]
+            else:
+                items = list(value)
+            if name == "drone_classes":
+                return tuple(str(x) for x in items)
+            return tuple(float(x) for x in items)
+        return value
+    except (TypeError, ValueError):
+        raise ConfigError(f"invalid option {name}={value!r}: expected {type(proto).__name__} ({f.metadata['help']})") from None
+
+
+def unknown_option_error(name: str) -> ConfigError:
+    import difflib
+
+    close = difflib.get_close_matches(name, FIELDS, n=3)
+    hint = f" Did you mean {', '.join(close)}?" if close else ""
+    return ConfigError(f"unknown option {name!r}.{hint} Options are listed by `python experiments/evaluate.py --help`.")
+
+
+def build_config(base: EnvConfig, overrides: Mapping[str, Any]) -> EnvConfig:
+    """Return ``base`` with ``overrides`` applied (flat names), coerced and validated."""
+    values = {}
+    for k, v in overrides.items():
+        if k not in FIELDS:
+            raise unknown_option_error(k)
+        values[k] = _coerce(k, v)
+    if "drone_classes" in values and values["drone_classes"] and "n_drones" not in values:
+        values["n_drones"] = len(values["drone_classes"])
+    if "n_drones" in values and "drone_classes" not in values and base.drone_classes:
+        values["drone_classes"] = ()
+    return dataclasses.replace(base, **values)
+
+
+def flatten(mapping: Mapping[str, Any]) -> dict[str, Any]:
+    """Accept flat options or options nested by section (``{"network": {"baseline_mbps": 5}}``)."""
+    out: dict[str, Any] = {}
+    for k, v in mapping.items():
+        if k in SECTIONS and isinstance(v, Mapping):
+            out.update(v)
+        else:
+            out[k] = v
+    return out
+
+
+def load_yaml(path: str | Path) -> dict[str, Any]:
+    """Read env options from a YAML file (flat or nested by section; an optional ``scenario`` key)."""
+    import yaml
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"env config file {str(p)!r} does not exist")
+    data = yaml.safe_load(p.read_text()) or {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"env config file {str(p)!r} must hold a mapping of option: value")
+    return flatten(data)
+
+
+def add_env_args(parser: argparse.ArgumentParser) -> None:
+    """Add ``--scenario``, ``--env-config FILE`` and ``--env.OPTION VALUE`` flags for every option.
+
+    The flags are generated from :class:`EnvConfig`; read them back with :func:`config_from_args`.
+    """
+    from fv_sb3.env.presets import list_presets
+
+    g = parser.add_argument_group("simulator options (any EnvConfig field; default: the preset's value)")
+    g.add_argument("--env-config", metavar="FILE", default=None, help="YAML file of env options (flat or by section)")
+    g.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override one env option, repeatable, e.g. --set edge_busy_prob=0.3 --set n_drones=8",
+    )
+    for name, f in FIELDS.items():
+        g.add_argument(
+            f"--env.{name}", dest=f"env__{name}", metavar=name.upper(), default=None,
+            help=f"[{f.metadata['section']}] {f.metadata['help']}",
+        )
+    parser.set_defaults(_env_presets=list_presets())
+
+
+def env_overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """Collect env overrides from ``--env-config``, ``--set`` and ``--env.X`` (later wins). Validates names."""
+    out: dict[str, Any] = {}
+    if getattr(args, "env_config", None):
+        out.update(load_yaml(args.env_config))
+        out.pop("scenario", None)
+    for item in getattr(args, "set", []) or []:
+        if "=" not in item:
+            raise ConfigError(f"invalid --set {item!r}: expected KEY=VALUE, e.g. --set edge_busy_prob=0.3")
+        k, v = item.split("=", 1)
+        out[k.strip()] = v.strip()
+    for k, v in vars(args).items():
+        if k.startswith("env__") and v is not None:
+            out[k[5:]] = v
+    for k in out:
+        if k not in FIELDS:
+            raise unknown_option_error(k)
+    return out
+
+
+def option_names() -> Iterable[str]:
+    return FIELDS.keys()

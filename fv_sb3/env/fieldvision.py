@@ -1,0 +1,606 @@
+"""The FieldVision multi-drone offloading simulator as a PettingZoo ``ParallelEnv``."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from fv_sb3.env.config import EnvConfig
+from fv_sb3.env.network import NetworkTrace, make_network
+from fv_sb3.env.presets import make_config
+from fv_sb3.env.tasks import Chunk, schedule
+
+LOCAL_OBS_DIM = 16
+"""Features of a drone's local observation."""
+GLOBAL_EXTRA_DIM = 7
+"""Global features appended to the concatenated local observations in the state."""
+ACTIONS = ("local", "edge", "cloud")
+"""Action names, by index."""
+OBS_LAYOUTS = ("local", "ctde")
+
+LOCAL, EDGE, CLOUD = 0, 1, 2
+_EPS_MB = 1e-9  # MB: tolerance of "progress reaches size" and "load reaches 0"
+
+
+class _Node:
+    """A compute node: a drone, the edge server or the cloud."""
+
+    __slots__ = ("speed", "slots", "max_load", "drain", "load", "busy", "waiting", "running")
+
+    def __init__(self, speed: float, slots: int, max_load: float, drain: float = 0.0) -> None:
+        self.speed = speed  # MB per step per slot
+        self.slots = slots
+        self.max_load = max_load  # MB, scales the load feature only
+        self.drain = drain  # battery per MB computed
+        self.load = 0.0  # MB of accepted, uncomputed work
+        self.busy = 0  # busy slots
+        self.waiting: deque = deque()  # completion_mode=compute: FIFO of [remaining MB, chunk]
+        self.running: list = []  # completion_mode=compute: jobs holding a slot
+
+
+class _Transfer:
+    __slots__ = ("chunk", "drone", "target", "progress", "first")
+
+    def __init__(self, chunk: Chunk, drone: int, target: int) -> None:
+        self.chunk = chunk
+        self.drone = drone
+        self.target = target
+        self.progress = 0.0
+        self.first = True
+
+
+class FieldVisionEnv(ParallelEnv):
+    """FieldVision: drones decide, chunk by chunk, where their video analysis runs.
+
+    ## Description
+    A swarm of drones flies fixed paths over a field. Each drone cuts its video into chunks that
+    arrive in its queue; every step, each drone decides where the head of its queue runs: onboard,
+    on the shared edge server (GPU at the ground station) or in the cloud, over its own noisy,
+    time-varying wireless link (a sinusoid of bandwidth plus Gaussian noise). This is the simulator
+    of ``../shared/SPEC.md``: the reference presets reproduce the authors' released simulator, the
+    ``paper_*`` presets repair its flaws (section 9). One step is one second.
+
+    ## Agents
+    ``MPD_0, MPD_1, LPD_0, LPD_1`` by default (``n_drones`` and ``drone_classes`` change it):
+    high-capability drones (MPD: 20 MB/s, drain 0.005 per MB) and low-capability drones (LPD: 5 MB/s,
+    drain 0.010 per MB). ``possible_agents`` is fixed at construction; all agents end together.
+
+    ## Action Space
+    ``Discrete(3)`` per drone, applied to the head of its queue: ``0`` local, ``1`` edge, ``2`` cloud.
+    An empty queue makes the action a no-op. Refused actions (busy drone, empty battery, target full,
+    link down) cost ``penalty_invalid``. Any other value raises ``ValueError``.
+
+    ## Observation Space
+    ``obs_layout="local"``: a ``Box(16,)`` float32 per drone, SPEC section 6: queue length / 10,
+    head deadline ratio, head priority, pending stream / 10, battery, load / max load, busy slots /
+    slots, available, speed / 20, drain x 100, bandwidth / 15, latency / 200 ms, connected, loss rate,
+    edge busy slots / slots, cloud busy slots / slots. The link features show the state drawn at the
+    start of the step just played; the next action meets a newly drawn state.
+    ``obs_layout="ctde"``: ``local (16) | agent one-hot (N) | global state (16 N + 7)``, for CTDE learners.
+    ``state()`` is the global state: the N local observations, then t / max_steps, edge load / max,
+    edge busy / slots, cloud load / max, cloud busy / slots, in-flight uploads to the edge / 10 and
+    to the cloud / 10 (71 features for N = 4).
+
+    ## Rewards
+    Table II, per drone, for its own actions and uploads (SPEC section 5); mission bonuses and
+    deadline misses are split evenly over all drones. ``rewards`` holds each drone's own reward; the
+    team reward is their sum. Every coefficient is an option; ``w_latency``/``w_energy`` (eq. 3)
+    scale the latency terms by ``2 w_L`` and the energy terms by ``2 w_E``.
+
+    ## Starting State
+    Batteries full, nodes idle, each drone's first chunk queued (all chunks when streaming is off),
+    links in the state drawn for ``t = 0``.
+
+    ## Episode End
+    Terminated when every queue, every pending stream and every upload is empty (and, with
+    ``completion_mode="compute"``, every compute job has finished; the release does not wait for
+    drone compute). Truncated at ``max_steps``. The final step's infos carry the episode's KPIs
+    under ``"episode"``.
+
+    ## Infos
+    Per step and drone: ``reward`` (own), ``completed`` and ``latencies`` (its chunks completed this
+    step), ``failed_transfers``, ``action_mask`` (int8 of 3: actions that can succeed given the drone's
+    own observation; exactly ``[1, 0, 0]`` on an empty queue). Final step: ``episode`` (SPEC section 7
+    KPIs and the chunk accounting ``chunks_total = chunks_processed + chunks_lost + chunks_unfinished``)
+    and ``drone`` (that drone's own totals).
+
+    ## Arguments
+    ``parallel_env(scenario="network_aware", obs_layout="local", render_mode=None, **options)``:
+    a preset from :func:`~fv_sb3.env.list_presets`, with any :class:`~fv_sb3.env.EnvConfig` option
+    overridden by keyword, e.g. ``parallel_env("network_aware", n_drones=8, edge_busy_prob=0.3)``.
+    Or ``FieldVisionEnv(config=EnvConfig(...))``.
+
+    ## Randomness
+    Only from the env's own generator, created by ``reset(seed=...)`` (fresh OS entropy when no seed
+    was ever given; a copy made by pickling never shares its original's stream). The whole episode's
+    link states and arrivals are drawn at reset, so the same seed gives the same episode bit for bit.
+
+    ## Version History
+    * v0: initial release; reproduces the authors' released simulator in the reference presets.
+    """
+
+    metadata = {"name": "fieldvision_v0", "render_modes": ["ansi"], "is_parallelizable": True}
+
+    def __init__(
+        self, config: EnvConfig | None = None, obs_layout: str = "local", render_mode: str | None = None
+    ) -> None:
+        if obs_layout not in OBS_LAYOUTS:
+            raise ValueError(f"invalid obs_layout={obs_layout!r}: allowed {', '.join(OBS_LAYOUTS)}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"invalid render_mode={render_mode!r}: allowed None or {self.metadata['render_modes']}")
+        self.config = cfg = config if config is not None else EnvConfig()
+        self.obs_layout = obs_layout
+        self.render_mode = render_mode
+        self.possible_agents = list(cfg.agent_names)
+        self.agents: list[str] = []
+        n = self.n_drones = cfg.n_drones
+        self.state_dim = LOCAL_OBS_DIM * n + GLOBAL_EXTRA_DIM
+        obs_dim = LOCAL_OBS_DIM if obs_layout == "local" else LOCAL_OBS_DIM + n + self.state_dim
+        self._obs_space = spaces.Box(0.0, np.inf, shape=(obs_dim,), dtype=np.float32)
+        self._act_space = spaces.Discrete(3)
+        self.observation_spaces = {a: self._obs_space for a in self.possible_agents}
+        self.action_spaces = {a: self._act_space for a in self.possible_agents}
+        self.state_space = spaces.Box(0.0, np.inf, shape=(self.state_dim,), dtype=np.float32)
+        self._network = make_network(cfg)
+        self._onehot = np.eye(n, dtype=np.float32)
+        specs = {
+            "MPD": (cfg.mpd_speed_mb, cfg.mpd_slots, cfg.mpd_max_load_mb, cfg.mpd_drain_per_mb),
+            "LPD": (cfg.lpd_speed_mb, cfg.lpd_slots, cfg.lpd_max_load_mb, cfg.lpd_drain_per_mb),
+        }
+        self._drone_specs = [specs[c] for c in cfg.classes]
+        # static local features: available, speed / 20, drain x 100
+        self._static = [(1.0, s / 20.0, d * 100.0) for s, _, _, d in self._drone_specs]
+        lat_w, en_w = 2.0 * cfg.w_latency, 2.0 * cfg.w_energy
+        self._w = {
+            "delay_cap": cfg.delay_cap * lat_w,
+            "delay": cfg.delay_coef * lat_w,
+            "queue": cfg.queue_coef * lat_w,
+            "miss": cfg.penalty_deadline_miss * lat_w / n,
+            "battery": cfg.battery_coef * en_w,
+            "empty": cfg.penalty_battery_empty * en_w,
+            "bonus": cfg.reward_task_complete / n,
+        }
+        # the local-processing reward of each drone is fixed by its speed and the chunk size only
+        # when sizes are fixed; computed per chunk in _local_reward otherwise
+        self._rng: np.random.Generator | None = None
+        self._seed: int | None = None
+
+    # ---- PettingZoo API -------------------------------------------------------------------------
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Discrete:
+        return self.action_spaces[agent]
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_rng"] = None  # a copy must not share its original's random stream
+        return state
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        elif self._rng is None:
+            self._rng = np.random.default_rng()
+        cfg, rng, n = self.config, self._rng, self.n_drones
+        self.agents = list(self.possible_agents)
+        self.t = 0
+        self._trace: NetworkTrace = self._network.sample(rng, n, cfg.max_steps)
+        chunks, self._tasks = schedule(cfg, rng)
+        self._edge_busy = (
+            (rng.random(cfg.max_steps + 1) < cfg.edge_busy_prob).tolist()
+            if cfg.edge_busy_prob > 0
+            else [False] * (cfg.max_steps + 1)
+        )
+        self._queues = [deque(c for c in cs if c.arrival_t == 0) for cs in chunks]
+        self._pending = [deque(c for c in cs if c.arrival_t > 0) for cs in chunks]
+        self._drones = [_Node(s, k, m, d) for s, k, m, d in self._drone_specs]
+        self._edge = _Node(cfg.edge_speed_mb, cfg.edge_slots, cfg.edge_max_load_mb)
+        self._cloud = _Node(cfg.cloud_speed_mb, cfg.cloud_slots, cfg.cloud_max_load_mb)
+        self._battery = [1.0] * n
+        self._transfers: list[_Transfer] = []
+        self._n_total = sum(len(cs) for cs in chunks)
+        self._n_done = 0
+        self._n_on_time = 0
+        self._n_lost = 0
+        self._latencies: list[float] = []
+        self._drone_done = [0] * n
+        self._drone_lost = [0] * n
+        self._drone_reward = [0.0] * n
+        self._ep_reward = 0.0
+        self._act_counts = [0, 0, 0]
+        self._dec_counts = [0, 0, 0]
+        obs = self._observe()
+        masks = self._masks()
+        infos = {a: {"action_mask": masks[i]} for i, a in enumerate(self.agents)}
+        return obs, infos
+
+    def step(self, actions: dict[str, Any]):
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode: call reset() first")
+        cfg, n = self.config, self.n_drones
+        acts = self._parse_actions(actions)
+        t = self.t = self.t + 1
+        tr = self._trace
+        bw, conn = tr.bandwidth[t], tr.connected[t]
+        compute_mode = cfg.completion_mode == "compute"
+        wallclock = cfg.deadline_mode == "wallclock"
+        w = self._w
+        rew = [0.0] * n
+        done_now: list[list[float]] = [[] for _ in range(n)]
+        failed = [0] * n
+
+        # 1. streamed chunks arrive
+        for i in range(n):
+            pend = self._pending[i]
+            while pend and pend[0].arrival_t <= t:
+                self._queues[i].append(pend.popleft())
+
+        # 2. each drone's action applies to the head of its queue, in agent order
+        edge, cloud, drones, battery = self._edge, self._cloud, self._drones, self._battery
+        edge_refuses = self._edge_busy[t]
+        for i in range(n):
+            a = acts[i]
+            self._act_counts[a] += 1
+            q = self._queues[i]
+            if not q:
+                continue
+            self._dec_counts[a] += 1
+            ch = q[0]
+            if a == LOCAL:
+                node = drones[i]
+                if node.busy < node.slots and battery[i] > cfg.battery_min:
+                    q.popleft()
+                    rew[i] += self._accept(ch, t, wallclock) + self._local_reward(ch.size, node.speed)
+                    if compute_mode:
+                        node.waiting.append([ch.size, ch])
+                        node.load += ch.size
+                        node.busy = min(node.slots, node.busy + 1)
+                    else:
+                        node.load += ch.size
+                        node.busy += 1
+                        self._complete(ch, t, wallclock, done_now)
+                else:
+                    rew[i] -= cfg.penalty_invalid
+            else:
+                target = edge if a == EDGE else cloud
+                free = compute_mode or target.busy < target.slots
+                if free and conn[i] and not (a == EDGE and edge_refuses):
+                    q.popleft()
+                    rew[i] += self._accept(ch, t, wallclock) + cfg.reward_offload
+                    if a == CLOUD:
+                        rew[i] -= cfg.cloud_cost / 2.0
+                    self._transfers.append(_Transfer(ch, i, a))
+                else:
+                    rew[i] -= cfg.penalty_invalid
+
+        # 3. uploads advance, including those started this step
+        if self._transfers:
+            self._advance_transfers(t, rew, done_now, failed, compute_mode, wallclock)
+
+        # 4. compute advances
+        for i in range(n):
+            node = drones[i]
+            if node.load > 0.0:
+                mb = self._compute(node, t, done_now, wallclock) if compute_mode else self._compute_bulk(node)
+                battery[i] = max(0.0, battery[i] - node.drain * mb)
+        for node in (edge, cloud):
+            if node.load > 0.0:
+                if compute_mode:
+                    self._compute(node, t, done_now, wallclock)
+                else:
+                    self._compute_bulk(node)
+
+        # 5. queue deadlines tick down: evaluated lazily from each chunk's tick_start
+
+        # 6. per-drone penalties, then mission bonuses and misses
+        bmin = cfg.battery_min
+        for i in range(n):
+            b = battery[i]
+            rew[i] -= w["queue"] * len(self._queues[i]) + w["battery"] * (1.0 - b)
+            if b <= bmin:
+                rew[i] -= w["empty"]
+        team = 0.0
+        for task in self._tasks:
+            if not task.finished and not task.lost and task.done >= task.n_chunks:
+                task.finished = True
+                team += w["bonus"]
+            if not task.missed and not task.finished and t >= task.deadline_t:
+                task.missed = True
+                team -= w["miss"]
+        if team:
+            for i in range(n):
+                rew[i] += team
+
+        terminated = not self._transfers and not any(self._queues) and not any(self._pending)
+        if terminated and compute_mode:
+            terminated = all(nd.load <= 0.0 for nd in drones) and edge.load <= 0.0 and cloud.load <= 0.0
+        truncated = (not terminated) and t >= cfg.max_steps
+
+        agents = self.agents
+        total = 0.0
+        for i in range(n):
+            total += rew[i]
+            self._drone_reward[i] += rew[i]
+        self._ep_reward += total
+        obs = self._observe()
+        masks = self._masks()
+        rewards = {a: rew[i] for i, a in enumerate(agents)}
+        terms = {a: terminated for a in agents}
+        truncs = {a: truncated for a in agents}
+        infos = {
+            a: {
+                "reward": rew[i],
+                "completed": len(done_now[i]),
+                "latencies": done_now[i],
+                "failed_transfers": failed[i],
+                "action_mask": masks[i],
+            }
+            for i, a in enumerate(agents)
+        }
+        if terminated or truncated:
+            episode = self._episode_kpis()
+            for i, a in enumerate(agents):
+                infos[a]["episode"] = episode
+                infos[a]["drone"] = {
+                    "reward": self._drone_reward[i],
+                    "completed": self._drone_done[i],
+                    "lost": self._drone_lost[i],
+                    "battery": battery[i],
+                }
+            self.agents = []
+        return obs, rewards, terms, truncs, infos
+
+    def state(self) -> np.ndarray:
+        return self._state_vec.copy()
+
+    def render(self) -> str | None:
+        if self.render_mode != "ansi":
+            return None
+        rows = [f"t={self.t}"]
+        for i, a in enumerate(self.possible_agents):
+            rows.append(
+                f"{a}: queue={len(self._queues[i])} pending={len(self._pending[i])} battery={self._battery[i]:.3f} "
+                f"load={self._drones[i].load:.1f} bw={self._trace.bandwidth[self.t][i]:.2f} "
+                f"connected={self._trace.connected[self.t][i]}"
+            )
+        rows.append(f"edge load={self._edge.load:.1f} cloud load={self._cloud.load:.1f} uploads={len(self._transfers)}")
+        return "\n".join(rows)
+
+    def close(self) -> None:
+        pass
+
+    # ---- dynamics -------------------------------------------------------------------------------
+    def _parse_actions(self, actions: dict[str, Any]) -> list[int]:
+        out = []
+        for a in self.agents:
+            try:
+                v = actions[a]
+            except KeyError:
+                raise ValueError(f"missing action for agent {a!r}: step() needs one action per live agent {self.agents}") from None
+            try:
+                iv = int(v)
+            except (TypeError, ValueError):
+                iv = -1
+            if iv != v or not 0 <= iv <= 2:
+                raise ValueError(f"invalid action {v!r} for agent {a!r}: allowed 0 (local), 1 (edge), 2 (cloud)")
+            out.append(iv)
+        return out
+
+    def _accept(self, ch: Chunk, t: int, wallclock: bool) -> float:
+        """A chunk leaves its queue: freeze its queue deadline; return the acceptance bonus
+        ``priority_coef * priority + wait_coef * (initial deadline - deadline remaining)``."""
+        rem = ch.rem_at_dispatch = self._remaining(ch, t, wallclock)
+        return self.config.priority_coef * ch.priority + self.config.wait_coef * (ch.init_deadline - rem)
+
+    @staticmethod
+    def _remaining(ch: Chunk, t: int, wallclock: bool) -> float:
+        """Deadline remaining at step ``t`` before sub-step 5 (queue mode) or at time ``t`` (wallclock)."""
+        if wallclock:
+            return max(0.0, ch.deadline_t - t)
+        return max(0.0, ch.init_deadline - (t - ch.tick_start))
+
+    def _local_reward(self, size: float, speed: float) -> float:
+        cfg = self.config
+        secs = size / speed
+        x = min(1.0, secs / cfg.reward_local_time_ref_s)
+        r = cfg.reward_local * (cfg.reward_local_floor + (1.0 - cfg.reward_local_floor) * (1.0 - x * x))
+        if speed < cfg.slow_drone_speed_mb:
+            r -= cfg.penalty_slow_drone
+        return r - min(self._w["delay_cap"], self._w["delay"] * secs)
+
+    def _complete(self, ch: Chunk, t: int, wallclock: bool, done_now: list[list[float]]) -> None:
+        """Count a chunk as processed at step ``t``."""
+        lat = float(t - ch.arrival_t)
+        self._n_done += 1
+        self._drone_done[ch.drone] += 1
+        self._latencies.append(lat)
+        done_now[ch.drone].append(lat)
+        if wallclock:
+            on_time = ch.deadline_t - t > 0
+        else:
+            on_time = ch.rem_at_dispatch > 0  # the queue deadline stopped when the chunk left the queue
+        if on_time:
+            self._n_on_time += 1
+        ch.task.done += 1
+
+    def _advance_transfers(self, t, rew, done_now, failed, compute_mode, wallclock) -> None:
+        cfg, tr = self.config, self._trace
+        bw, conn, lat, loss = tr.bandwidth[t], tr.connected[t], tr.latency[t], tr.loss[t]
+        cloud_bw, cloud_lat = tr.cloud_bandwidth[t], tr.cloud_latency[t]
+        overheads, e_tx = cfg.link_overheads, cfg.transmit_energy_per_mb
+        keep = []
+        for x in self._transfers:
+            i = x.drone
+            if not conn[i]:
+                self._n_lost += 1
+                self._drone_lost[i] += 1
+                x.chunk.task.lost = True
+                rew[i] -= cfg.penalty_transfer_failed
+                failed[i] += 1
+                continue
+            rate = (bw[i] if x.target == EDGE else min(bw[i], cloud_bw)) / 8.0
+            if overheads:
+                rate *= 1.0 - loss[i]
+                if x.first:
+                    rtt_s = (lat[i] + (cloud_lat if x.target == CLOUD else 0.0)) / 1000.0
+                    rate *= max(0.0, 1.0 - rtt_s)
+            x.first = False
+            moved = min(rate, x.chunk.size - x.progress)
+            x.progress += moved
+            if e_tx > 0.0:
+                self._battery[i] = max(0.0, self._battery[i] - e_tx * moved)
+            if x.progress >= x.chunk.size - _EPS_MB:
+                node = self._edge if x.target == EDGE else self._cloud
+                if x.target == CLOUD:
+                    rew[i] -= cfg.cloud_cost / 2.0
+                node.load += x.chunk.size
+                if compute_mode:
+                    node.waiting.append([x.chunk.size, x.chunk])
+                else:
+                    node.busy = min(node.slots, node.busy + 1)
+                    self._complete(x.chunk, t, wallclock, done_now)
+            else:
+                keep.append(x)
+        self._transfers = keep
+
+    @staticmethod
+    def _compute_bulk(node: _Node) -> float:
+        """Release model: the node computes ``speed * slots`` MB of its aggregate load; 0 load frees slots."""
+        mb = min(node.load, node.speed * node.slots)
+        node.load -= mb
+        if node.load <= _EPS_MB:
+            node.load = 0.0
+            node.busy = 0
+        return mb
+
+    def _compute(self, node: _Node, t: int, done_now, wallclock: bool) -> float:
+        """Repair 2: FIFO jobs, each slot computes ``speed`` MB of one job; a chunk completes when its job does."""
+        running, waiting = node.running, node.waiting
+        while waiting and len(running) < node.slots:
+            running.append(waiting.popleft())
+        total = 0.0
+        still = []
+        for job in running:
+            mb = min(job[0], node.speed)
+            job[0] -= mb
+            total += mb
+            if job[0] <= _EPS_MB:
+                self._complete(job[1], t, wallclock, done_now)
+            else:
+                still.append(job)
+        node.running = still
+        node.load = max(0.0, node.load - total)
+        if not still and not waiting:
+            node.load = 0.0
+        node.busy = len(still) + min(len(waiting), node.slots - len(still))
+        return total
+
+    # ---- observations ---------------------------------------------------------------------------
+    def _observe(self) -> dict[str, np.ndarray]:
+        cfg, t, n = self.config, self.t, self.n_drones
+        tr = self._trace
+        bw, lat, conn, loss = tr.bandwidth[t], tr.latency[t], tr.connected[t], tr.loss[t]
+        edge, cloud = self._edge, self._cloud
+        edge_busy = max(edge.busy / edge.slots, 1.0 if self._edge_busy[t] else 0.0)
+        cloud_busy = cloud.busy / cloud.slots
+        wallclock = cfg.deadline_mode == "wallclock"
+        flat: list[float] = []
+        for i in range(n):
+            q = self._queues[i]
+            if q:
+                h = q[0]
+                # queue mode: after sub-step 5 of step t, i.e. as seen before sub-step 5 of step t + 1
+                rem = self._remaining(h, t, True) if wallclock else self._remaining(h, t + 1, False)
+                ratio, prio = rem / h.init_deadline, h.priority
+            else:
+                ratio = prio = 0.0
+            node = self._drones[i]
+            st = self._static[i]
+            flat += (
+                len(q) / 10.0, ratio, prio, len(self._pending[i]) / 10.0, self._battery[i],
+                node.load / node.max_load, node.busy / node.slots, st[0], st[1], st[2],
+                bw[i] / 15.0, lat[i] / 200.0, 1.0 if conn[i] else 0.0, loss[i], edge_busy, cloud_busy,
+            )
+        n_edge = n_cloud = 0
+        for x in self._transfers:
+            if x.target == EDGE:
+                n_edge += 1
+            else:
+                n_cloud += 1
+        flat += (
+            t / cfg.max_steps, edge.load / edge.max_load, edge_busy, cloud.load / cloud.max_load, cloud_busy,
+            n_edge / 10.0, n_cloud / 10.0,
+        )
+        state = np.array(flat, dtype=np.float32)
+        self._state_vec = state
+        local = state[: LOCAL_OBS_DIM * n].reshape(n, LOCAL_OBS_DIM)
+        if self.obs_layout == "local":
+            rows = local.copy()
+        else:
+            rows = np.concatenate([local, self._onehot, np.broadcast_to(state, (n, self.state_dim))], axis=1)
+        return dict(zip(self.possible_agents, rows))
+
+    def _masks(self) -> list[np.ndarray]:
+        """Actions that can succeed given each drone's own observation (for action-masked learners)."""
+        cfg, t = self.config, self.t
+        conn = self._trace.connected[t]
+        out = []
+        for i in range(self.n_drones):
+            if not self._queues[i]:
+                out.append(np.array((1, 0, 0), dtype=np.int8))
+                continue
+            node = self._drones[i]
+            local_ok = node.busy < node.slots and self._battery[i] > cfg.battery_min
+            up = conn[i]
+            m = np.array((local_ok, up, up), dtype=np.int8)
+            if not m.any():
+                m[0] = 1
+            out.append(m)
+        return out
+
+    # ---- KPIs -----------------------------------------------------------------------------------
+    def _episode_kpis(self) -> dict[str, Any]:
+        total = self._n_total
+        lats = self._latencies
+        n_dec = sum(self._dec_counts)
+        n_act = sum(self._act_counts)
+        done, lost = self._n_done, self._n_lost
+
+        def shares(counts: list[int], denom: int) -> dict[str, float]:
+            return {name: (100.0 * c / denom if denom else 0.0) for name, c in zip(ACTIONS, counts)}
+
+        return {
+            "completion_rate": 100.0 * done / total,
+            "on_time_rate": 100.0 * self._n_on_time / total,
+            "deadline_violation": 100.0 - 100.0 * self._n_on_time / total,
+            "episode_reward": self._ep_reward,
+            "mean_latency": float(np.mean(lats)) if lats else 0.0,
+            "median_latency": float(np.median(lats)) if lats else 0.0,
+            "latencies": list(lats),
+            "battery_usage": 100.0 * (1.0 - sum(self._battery) / self.n_drones),
+            "episode_length": self.t,
+            "action_counts": dict(zip(ACTIONS, self._act_counts)),
+            "decision_action_counts": dict(zip(ACTIONS, self._dec_counts)),
+            "actions": shares(self._act_counts, n_act),
+            "decision_actions": shares(self._dec_counts, n_dec),
+            "chunks_total": total,
+            "chunks_processed": done,
+            "chunks_lost": lost,
+            "chunks_unfinished": total - done - lost,
+        }
+
+
+def parallel_env(
+    scenario: str = "network_aware", obs_layout: str = "local", render_mode: str | None = None, **options: Any
+) -> FieldVisionEnv:
+    """Build a preset (``list_presets()``) with any option overridden by keyword.
+
+    >>> env = parallel_env("network_aware", n_drones=8, edge_busy_prob=0.3)
+    """
+    return FieldVisionEnv(make_config(scenario, **options), obs_layout=obs_layout, render_mode=render_mode)

@@ -1,0 +1,91 @@
+"""Network models: the drone-to-ground links and the ground-to-cloud link.
+
+A model draws a whole episode's link states at reset, from the env's own generator, as a
+:class:`NetworkTrace` indexed by step ``t`` in ``[0, max_steps]`` (the state at ``t = 0`` is the one
+the first observation shows). Drawing the trace up front keeps ``step`` cheap and makes the episode a
+pure function of the seed. New models (Markov regimes, recorded traces) implement the same
+:class:`NetworkModel` interface and register in :data:`NETWORK_MODELS`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from fv_sb3.env.config import EnvConfig
+
+
+@dataclass
+class NetworkTrace:
+    """Link states of one episode; each field is a list over steps ``t`` (inner lists over drones)."""
+
+    bandwidth: list[list[float]]
+    """drone-link bandwidth, Mbit/s"""
+    latency: list[list[float]]
+    """drone-link latency, ms"""
+    loss: list[list[float]]
+    """drone-link loss rate"""
+    connected: list[list[bool]]
+    """whether a drone's link is up"""
+    cloud_bandwidth: list[float]
+    """ground-to-cloud bandwidth, Mbit/s"""
+    cloud_latency: list[float]
+    """ground-to-cloud latency, ms"""
+
+
+class NetworkModel(Protocol):
+    """Interface of a network model."""
+
+    def sample(self, rng: np.random.Generator, n_drones: int, horizon: int) -> NetworkTrace:
+        """Draw the link states for steps ``0..horizon`` of one episode."""
+        ...
+
+
+class SinusoidNetwork:
+    """The paper's noisy sinusoid (eq. 1, 5), as in the released simulator (SPEC section 2).
+
+    ``b_i(t) = max(0, baseline + amplitude sin(2 pi t / wavelength + phase_i) + N(0, noise_std))``,
+    phases spread evenly over the drones; connected when ``b > threshold``; latency and loss fall
+    linearly with bandwidth; a disconnected link reports a fixed latency and loss.
+    """
+
+    def __init__(self, cfg: EnvConfig) -> None:
+        self.cfg = cfg
+
+    def sample(self, rng: np.random.Generator, n_drones: int, horizon: int) -> NetworkTrace:
+        c = self.cfg
+        t = np.arange(horizon + 1, dtype=np.float64)[:, None]
+        phase = 2.0 * np.pi * np.arange(n_drones) / n_drones
+        noise = rng.standard_normal((2, horizon + 1, n_drones))
+        bw = c.baseline_mbps + c.amplitude_mbps * np.sin(2.0 * np.pi * t / c.wavelength_steps + phase)
+        bw = np.maximum(0.0, bw + c.noise_std_mbps * noise[0])
+        peak = c.baseline_mbps + c.amplitude_mbps
+        deficit = 1.0 - bw / peak if peak > 0 else np.ones_like(bw)
+        connected = bw > c.connect_threshold_mbps
+        lat = np.maximum(c.latency_min_ms, c.latency_base_ms + c.latency_span_ms * deficit + c.latency_noise_ms * noise[1])
+        loss = c.loss_max * deficit
+        lat = np.where(connected, lat, c.disconnected_latency_ms)
+        loss = np.where(connected, loss, c.disconnected_loss)
+        cloud = rng.standard_normal((2, horizon + 1))
+        cloud_bw = np.clip(c.cloud_bw_mean_mbps + c.cloud_bw_std_mbps * cloud[0], c.cloud_bw_min_mbps, c.cloud_bw_max_mbps)
+        cloud_lat = np.clip(
+            c.cloud_latency_mean_ms + c.cloud_latency_std_ms * cloud[1], c.cloud_latency_min_ms, c.cloud_latency_max_ms
+        )
+        return NetworkTrace(
+            bandwidth=bw.tolist(),
+            latency=lat.tolist(),
+            loss=loss.tolist(),
+            connected=connected.tolist(),
+            cloud_bandwidth=cloud_bw.tolist(),
+            cloud_latency=cloud_lat.tolist(),
+        )
+
+
+NETWORK_MODELS: dict[str, type] = {"sinusoid": SinusoidNetwork}
+
+
+def make_network(cfg: EnvConfig) -> NetworkModel:
+    """The network model named by ``cfg.network_model``."""
+    return NETWORK_MODELS[cfg.network_model](cfg)

@@ -1,0 +1,81 @@
+"""Scenario presets: named sets of :class:`~fv_sb3.env.config.EnvConfig` option values.
+
+Reference presets reproduce the authors' released simulator (SPEC section 8). ``paper_*`` presets
+switch on every repair of SPEC section 9 (the values the paper does not give are chosen here and
+documented in :data:`PAPER_REPAIRS`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fv_sb3.env.config import ConfigError, EnvConfig, build_config
+
+_REF_KEYS = (
+    "chunks_per_drone", "chunk_size_mb", "base_deadline", "baseline_mbps", "amplitude_mbps",
+    "wavelength_steps", "noise_std_mbps", "max_steps", "stream_interval",
+)
+_REF_VALUES: dict[str, tuple] = {
+    # chunks, size MB, deadline, baseline, amplitude, wavelength, noise std, max steps, stream interval
+    "network_aware": (12, 14, 20, 5.0, 4.0, 12, 2.0, 300, 3),
+    "streaming_hard": (12, 14, 18, 5.5, 4.0, 20, 1.2, 300, 3),
+    "rural_field": (10, 12, 25, 4.0, 2.5, 35, 1.0, 250, 4),
+    "variable_terrain": (12, 12, 22, 5.0, 4.5, 15, 1.5, 300, 3),
+    "weather_stress": (10, 10, 30, 4.5, 3.5, 25, 2.5, 250, 4),
+    "peak_survey": (18, 16, 15, 6.0, 3.5, 20, 1.2, 400, 2),
+    "easy": (6, 8, 40, 8.0, 3.0, 40, 0.5, 150, None),  # streaming off
+    "medium": (10, 10, 25, 6.0, 4.0, 30, 0.8, 200, 5),
+    "hard": (12, 12, 20, 5.5, 4.0, 25, 1.0, 300, 3),
+    "stress": (15, 14, 16, 5.0, 4.5, 15, 1.5, 400, 2),
+}
+
+
+def _reference(values: tuple) -> dict[str, Any]:
+    out = dict(zip(_REF_KEYS, values))
+    out["chunk_size_mb"] = float(out["chunk_size_mb"])
+    out["wavelength_steps"] = float(out["wavelength_steps"])
+    if out["stream_interval"] is None:
+        out["streaming"] = False
+        del out["stream_interval"]
+    return out
+
+
+PAPER_REPAIRS: dict[str, Any] = {
+    # 1. deadlines are times, checked when the result is ready
+    "deadline_mode": "wallclock",
+    # 2. a chunk completes when its compute finishes; FIFO slot queues at edge and cloud
+    "completion_mode": "compute",
+    # 3. Table I: the edge is busy (refuses new work) with probability 0.3 each step
+    "edge_busy_prob": 0.3,
+    # 4. tasks of 2-4 chunks of U(15, 25) MB, priority high/medium/low (1.0/0.7/0.4), deadlines
+    #    1.5x/2x/3x the nominal upload-at-baseline + edge-compute time, a task every 30 steps on
+    #    average per drone with rate factors spread over [0.75, 1.25] (the paper gives no values)
+    "task_model": "paper",
+    # 5. uploads pay the RTT (drone link latency, plus the cloud link's for the cloud) and loss cuts goodput
+    "link_overheads": True,
+    # 6. transmitting costs 0.002 battery per MB (40% of an MPD's compute drain; the paper gives no value)
+    "transmit_energy_per_mb": 0.002,
+    # 7. mission/task deadlines start from the last arrival, so they can be met
+    "mission_deadline_mode": "feasible",
+}
+
+PRESETS: dict[str, dict[str, Any]] = {name: _reference(v) for name, v in _REF_VALUES.items()}
+PRESETS["paper_network_aware"] = {**PRESETS["network_aware"], **PAPER_REPAIRS}
+
+REFERENCE_PRESETS: tuple[str, ...] = tuple(_REF_VALUES)
+
+
+def list_presets() -> list[str]:
+    """Names of every preset: the ten reference presets, then the paper presets."""
+    return list(PRESETS)
+
+
+def make_config(scenario: str = "network_aware", **overrides: Any) -> EnvConfig:
+    """Build the config of a preset with any option overridden by keyword (validated)."""
+    if scenario not in PRESETS:
+        import difflib
+
+        close = difflib.get_close_matches(str(scenario), PRESETS, n=1)
+        hint = f" Did you mean {close[0]!r}?" if close else ""
+        raise ConfigError(f"unknown scenario {scenario!r}: allowed {', '.join(PRESETS)}.{hint}")
+    return build_config(EnvConfig(), {**PRESETS[scenario], **overrides})
