@@ -65,7 +65,7 @@ class SinusoidNetwork:
         deficit = 1.0 - bw / peak if peak > 0 else np.ones_like(bw)
         connected = bw > c.connect_threshold_mbps
         lat = np.maximum(c.latency_min_ms, c.latency_base_ms + c.latency_span_ms * deficit + c.latency_noise_ms * noise[1])
-        loss = c.loss_max * deficit
+        loss = c.loss_max * np.maximum(0.0, deficit)  # a burst above the peak gives no negative loss
         lat = np.where(connected, lat, c.disconnected_latency_ms)
         loss = np.where(connected, loss, c.disconnected_loss)
         cloud = rng.standard_normal((2, horizon + 1))
