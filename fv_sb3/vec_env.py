@@ -114,6 +114,8 @@ class FieldVisionVecEnv(VecEnv):
                 raise ValueError(f"agent {a} has other spaces than {self.agents[0]}: parameter sharing needs equal spaces")
         super().__init__(n_envs * self.n_agents, obs_space, act_space)
         self.run_seed = int(seed)
+        self.episode_offset = 0
+        """index of the first training episode of each copy at reset (a resumed run skips used seeds)"""
         self._episode_index = np.zeros(n_envs, dtype=np.int64)
         self._obs = np.zeros((self.num_envs, *obs_space.shape), dtype=np.float32)
         self._rews = np.zeros(self.num_envs, dtype=np.float32)
@@ -128,8 +130,8 @@ class FieldVisionVecEnv(VecEnv):
         """Set the run seed; the next ``reset()`` restarts every copy's seed sequence from it."""
         if seed is not None:
             self.run_seed = int(seed)
-        self._episode_index[:] = 0
-        return [train_episode_seed(self.run_seed, j, 0) for j in range(self.n_copies)]
+        self._episode_index[:] = self.episode_offset
+        return [train_episode_seed(self.run_seed, j, self.episode_offset) for j in range(self.n_copies)]
 
     def _reset_copy(self, j: int) -> None:
         env = self.envs[j]
@@ -146,7 +148,7 @@ class FieldVisionVecEnv(VecEnv):
         ]
 
     def reset(self) -> np.ndarray:
-        self._episode_index[:] = 0
+        self._episode_index[:] = self.episode_offset
         for j in range(self.n_copies):
             self._reset_copy(j)
         return self._obs.copy()
@@ -249,6 +251,7 @@ class SuperSuitVecEnv(FieldVisionVecEnv):
         self.reward_mode = reward_mode
         VecEnv.__init__(self, self.concat.num_envs, self.concat.observation_space, self.concat.action_space)
         self.run_seed = int(seed)
+        self.episode_offset = 0
         self._episode_index = np.zeros(n_envs, dtype=np.int64)
         self._masks = np.ones((self.num_envs, self.action_space.n), dtype=bool)
         self._actions = None
@@ -257,10 +260,10 @@ class SuperSuitVecEnv(FieldVisionVecEnv):
         # each copy on its own seed (ConcatVecEnv would use seed + i)
         obs_list, infos = [], []
         for j, ve in enumerate(self.concat.vec_envs):
-            o, inf = ve.reset(seed=train_episode_seed(self.run_seed, j, 0))
+            o, inf = ve.reset(seed=train_episode_seed(self.run_seed, j, self.episode_offset))
             obs_list.append(o)
             infos.extend(inf)
-        self._episode_index[:] = 1
+        self._episode_index[:] = self.episode_offset + 1
         for i, inf in enumerate(infos):
             m = inf.get("action_mask")
             self._masks[i] = True if m is None else np.asarray(m, dtype=bool)

@@ -1,0 +1,164 @@
+"""Running saved models: decentralized execution per drone, and the evaluation-protocol adapter.
+
+- :class:`DroneActor` is what one drone carries for a MAPPO or IPPO policy: the actor MLP's weights
+  as numpy arrays, acting from that drone's 16 local features alone (no SB3, no torch, no other
+  drone's data).
+- :func:`policy_from_model` turns any saved model (``.zip`` path or loaded model) into a policy object
+  with the interface of :mod:`fv_sb3.baselines` (``obs_layout``, ``reset(env, seed=None)``,
+  ``act(observations) -> actions``), so that :func:`fv_sb3.evaluation.evaluate` and
+  ``experiments/evaluate.py --policy PATH.zip`` evaluate it like the heuristics. MAPPO and IPPO run
+  through one :class:`DroneActor` per drone (``obs_layout="local"``); CPPO, the masked and the
+  recurrent variants run the SB3 policy on the CTDE layout (CPPO needs the global state; the others
+  read only the local slice in their actor, but need the env's action mask or an LSTM state).
+
+Sampling uses a private numpy generator seeded by ``reset(env, seed)`` (the protocol passes the
+episode's seed), so evaluation never touches torch's global random state.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+
+from fv_sb3.policies import LOCAL_OBS_DIM
+
+
+class DroneActor:
+    """A MAPPO / IPPO actor for one drone: ``act(local_obs)`` from the drone's 16 local features.
+
+    :param weights: ``[(W, b), ...]`` of the actor's linear layers, ReLU between them; the last pair
+        is the action head (logits)
+    :param deterministic: take the most likely action instead of sampling
+    :param seed: seed of the sampling generator
+    """
+
+    def __init__(self, weights: list[tuple[np.ndarray, np.ndarray]], deterministic: bool = False, seed: int | None = None):
+        self.weights = [(np.asarray(w, np.float64), np.asarray(b, np.float64)) for w, b in weights]
+        self.deterministic = deterministic
+        self.rng = np.random.default_rng(seed)
+
+    @classmethod
+    def from_model(cls, model: Any, deterministic: bool = False, seed: int | None = None) -> DroneActor:
+        policy = model.policy if hasattr(model, "policy") else model
+        if getattr(policy, "ctde_mode", None) not in ("mappo", "ippo"):
+            raise ValueError(
+                f"a DroneActor needs a decentralized policy (ctde_mode mappo or ippo), got "
+                f"{getattr(policy, 'ctde_mode', type(policy).__name__)!r}: CPPO's actor reads the global state"
+            )
+        linears = [m for m in policy.mlp_extractor.policy_net if isinstance(m, th.nn.Linear)] + [policy.action_net]
+        weights = [(m.weight.detach().cpu().numpy().T, m.bias.detach().cpu().numpy()) for m in linears]
+        return cls(weights, deterministic, seed)
+
+    def logits(self, local_obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(local_obs, np.float64)[..., :LOCAL_OBS_DIM]
+        for i, (w, b) in enumerate(self.weights):
+            x = x @ w + b
+            if i < len(self.weights) - 1:
+                x = np.maximum(x, 0.0)
+        return x
+
+    def act(self, local_obs: np.ndarray) -> int:
+        z = self.logits(local_obs)
+        if self.deterministic:
+            return int(np.argmax(z))
+        p = np.exp(z - z.max())
+        return int(self.rng.choice(len(p), p=p / p.sum()))
+
+
+def _sample(probs: np.ndarray, rng: np.random.Generator, deterministic: bool) -> np.ndarray:
+    if deterministic:
+        return probs.argmax(axis=-1)
+    u = rng.random((probs.shape[0], 1))
+    return (probs.cumsum(axis=-1) < u).sum(axis=-1).clip(max=probs.shape[-1] - 1)
+
+
+class ModelPolicy:
+    """A saved model behind the evaluation-protocol interface (see the module docstring)."""
+
+    def __init__(self, model: Any, deterministic: bool = False) -> None:
+        self.model = model
+        self.policy = model.policy
+        self.deterministic = deterministic
+        self.method = getattr(model, "fv_method", None) or _method_of_policy(model.policy)
+        self.name = self.method
+        self.decentralized = self.method in ("mappo", "ippo")
+        self.obs_layout = "local" if self.decentralized else "ctde"
+        self._actors: list[DroneActor] = []
+        self.rng = np.random.default_rng()
+        self._env = None
+        self._lstm = None
+        self._starts = None
+
+    def reset(self, env: Any, seed: int | None = None) -> None:
+        self._env = env
+        self.rng = np.random.default_rng(seed)
+        agents = list(env.possible_agents)
+        if self.decentralized:
+            seeds = np.random.SeedSequence(seed).spawn(len(agents))
+            self._actors = [DroneActor.from_model(self.model, self.deterministic, s) for s in seeds]
+        self._lstm = None
+        self._starts = np.ones(len(agents), dtype=bool)
+
+    def _masks(self, obs: np.ndarray) -> np.ndarray:
+        env_masks = getattr(self._env, "_masks", None)
+        if callable(env_masks):
+            return np.asarray(env_masks(), dtype=bool)
+        return np.stack([mask_from_local(o) for o in obs])
+
+    @th.no_grad()
+    def act(self, observations: dict[str, np.ndarray]) -> dict[str, int]:
+        agents = list(observations)
+        if self.decentralized:
+            return {a: actor.act(observations[a]) for a, actor in zip(agents, self._actors)}
+        obs = np.stack([observations[a] for a in agents]).astype(np.float32)
+        x = th.as_tensor(obs)
+        if self.method == "mappo_masked":
+            dist = self.policy.get_distribution(x, action_masks=self._masks(obs))
+        elif self.method == "mappo_lstm":
+            if self._lstm is None:
+                shape = (self.policy.lstm_hidden_state_shape[0], len(agents), self.policy.lstm_hidden_state_shape[2])
+                self._lstm = (th.zeros(shape), th.zeros(shape))
+            dist, self._lstm = self.policy.get_distribution(x, self._lstm, th.as_tensor(self._starts, dtype=th.float32))
+            self._starts[:] = False
+        else:
+            dist = self.policy.get_distribution(x)
+        probs = dist.distribution.probs.cpu().numpy().astype(np.float64)
+        acts = _sample(probs, self.rng, self.deterministic)
+        return {a: int(u) for a, u in zip(agents, acts)}
+
+
+def mask_from_local(local: np.ndarray, battery_min: float = 0.01) -> np.ndarray:
+    """The env's action mask rebuilt from a drone's local features (queue, battery, busy slots, link)."""
+    queue, battery, busy, connected = local[0], local[4], local[6], local[12]
+    if queue <= 0:
+        return np.array([True, False, False])
+    m = np.array([busy < 1.0 and battery > battery_min, connected > 0.5, connected > 0.5])
+    if not m.any():
+        m[0] = True
+    return m
+
+
+def _method_of_policy(policy: Any) -> str:
+    from fv_sb3.policies import CTDEMaskablePolicy, CTDERecurrentPolicy
+
+    if isinstance(policy, CTDEMaskablePolicy):
+        return "mappo_masked"
+    if isinstance(policy, CTDERecurrentPolicy):
+        return "mappo_lstm"
+    return getattr(policy, "ctde_mode", "mappo")
+
+
+def policy_from_model(path_or_model: str | Path | Any, deterministic: bool = False) -> ModelPolicy:
+    """A saved model (``.zip`` path or loaded model) as an evaluation-protocol policy object.
+
+    :param path_or_model: path of a model saved by :func:`fv_sb3.train.train`, or the model
+    :param deterministic: take the most likely action (default: sample, as the paper)
+    """
+    if isinstance(path_or_model, (str, Path)):
+        from fv_sb3.train import load_model
+
+        path_or_model = load_model(path_or_model)
+    return ModelPolicy(path_or_model, deterministic=deterministic)
