@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import heapq
 from collections import deque
 from typing import Any
 
@@ -25,6 +26,19 @@ OBS_LAYOUTS = ("local", "ctde")
 
 LOCAL, EDGE, CLOUD = 0, 1, 2
 _EPS_MB = 1e-9  # MB: tolerance of "progress reaches size" and "load reaches 0"
+_TRACE_BLOCK = 64  # steps of link states drawn at a time
+_NEVER = 1 << 60  # a step that never comes
+
+
+def _frozen_mask(bits: tuple[int, int, int]) -> np.ndarray:
+    m = np.array(bits, dtype=np.int8)
+    m.flags.writeable = False
+    return m
+
+
+# the 8 possible action masks, shared read-only arrays indexed by (local_ok, up)
+_MASKS = {(lo, up): _frozen_mask((lo or not up, up, up)) for lo in (0, 1) for up in (0, 1)}
+_MASK_EMPTY = _frozen_mask((1, 0, 0))
 
 
 class _Node:
@@ -41,17 +55,6 @@ class _Node:
         self.busy = 0  # busy slots
         self.waiting: deque = deque()  # completion_mode=compute: FIFO of [remaining MB, chunk]
         self.running: list = []  # completion_mode=compute: jobs holding a slot
-
-
-class _Transfer:
-    __slots__ = ("chunk", "drone", "target", "progress", "first")
-
-    def __init__(self, chunk: Chunk, drone: int, target: int) -> None:
-        self.chunk = chunk
-        self.drone = drone
-        self.target = target
-        self.progress = 0.0
-        self.first = True
 
 
 class FieldVisionEnv(ParallelEnv):
@@ -165,10 +168,9 @@ class FieldVisionEnv(ParallelEnv):
             "empty": cfg.penalty_battery_empty * en_w,
             "bonus": cfg.reward_task_complete / n,
         }
-        # the local-processing reward of each drone is fixed by its speed and the chunk size only
-        # when sizes are fixed; computed per chunk in _local_reward otherwise
+        self._compute_mode = cfg.completion_mode == "compute"
+        self._wallclock = cfg.deadline_mode == "wallclock"
         self._rng: np.random.Generator | None = None
-        self._seed: int | None = None
 
     # ---- PettingZoo API -------------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:
@@ -190,7 +192,8 @@ class FieldVisionEnv(ParallelEnv):
         cfg, rng, n = self.config, self._rng, self.n_drones
         self.agents = list(self.possible_agents)
         self.t = 0
-        self._trace: NetworkTrace = self._network.sample(rng, n, cfg.max_steps)
+        self._trace_blocks: list[NetworkTrace] = []
+        self._link_state(0)
         chunks, self._tasks = schedule(cfg, rng)
         self._edge_busy = (
             (rng.random(cfg.max_steps + 1) < cfg.edge_busy_prob).tolist()
@@ -199,11 +202,19 @@ class FieldVisionEnv(ParallelEnv):
         )
         self._queues = [deque(c for c in cs if c.arrival_t == 0) for cs in chunks]
         self._pending = [deque(c for c in cs if c.arrival_t > 0) for cs in chunks]
+        self._next_arrival = min((p[0].arrival_t for p in self._pending if p), default=_NEVER)
+        self._next_deadline = min((task.deadline_t for task in self._tasks), default=_NEVER)
         self._drones = [_Node(s, k, m, d) for s, k, m, d in self._drone_specs]
         self._edge = _Node(cfg.edge_speed_mb, cfg.edge_slots, cfg.edge_max_load_mb)
         self._cloud = _Node(cfg.cloud_speed_mb, cfg.cloud_slots, cfg.cloud_max_load_mb)
         self._battery = [1.0] * n
-        self._transfers: list[_Transfer] = []
+        # uploads in flight, per drone and target (0: edge, 1: cloud): all of a drone's uploads to a
+        # target move at the same rate and fail together, so each group is a heap of
+        # (cumulative-MB threshold, sequence, chunk) against the group's cumulative MB moved
+        self._uploads: list[list[list]] = [[[], []] for _ in range(n)]
+        self._moved = [[0.0, 0.0] for _ in range(n)]
+        self._n_uploads = [0, 0]
+        self._upload_seq = 0
         self._n_total = sum(len(cs) for cs in chunks)
         self._n_done = 0
         self._n_on_time = 0
@@ -216,7 +227,7 @@ class FieldVisionEnv(ParallelEnv):
         self._act_counts = [0, 0, 0]
         self._dec_counts = [0, 0, 0]
         obs = self._observe()
-        masks = self._masks()
+        masks = self._last_masks
         infos = {a: {"action_mask": masks[i]} for i, a in enumerate(self.agents)}
         return obs, infos
 
@@ -226,20 +237,25 @@ class FieldVisionEnv(ParallelEnv):
         cfg, n = self.config, self.n_drones
         acts = self._parse_actions(actions)
         t = self.t = self.t + 1
-        tr = self._trace
-        bw, conn = tr.bandwidth[t], tr.connected[t]
-        compute_mode = cfg.completion_mode == "compute"
-        wallclock = cfg.deadline_mode == "wallclock"
+        link = self._link_state(t)
+        conn = link[2]
+        compute_mode, wallclock = self._compute_mode, self._wallclock
         w = self._w
         rew = [0.0] * n
         done_now: list[list[float]] = [[] for _ in range(n)]
         failed = [0] * n
+        n_done_before, n_lost_before = self._n_done, self._n_lost
 
         # 1. streamed chunks arrive
-        for i in range(n):
-            pend = self._pending[i]
-            while pend and pend[0].arrival_t <= t:
-                self._queues[i].append(pend.popleft())
+        if t >= self._next_arrival:
+            nxt = _NEVER
+            for i in range(n):
+                pend = self._pending[i]
+                while pend and pend[0].arrival_t <= t:
+                    self._queues[i].append(pend.popleft())
+                if pend and pend[0].arrival_t < nxt:
+                    nxt = pend[0].arrival_t
+            self._next_arrival = nxt
 
         # 2. each drone's action applies to the head of its queue, in agent order
         edge, cloud, drones, battery = self._edge, self._cloud, self._drones, self._battery
@@ -275,13 +291,13 @@ class FieldVisionEnv(ParallelEnv):
                     rew[i] += self._accept(ch, t, wallclock) + cfg.reward_offload
                     if a == CLOUD:
                         rew[i] -= cfg.cloud_cost / 2.0
-                    self._transfers.append(_Transfer(ch, i, a))
+                    self._start_upload(ch, i, a - 1, t, link)
                 else:
                     rew[i] -= cfg.penalty_invalid
 
         # 3. uploads advance, including those started this step
-        if self._transfers:
-            self._advance_transfers(t, rew, done_now, failed, compute_mode, wallclock)
+        if self._n_uploads[0] or self._n_uploads[1]:
+            self._advance_uploads(t, link, rew, done_now, failed)
 
         # 4. compute advances
         for i in range(n):
@@ -305,19 +321,25 @@ class FieldVisionEnv(ParallelEnv):
             rew[i] -= w["queue"] * len(self._queues[i]) + w["battery"] * (1.0 - b)
             if b <= bmin:
                 rew[i] -= w["empty"]
-        team = 0.0
-        for task in self._tasks:
-            if not task.finished and not task.lost and task.done >= task.n_chunks:
-                task.finished = True
-                team += w["bonus"]
-            if not task.missed and not task.finished and t >= task.deadline_t:
-                task.missed = True
-                team -= w["miss"]
-        if team:
-            for i in range(n):
-                rew[i] += team
+        if self._n_done != n_done_before or self._n_lost != n_lost_before or t >= self._next_deadline:
+            team = 0.0
+            nxt = _NEVER
+            for task in self._tasks:
+                if not task.finished and not task.lost and task.done >= task.n_chunks:
+                    task.finished = True
+                    team += w["bonus"]
+                if not task.missed and not task.finished:
+                    if t >= task.deadline_t:
+                        task.missed = True
+                        team -= w["miss"]
+                    elif task.deadline_t < nxt:
+                        nxt = task.deadline_t
+            self._next_deadline = nxt
+            if team:
+                for i in range(n):
+                    rew[i] += team
 
-        terminated = not self._transfers and not any(self._queues) and not any(self._pending)
+        terminated = not (self._n_uploads[0] or self._n_uploads[1]) and not any(self._queues) and not any(self._pending)
         if terminated and compute_mode:
             terminated = all(nd.load <= 0.0 for nd in drones) and edge.load <= 0.0 and cloud.load <= 0.0
         truncated = (not terminated) and t >= cfg.max_steps
@@ -329,7 +351,7 @@ class FieldVisionEnv(ParallelEnv):
             self._drone_reward[i] += rew[i]
         self._ep_reward += total
         obs = self._observe()
-        masks = self._masks()
+        masks = self._last_masks
         rewards = {a: rew[i] for i, a in enumerate(agents)}
         terms = {a: terminated for a in agents}
         truncs = {a: truncated for a in agents}
@@ -366,31 +388,48 @@ class FieldVisionEnv(ParallelEnv):
         for i, a in enumerate(self.possible_agents):
             rows.append(
                 f"{a}: queue={len(self._queues[i])} pending={len(self._pending[i])} battery={self._battery[i]:.3f} "
-                f"load={self._drones[i].load:.1f} bw={self._trace.bandwidth[self.t][i]:.2f} "
-                f"connected={self._trace.connected[self.t][i]}"
+                f"load={self._drones[i].load:.1f} bw={self._link[0][i]:.2f} connected={self._link[2][i]}"
             )
-        rows.append(f"edge load={self._edge.load:.1f} cloud load={self._cloud.load:.1f} uploads={len(self._transfers)}")
+        rows.append(f"edge load={self._edge.load:.1f} cloud load={self._cloud.load:.1f} uploads={sum(self._n_uploads)}")
         return "\n".join(rows)
 
     def close(self) -> None:
         pass
 
     # ---- dynamics -------------------------------------------------------------------------------
+    def _link_state(self, t: int) -> tuple:
+        """Link states at step ``t``: drone bandwidth, latency, connected, loss (lists over drones),
+        cloud bandwidth and latency. Blocks of the trace are drawn on first use, in order."""
+        k, j = divmod(t, _TRACE_BLOCK)
+        while len(self._trace_blocks) <= k:
+            start = len(self._trace_blocks) * _TRACE_BLOCK
+            self._trace_blocks.append(self._network.sample(self._rng, self.n_drones, start, start + _TRACE_BLOCK))
+        tr = self._trace_blocks[k]
+        self._link = link = (
+            tr.bandwidth[j], tr.latency[j], tr.connected[j], tr.loss[j], tr.cloud_bandwidth[j], tr.cloud_latency[j]
+        )
+        return link
+
     def _parse_actions(self, actions: dict[str, Any]) -> list[int]:
-        out = []
-        for a in self.agents:
-            try:
-                v = actions[a]
-            except KeyError:
-                raise ValueError(f"missing action for agent {a!r}: step() needs one action per live agent {self.agents}") from None
+        try:
+            raw = [actions[a] for a in self.agents]
+        except KeyError as e:
+            raise ValueError(
+                f"missing action for agent {e.args[0]!r}: step() needs one action per live agent {self.agents}"
+            ) from None
+        for k, v in enumerate(raw):
+            if v.__class__ is int and 0 <= v <= 2:
+                continue
             try:
                 iv = int(v)
             except (TypeError, ValueError):
                 iv = -1
             if iv != v or not 0 <= iv <= 2:
-                raise ValueError(f"invalid action {v!r} for agent {a!r}: allowed 0 (local), 1 (edge), 2 (cloud)")
-            out.append(iv)
-        return out
+                raise ValueError(
+                    f"invalid action {v!r} for agent {self.agents[k]!r}: allowed 0 (local), 1 (edge), 2 (cloud)"
+                )
+            raw[k] = iv
+        return raw
 
     def _accept(self, ch: Chunk, t: int, wallclock: bool) -> float:
         """A chunk leaves its queue: freeze its queue deadline; return the acceptance bonus
@@ -429,45 +468,80 @@ class FieldVisionEnv(ParallelEnv):
             self._n_on_time += 1
         ch.task.done += 1
 
-    def _advance_transfers(self, t, rew, done_now, failed, compute_mode, wallclock) -> None:
-        cfg, tr = self.config, self._trace
-        bw, conn, lat, loss = tr.bandwidth[t], tr.connected[t], tr.latency[t], tr.loss[t]
-        cloud_bw, cloud_lat = tr.cloud_bandwidth[t], tr.cloud_latency[t]
-        overheads, e_tx = cfg.link_overheads, cfg.transmit_energy_per_mb
-        keep = []
-        for x in self._transfers:
-            i = x.drone
-            if not conn[i]:
-                self._n_lost += 1
-                self._drone_lost[i] += 1
-                x.chunk.task.lost = True
-                rew[i] -= cfg.penalty_transfer_failed
-                failed[i] += 1
+    def _upload_rates(self, i: int, g: int, link: tuple) -> tuple[float, float]:
+        """MB per step of drone ``i``'s uploads to target ``g`` (0 edge, 1 cloud) this step, and the
+        MB an upload moves on its first step (less the RTT with ``link_overheads``)."""
+        bw, lat, _, loss, cloud_bw, cloud_lat = link
+        rate = (bw[i] if g == 0 else min(bw[i], cloud_bw)) / 8.0
+        if not self.config.link_overheads:
+            return rate, rate
+        rate *= 1.0 - loss[i]
+        rtt_s = (lat[i] + (cloud_lat if g == 1 else 0.0)) / 1000.0
+        return rate, rate * max(0.0, 1.0 - rtt_s)
+
+    def _start_upload(self, ch: Chunk, i: int, g: int, t: int, link: tuple) -> None:
+        rate, first = self._upload_rates(i, g, link)
+        # progress(t) = moved(t) - offset, with moved(t) the group's cumulative MB after step t; the
+        # upload moves `first` MB this step, so offset = moved(t-1) + rate - first
+        threshold = self._moved[i][g] + rate - first + ch.size
+        self._upload_seq += 1
+        heapq.heappush(self._uploads[i][g], (threshold, self._upload_seq, ch, first, t))
+        self._n_uploads[g] += 1
+
+    def _advance_uploads(self, t, link, rew, done_now, failed) -> None:
+        """Sub-step 3: a drone whose link is down loses all its uploads; others move, some arrive."""
+        cfg = self.config
+        bw, _, conn, loss, cloud_bw, _ = link
+        e_tx, overheads = cfg.transmit_energy_per_mb, cfg.link_overheads
+        for i in range(self.n_drones):
+            groups = self._uploads[i]
+            if not (groups[0] or groups[1]):
                 continue
-            rate = (bw[i] if x.target == EDGE else min(bw[i], cloud_bw)) / 8.0
-            if overheads:
-                rate *= 1.0 - loss[i]
-                if x.first:
-                    rtt_s = (lat[i] + (cloud_lat if x.target == CLOUD else 0.0)) / 1000.0
-                    rate *= max(0.0, 1.0 - rtt_s)
-            x.first = False
-            moved = min(rate, x.chunk.size - x.progress)
-            x.progress += moved
-            if e_tx > 0.0:
-                self._battery[i] = max(0.0, self._battery[i] - e_tx * moved)
-            if x.progress >= x.chunk.size - _EPS_MB:
-                node = self._edge if x.target == EDGE else self._cloud
-                if x.target == CLOUD:
-                    rew[i] -= cfg.cloud_cost / 2.0
-                node.load += x.chunk.size
-                if compute_mode:
-                    node.waiting.append([x.chunk.size, x.chunk])
-                else:
-                    node.busy = min(node.slots, node.busy + 1)
-                    self._complete(x.chunk, t, wallclock, done_now)
-            else:
-                keep.append(x)
-        self._transfers = keep
+            if not conn[i]:
+                for g in (0, 1):
+                    for entry in groups[g]:
+                        ch = entry[2]
+                        ch.task.lost = True
+                    k = len(groups[g])
+                    self._n_lost += k
+                    self._drone_lost[i] += k
+                    self._n_uploads[g] -= k
+                    failed[i] += k
+                    groups[g] = []
+                rew[i] -= cfg.penalty_transfer_failed * failed[i]
+                continue
+            moved_mb = 0.0
+            for g in (0, 1):
+                heap = groups[g]
+                if not heap:
+                    continue
+                b = bw[i]
+                if g == 1 and cloud_bw < b:
+                    b = cloud_bw
+                rate = b * (1.0 - loss[i]) / 8.0 if overheads else b / 8.0
+                before = self._moved[i][g]
+                now = self._moved[i][g] = before + rate
+                if e_tx > 0.0:  # MB moved this step: `first` (capped) for new uploads, else up to `rate`
+                    for thr, _, ch, first, start in heap:
+                        moved_mb += min(first, ch.size) if start == t else min(rate, thr - before)
+                while heap and heap[0][0] <= now + _EPS_MB:
+                    ch = heapq.heappop(heap)[2]
+                    self._n_uploads[g] -= 1
+                    self._arrive(ch, g, t, rew, done_now)
+            if e_tx > 0.0 and moved_mb > 0.0:
+                self._battery[i] = max(0.0, self._battery[i] - e_tx * moved_mb)
+
+    def _arrive(self, ch: Chunk, g: int, t: int, rew: list[float], done_now) -> None:
+        """An upload arrives: the release counts the chunk processed now; repair 2 queues it for compute."""
+        node = self._edge if g == 0 else self._cloud
+        if g == 1:
+            rew[ch.drone] -= self.config.cloud_cost / 2.0
+        node.load += ch.size
+        if self._compute_mode:
+            node.waiting.append([ch.size, ch])
+        else:
+            node.busy = min(node.slots, node.busy + 1)
+            self._complete(ch, t, self._wallclock, done_now)
 
     @staticmethod
     def _compute_bulk(node: _Node) -> float:
@@ -503,66 +577,52 @@ class FieldVisionEnv(ParallelEnv):
 
     # ---- observations ---------------------------------------------------------------------------
     def _observe(self) -> dict[str, np.ndarray]:
+        """Observations after the step just played; also sets the global state and the action masks."""
         cfg, t, n = self.config, self.t, self.n_drones
-        tr = self._trace
-        bw, lat, conn, loss = tr.bandwidth[t], tr.latency[t], tr.connected[t], tr.loss[t]
+        bw, lat, conn, loss = self._link[:4]
         edge, cloud = self._edge, self._cloud
         edge_busy = max(edge.busy / edge.slots, 1.0 if self._edge_busy[t] else 0.0)
         cloud_busy = cloud.busy / cloud.slots
-        wallclock = cfg.deadline_mode == "wallclock"
+        wallclock, bmin = self._wallclock, cfg.battery_min
+        queues, pending, drones, battery, static = self._queues, self._pending, self._drones, self._battery, self._static
         flat: list[float] = []
+        masks: list[np.ndarray] = []
         for i in range(n):
-            q = self._queues[i]
+            q = queues[i]
+            node = drones[i]
+            b = battery[i]
             if q:
                 h = q[0]
                 # queue mode: after sub-step 5 of step t, i.e. as seen before sub-step 5 of step t + 1
-                rem = self._remaining(h, t, True) if wallclock else self._remaining(h, t + 1, False)
-                ratio, prio = rem / h.init_deadline, h.priority
+                if wallclock:
+                    rem = h.deadline_t - t
+                else:
+                    rem = h.init_deadline - (t + 1 - h.tick_start)
+                ratio = (rem if rem > 0.0 else 0.0) / h.init_deadline
+                prio = h.priority
+                # actions that can succeed, from the drone's own observation (for masked learners)
+                masks.append(_MASKS[(node.busy < node.slots and b > bmin, conn[i])])
             else:
                 ratio = prio = 0.0
-            node = self._drones[i]
-            st = self._static[i]
+                masks.append(_MASK_EMPTY)
             flat += (
-                len(q) / 10.0, ratio, prio, len(self._pending[i]) / 10.0, self._battery[i],
-                node.load / node.max_load, node.busy / node.slots, st[0], st[1], st[2],
-                bw[i] / 15.0, lat[i] / 200.0, 1.0 if conn[i] else 0.0, loss[i], edge_busy, cloud_busy,
+                len(q) * 0.1, ratio, prio, len(pending[i]) * 0.1, b, node.load / node.max_load,
+                node.busy / node.slots, *static[i], bw[i] / 15.0, lat[i] / 200.0, 1.0 if conn[i] else 0.0,
+                loss[i], edge_busy, cloud_busy,
             )
-        n_edge = n_cloud = 0
-        for x in self._transfers:
-            if x.target == EDGE:
-                n_edge += 1
-            else:
-                n_cloud += 1
+        n_edge, n_cloud = self._n_uploads
         flat += (
             t / cfg.max_steps, edge.load / edge.max_load, edge_busy, cloud.load / cloud.max_load, cloud_busy,
-            n_edge / 10.0, n_cloud / 10.0,
+            n_edge * 0.1, n_cloud * 0.1,
         )
-        state = np.array(flat, dtype=np.float32)
-        self._state_vec = state
-        local = state[: LOCAL_OBS_DIM * n].reshape(n, LOCAL_OBS_DIM)
+        self._last_masks = masks
+        state = self._state_vec = np.array(flat, dtype=np.float32)
         if self.obs_layout == "local":
-            rows = local.copy()
+            rows = state[: LOCAL_OBS_DIM * n].reshape(n, LOCAL_OBS_DIM).copy()
         else:
+            local = state[: LOCAL_OBS_DIM * n].reshape(n, LOCAL_OBS_DIM)
             rows = np.concatenate([local, self._onehot, np.broadcast_to(state, (n, self.state_dim))], axis=1)
         return dict(zip(self.possible_agents, rows))
-
-    def _masks(self) -> list[np.ndarray]:
-        """Actions that can succeed given each drone's own observation (for action-masked learners)."""
-        cfg, t = self.config, self.t
-        conn = self._trace.connected[t]
-        out = []
-        for i in range(self.n_drones):
-            if not self._queues[i]:
-                out.append(np.array((1, 0, 0), dtype=np.int8))
-                continue
-            node = self._drones[i]
-            local_ok = node.busy < node.slots and self._battery[i] > cfg.battery_min
-            up = conn[i]
-            m = np.array((local_ok, up, up), dtype=np.int8)
-            if not m.any():
-                m[0] = 1
-            out.append(m)
-        return out
 
     # ---- KPIs -----------------------------------------------------------------------------------
     def _episode_kpis(self) -> dict[str, Any]:

@@ -1,9 +1,9 @@
 """Network models: the drone-to-ground links and the ground-to-cloud link.
 
-A model draws a whole episode's link states at reset, from the env's own generator, as a
-:class:`NetworkTrace` indexed by step ``t`` in ``[0, max_steps]`` (the state at ``t = 0`` is the one
-the first observation shows). Drawing the trace up front keeps ``step`` cheap and makes the episode a
-pure function of the seed. New models (Markov regimes, recorded traces) implement the same
+A model draws link states in blocks of steps, from the env's own generator, as a
+:class:`NetworkTrace` for steps ``start..stop-1`` (the state at ``t = 0`` is the one the first
+observation shows). The env asks for the blocks in order, so the episode is a pure function of the
+seed, and ``step`` only indexes lists. New models (Markov regimes, recorded traces) implement the same
 :class:`NetworkModel` interface and register in :data:`NETWORK_MODELS`.
 """
 
@@ -19,7 +19,7 @@ from fv_sb3.env.config import EnvConfig
 
 @dataclass
 class NetworkTrace:
-    """Link states of one episode; each field is a list over steps ``t`` (inner lists over drones)."""
+    """Link states of a block of steps; each field is a list over steps (inner lists over drones)."""
 
     bandwidth: list[list[float]]
     """drone-link bandwidth, Mbit/s"""
@@ -38,8 +38,8 @@ class NetworkTrace:
 class NetworkModel(Protocol):
     """Interface of a network model."""
 
-    def sample(self, rng: np.random.Generator, n_drones: int, horizon: int) -> NetworkTrace:
-        """Draw the link states for steps ``0..horizon`` of one episode."""
+    def sample(self, rng: np.random.Generator, n_drones: int, start: int, stop: int) -> NetworkTrace:
+        """Draw the link states of steps ``start..stop-1`` (called with consecutive blocks from 0)."""
         ...
 
 
@@ -54,9 +54,10 @@ class SinusoidNetwork:
     def __init__(self, cfg: EnvConfig) -> None:
         self.cfg = cfg
 
-    def sample(self, rng: np.random.Generator, n_drones: int, horizon: int) -> NetworkTrace:
+    def sample(self, rng: np.random.Generator, n_drones: int, start: int, stop: int) -> NetworkTrace:
         c = self.cfg
-        t = np.arange(horizon + 1, dtype=np.float64)[:, None]
+        horizon = stop - start - 1
+        t = np.arange(start, stop, dtype=np.float64)[:, None]
         phase = 2.0 * np.pi * np.arange(n_drones) / n_drones
         noise = rng.standard_normal((2, horizon + 1, n_drones))
         bw = c.baseline_mbps + c.amplitude_mbps * np.sin(2.0 * np.pi * t / c.wavelength_steps + phase)
