@@ -1,0 +1,201 @@
+"""Evaluate heuristics or saved models under the reference protocol (SPEC 7) and print the KPI table.
+
+Episode ``i`` runs on env seed ``seed + i``; KPIs come from the env's infos only. Examples::
+
+    python experiments/evaluate.py --policy all --scenario network_aware
+    python experiments/evaluate.py --policy mmde --episodes 30 --seed 42 --json runs/mmde.json
+    python experiments/evaluate.py --policy runs/mappo/model.zip --deterministic
+    python experiments/evaluate.py --policy onboard --set edge_busy_prob=0.3 --env.n_drones 8
+
+``--json`` writes the KPI dict of :func:`fv_sb3.evaluation.evaluate` for one policy, or a mapping
+``{policy name: KPI dict}`` when several are evaluated (``all`` or a comma-separated list).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import inspect
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from fv_sb3.baselines import ACTION_NAMES, HEURISTICS, make_policy
+from fv_sb3.env import list_presets, make_config
+from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
+from fv_sb3.evaluation import evaluate
+
+
+@dataclass
+class Args:
+    policy: str = "all"
+    """heuristic name, `all` (every heuristic), a saved model `PATH.zip`, or a comma-separated list of these"""
+    scenario: str = "network_aware"
+    """env preset to evaluate on"""
+    episodes: int = 30
+    """number of evaluation episodes (reference protocol: 30)"""
+    seed: int = 42
+    """env seed of the first episode; episode i runs on seed + i (reference protocol: 42)"""
+    json: str | None = None
+    """write the KPIs to this JSON file"""
+    deterministic: bool = False
+    """saved models: act with the most likely action instead of sampling"""
+    progress: bool = False
+    """show a progress bar over episodes"""
+
+
+def _field_docs(cls: type) -> dict[str, str]:
+    """The docstring written under each dataclass field (CleanRL style)."""
+    docs: dict[str, str] = {}
+    body = ast.parse(inspect.getsource(cls)).body[0].body
+    for node, nxt in zip(body[:-1], body[1:], strict=True):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+            and isinstance(nxt.value.value, str)
+        ):
+            docs[node.target.id] = nxt.value.value.strip()
+    return docs
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Argparse parser built from :class:`Args`, plus every env option (``fv_sb3.env.config``)."""
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0],
+        usage="%(prog)s [--policy NAME|all|PATH.zip] [--scenario NAME] [--episodes N] [--seed S] "
+        "[--json FILE] [--deterministic] [--set KEY=VALUE ...] [--env.OPTION VALUE ...] (see --help)",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    docs = _field_docs(Args)
+    for f in dataclasses.fields(Args):
+        flag = f"--{f.name.replace('_', '-')}"
+        if f.type in (bool, "bool"):
+            parser.add_argument(flag, action="store_true", default=f.default, help=docs.get(f.name))
+        else:
+            kind = {"int": int, int: int}.get(f.type, str)
+            parser.add_argument(flag, type=kind, default=f.default, help=docs.get(f.name))
+    add_env_args(parser)
+    return parser
+
+
+def resolve_policies(spec: str) -> list[str]:
+    """Expand ``--policy`` into a list of heuristic names and model paths; raise ValueError if invalid."""
+    names: list[str] = []
+    for item in (s.strip() for s in spec.split(",")):
+        if item == "all":
+            names.extend(HEURISTICS)
+        elif item in HEURISTICS:
+            names.append(item)
+        elif item.endswith(".zip"):
+            if not Path(item).is_file():
+                raise ValueError(f"--policy {item!r}: saved model file not found")
+            names.append(item)
+        else:
+            raise ValueError(
+                f"--policy {item!r} is not a known policy; allowed: {', '.join(HEURISTICS)}, all, "
+                "or a saved model PATH.zip (comma-separate several)"
+            )
+    return list(dict.fromkeys(names))
+
+
+def load_policy(name: str, args: Args) -> Any:
+    """A heuristic by name, or a saved model through ``fv_sb3.deploy.policy_from_model``."""
+    if not name.endswith(".zip"):
+        return make_policy(name, seed=args.seed)
+    try:
+        from fv_sb3.deploy import policy_from_model
+    except ImportError as exc:
+        raise SystemExit(
+            f"--policy {name!r}: loading saved models needs fv_sb3.deploy.policy_from_model, "
+            f"which is not available ({exc})"
+        ) from exc
+    return policy_from_model(name, deterministic=args.deterministic)
+
+
+def _fmt_actions(shares: dict[str, float]) -> str:
+    return "/".join(f"{shares[a]:.0f}" for a in ACTION_NAMES)
+
+
+def print_table(results: dict[str, dict[str, Any]], scenario: str, episodes: int, seed: int) -> None:
+    """One row per policy; latency in steps, percentages 0-100."""
+    columns = [
+        ("policy", lambda n, r: n),
+        ("completion %", lambda n, r: f"{r['completion_rate']:.2f}"),
+        ("on-time %", lambda n, r: f"{r['on_time_rate']:.2f}"),
+        ("episode reward", lambda n, r: f"{r['episode_reward_mean']:.2f} ± {r['episode_reward_std']:.2f}"),
+        ("battery %", lambda n, r: f"{r['battery_usage']:.1f}"),
+        ("mean latency", lambda n, r: f"{r['mean_latency']:.2f}"),
+        ("true median lat.", lambda n, r: f"{r['true_median_latency']:.2f}"),
+        ("length", lambda n, r: f"{r['episode_length_mean']:.1f}"),
+        ("actions L/E/C %", lambda n, r: _fmt_actions(r["actions"])),
+        ("decisions L/E/C %", lambda n, r: _fmt_actions(r["decision_actions"])),
+    ]
+    title = f"{scenario}: {episodes} episodes, seeds {seed}..{seed + episodes - 1}"
+    rows = [[fmt(name, r) for _, fmt in columns] for name, r in results.items()]
+    try:
+        from rich.console import Console
+        from rich.table import Table
+    except ImportError:  # plain text fallback
+        widths = [max(len(c[0]), *(len(row[i]) for row in rows)) for i, c in enumerate(columns)]
+        print(title)
+        print("  ".join(c[0].ljust(w) for c, w in zip(columns, widths, strict=False)))
+        for row in rows:
+            print("  ".join(v.ljust(w) for v, w in zip(row, widths, strict=False)))
+        return
+    table = Table(title=title, caption="mean latency: mean of per-episode means (the release's 'median' "
+                  "column); actions over all drone-steps, decisions over non-empty queues")
+    for i, (name, _) in enumerate(columns):
+        table.add_column(name, justify="left" if i == 0 else "right")
+    for row in rows:
+        table.add_row(*row)
+    Console(width=200).print(table)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    ns = parser.parse_args(argv)
+    args = Args(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(Args)})
+    # Validate everything before any work starts.
+    presets = list_presets()
+    if args.scenario not in presets:
+        parser.error(f"--scenario {args.scenario!r} is not a known preset; allowed: {', '.join(presets)}")
+    if args.episodes < 1:
+        parser.error(f"--episodes {args.episodes} must be >= 1")
+    try:
+        policies = resolve_policies(args.policy)
+    except ValueError as exc:
+        parser.error(str(exc))
+    try:
+        overrides = env_overrides_from_args(ns)
+        make_config(args.scenario, **overrides)
+    except ConfigError as exc:
+        parser.error(str(exc))
+
+    results: dict[str, dict[str, Any]] = {}
+    for name in policies:
+        policy = load_policy(name, args)
+        start = time.perf_counter()
+        results[name] = evaluate(
+            policy, scenario=args.scenario, episodes=args.episodes, seed=args.seed,
+            env_overrides=overrides, progress=args.progress,
+        )
+        results[name]["policy"] = name
+        results[name]["wall_time_s"] = round(time.perf_counter() - start, 3)
+    print_table(results, args.scenario, args.episodes, args.seed)
+    if args.json:
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        payload = next(iter(results.values())) if len(results) == 1 else results
+        path.write_text(json.dumps(payload, indent=2))
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,107 @@
+"""The evaluation protocol (SPEC 7) and its CLI, experiments/evaluate.py."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fv_sb3.evaluation import KPI_KEYS, evaluate, summarize
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "experiments" / "evaluate.py"
+
+
+def _episode(latencies, reward, length=10, actions=(5, 3, 2), decisions=(2, 1, 1)):
+    mean = float(np.mean(latencies)) if latencies else 0.0
+    return {
+        "completion_rate": 50.0, "on_time_rate": 40.0, "deadline_violation": 60.0, "episode_reward": reward,
+        "mean_latency": mean, "median_latency": float(np.median(latencies)) if latencies else 0.0,
+        "latencies": list(latencies), "battery_usage": 10.0, "episode_length": length,
+        "action_counts": dict(zip(("local", "edge", "cloud"), actions, strict=False)),
+        "decision_action_counts": dict(zip(("local", "edge", "cloud"), decisions, strict=False)),
+        "chunks_total": 4, "chunks_processed": 2, "chunks_lost": 1, "chunks_unfinished": 1,
+    }
+
+
+def test_summarize_follows_the_release_definitions():
+    episodes = [_episode([1, 1, 10], 1.0), _episode([], 3.0), _episode([2, 7], 5.0, actions=(0, 0, 10))]
+    s = summarize(episodes)
+    assert s["mean_latency"] == pytest.approx((4.0 + 0.0 + 4.5) / 3)  # an episode with no chunk counts 0
+    assert s["median_latency"] == s["mean_latency"]  # the release's "median" column
+    assert s["true_median_latency"] == 2.0  # pooled over [1, 1, 10, 2, 7]
+    assert s["episode_reward_mean"] == 3.0 and s["episode_reward_std"] == pytest.approx(2.0)  # ddof 1
+    assert s["action_counts"] == {"local": 10, "edge": 6, "cloud": 14}
+    assert s["actions"]["cloud"] == pytest.approx(100 * 14 / 30)
+    assert s["decision_actions"]["local"] == pytest.approx(100 * 6 / 12)
+    assert s["chunks_lost"] == 3 and len(s["per_episode"]) == 3
+    assert "latencies" not in s["per_episode"][0]
+
+
+def test_evaluate_returns_every_kpi_on_a_percent_scale():
+    r = evaluate("random", episodes=2, seed=42)
+    assert set(KPI_KEYS) <= set(r)
+    for key in ("completion_rate", "on_time_rate", "deadline_violation", "battery_usage"):
+        assert 0.0 <= r[key] <= 100.0
+    assert r["on_time_rate"] + r["deadline_violation"] == pytest.approx(100.0)
+    for key in ("actions", "decision_actions"):
+        assert set(r[key]) == {"local", "edge", "cloud"}
+        assert sum(r[key].values()) == pytest.approx(100.0)
+    assert [e["seed"] for e in r["per_episode"]] == [42, 43]
+    json.dumps(r)  # serialisable as is
+
+
+def test_evaluate_is_reproducible():
+    assert evaluate("random", episodes=3, seed=42) == evaluate("random", episodes=3, seed=42)
+    assert evaluate("random", episodes=3, seed=42) != evaluate("random", episodes=3, seed=45)
+
+
+def test_episode_i_runs_on_seed_plus_i():
+    """Episode results depend only on their own seed, so protocols that overlap agree there."""
+    long, short = evaluate("mmde", episodes=3, seed=42), evaluate("mmde", episodes=2, seed=43)
+    assert long["per_episode"][1:] == short["per_episode"]
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, cwd=ROOT, timeout=120)
+
+
+def test_cli_writes_the_kpis(tmp_path):
+    out = tmp_path / "onboard.json"
+    proc = _run("--policy", "onboard", "--episodes", "2", "--json", str(out))
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    assert set(KPI_KEYS) <= set(data)
+    assert data["policy"] == "onboard" and data["episodes"] == 2
+    assert "onboard" in proc.stdout  # the table
+
+
+def test_cli_evaluates_several_policies_into_one_mapping(tmp_path):
+    out = tmp_path / "two.json"
+    proc = _run("--policy", "edge,cloud", "--episodes", "1", "--json", str(out), "--set", "max_steps=50")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    assert list(data) == ["edge", "cloud"]
+    assert data["edge"]["env_overrides"] == {"max_steps": "50"}
+
+
+@pytest.mark.parametrize(
+    "args,named",
+    [
+        (["--policy", "greedy"], ["--policy", "'greedy'", "onboard", "mmde_urgent"]),
+        (["--policy", "missing_model.zip"], ["--policy", "missing_model.zip"]),
+        (["--scenario", "moon"], ["--scenario", "'moon'", "network_aware"]),
+        (["--set", "warp_speed=3"], ["warp_speed"]),
+    ],
+    ids=["policy", "model-path", "scenario", "env-option"],
+)
+def test_cli_rejects_bad_arguments_clearly(args, named):
+    proc = _run(*args, "--episodes", "1")
+    assert proc.returncode != 0
+    for text in named:
+        assert text in proc.stderr
+    assert "Traceback" not in proc.stderr
