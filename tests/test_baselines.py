@@ -162,3 +162,12 @@ def test_heuristics_use_only_their_own_observation(name):
             obs, *_ = env.step(actions)
             if not env.agents:
                 break
+
+
+@pytest.mark.parametrize("name", HEURISTICS)
+def test_heuristics_act_the_same_on_the_ctde_layout(name):
+    """Heuristics read only the first 16 (local) entries, so the CTDE layout changes nothing."""
+    ctde = make_policy(name)
+    ctde.obs_layout = "ctde"
+    local_run = evaluate(name, episodes=2, seed=SEED)["per_episode"]
+    assert evaluate(ctde, episodes=2, seed=SEED)["per_episode"] == local_run

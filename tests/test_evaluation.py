@@ -105,3 +105,10 @@ def test_cli_rejects_bad_arguments_clearly(args, named):
     for text in named:
         assert text in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_evaluate_applies_env_overrides():
+    r = evaluate("round_robin", episodes=2, seed=42, env_overrides={"n_drones": 8})
+    assert r["env_overrides"] == {"n_drones": 8}
+    for episode in r["per_episode"]:
+        assert sum(episode["action_counts"].values()) == 8 * episode["episode_length"]
