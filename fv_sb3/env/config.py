@@ -116,7 +116,7 @@ class EnvConfig:
     )
     priority_values: tuple[float, ...] = _opt((1.0, 0.7, 0.4), "paper: priority of high, medium, low tasks", "tasks")
     deadline_scales: tuple[float, ...] = _opt(
-        (1.5, 2.0, 3.0),
+        (0.6, 0.8, 1.0),
         "paper: deadline = scale x nominal time (upload at baseline bandwidth + edge compute), for high, medium, low",
         "tasks",
     )

@@ -48,7 +48,7 @@ PAPER_REPAIRS: dict[str, Any] = {
     # 3. Table I: the edge is busy (refuses new work) with probability 0.3 each step
     "edge_busy_prob": 0.3,
     # 4. tasks of 2-4 chunks of U(15, 25) MB, priority high/medium/low (1.0/0.7/0.4), deadlines
-    #    1.5x/2x/3x the nominal upload-at-baseline + edge-compute time, a task every 30 steps on
+    #    0.6x/0.8x/1x the nominal upload-at-baseline + edge-compute time, a task every 30 steps on
     #    average per drone with rate factors spread over [0.75, 1.25] (the paper gives no values)
     "task_model": "paper",
     # 5. uploads pay the RTT (drone link latency, plus the cloud link's for the cloud) and loss cuts goodput
