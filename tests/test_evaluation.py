@@ -112,3 +112,18 @@ def test_evaluate_applies_env_overrides():
     assert r["env_overrides"] == {"n_drones": 8}
     for episode in r["per_episode"]:
         assert sum(episode["action_counts"].values()) == 8 * episode["episode_length"]
+
+
+def test_cli_evaluates_a_saved_model(tmp_path):
+    pytest.importorskip("torch")
+    from fv_sb3.train import TrainConfig, train
+
+    run = train(TrainConfig(
+        method="mappo", env_steps=256, n_envs=2, run_dir=str(tmp_path / "run"), eval_freq=0, final_eval=False,
+        checkpoint_freq=0, progress_bar=False, tensorboard=False,
+    ))
+    out = tmp_path / "model.json"
+    proc = _run("--policy", run["model_path"], "--episodes", "2", "--deterministic", "--json", str(out))
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    assert set(KPI_KEYS) <= set(data) and data["policy"] == run["model_path"]
