@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import math
 import heapq
+import statistics
 from collections import deque
 from typing import Any
 
@@ -12,7 +12,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from fv_sb3.env.config import EnvConfig
-from fv_sb3.env.network import NetworkTrace, make_network
+from fv_sb3.env.network import make_network
 from fv_sb3.env.presets import make_config
 from fv_sb3.env.tasks import Chunk, schedule
 
@@ -192,7 +192,7 @@ class FieldVisionEnv(ParallelEnv):
         cfg, rng, n = self.config, self._rng, self.n_drones
         self.agents = list(self.possible_agents)
         self.t = 0
-        self._trace_blocks: list[NetworkTrace] = []
+        self._trace_blocks: list[tuple[list, list]] = []
         self._link_state(0)
         chunks, self._tasks = schedule(cfg, rng)
         self._edge_busy = (
@@ -345,25 +345,15 @@ class FieldVisionEnv(ParallelEnv):
         truncated = (not terminated) and t >= cfg.max_steps
 
         agents = self.agents
-        total = 0.0
-        for i in range(n):
-            total += rew[i]
-            self._drone_reward[i] += rew[i]
-        self._ep_reward += total
+        self._drone_reward = [x + r for x, r in zip(self._drone_reward, rew)]
+        self._ep_reward += sum(rew)
         obs = self._observe()
-        masks = self._last_masks
-        rewards = {a: rew[i] for i, a in enumerate(agents)}
-        terms = {a: terminated for a in agents}
-        truncs = {a: truncated for a in agents}
+        rewards = dict(zip(agents, rew))
+        terms = dict.fromkeys(agents, terminated)
+        truncs = dict.fromkeys(agents, truncated)
         infos = {
-            a: {
-                "reward": rew[i],
-                "completed": len(done_now[i]),
-                "latencies": done_now[i],
-                "failed_transfers": failed[i],
-                "action_mask": masks[i],
-            }
-            for i, a in enumerate(agents)
+            a: {"reward": r, "completed": len(d), "latencies": d, "failed_transfers": f, "action_mask": m}
+            for a, r, d, f, m in zip(agents, rew, done_now, failed, self._last_masks)
         }
         if terminated or truncated:
             episode = self._episode_kpis()
@@ -403,11 +393,20 @@ class FieldVisionEnv(ParallelEnv):
         k, j = divmod(t, _TRACE_BLOCK)
         while len(self._trace_blocks) <= k:
             start = len(self._trace_blocks) * _TRACE_BLOCK
-            self._trace_blocks.append(self._network.sample(self._rng, self.n_drones, start, start + _TRACE_BLOCK))
-        tr = self._trace_blocks[k]
-        self._link = link = (
-            tr.bandwidth[j], tr.latency[j], tr.connected[j], tr.loss[j], tr.cloud_bandwidth[j], tr.cloud_latency[j]
-        )
+            tr = self._network.sample(self._rng, self.n_drones, start, start + _TRACE_BLOCK)
+            # per step: the link state, and the link features of the observation
+            # (bandwidth / 15, latency / 200 ms, connected, loss)
+            feats = np.stack([tr.bandwidth / 15.0, tr.latency / 200.0, tr.connected, tr.loss], axis=-1)
+            states = list(
+                zip(
+                    tr.bandwidth.tolist(), tr.latency.tolist(), tr.connected.tolist(), tr.loss.tolist(),
+                    tr.cloud_bandwidth.tolist(), tr.cloud_latency.tolist(),
+                )
+            )
+            self._trace_blocks.append((states, feats.tolist()))
+        states, feats = self._trace_blocks[k]
+        self._link_feats = feats[j]
+        self._link = link = states[j]
         return link
 
     def _parse_actions(self, actions: dict[str, Any]) -> list[int]:
@@ -579,7 +578,7 @@ class FieldVisionEnv(ParallelEnv):
     def _observe(self) -> dict[str, np.ndarray]:
         """Observations after the step just played; also sets the global state and the action masks."""
         cfg, t, n = self.config, self.t, self.n_drones
-        bw, lat, conn, loss = self._link[:4]
+        conn, feats = self._link[2], self._link_feats
         edge, cloud = self._edge, self._cloud
         edge_busy = max(edge.busy / edge.slots, 1.0 if self._edge_busy[t] else 0.0)
         cloud_busy = cloud.busy / cloud.slots
@@ -607,8 +606,7 @@ class FieldVisionEnv(ParallelEnv):
                 masks.append(_MASK_EMPTY)
             flat += (
                 len(q) * 0.1, ratio, prio, len(pending[i]) * 0.1, b, node.load / node.max_load,
-                node.busy / node.slots, *static[i], bw[i] / 15.0, lat[i] / 200.0, 1.0 if conn[i] else 0.0,
-                loss[i], edge_busy, cloud_busy,
+                node.busy / node.slots, *static[i], *feats[i], edge_busy, cloud_busy,
             )
         n_edge, n_cloud = self._n_uploads
         flat += (
@@ -640,8 +638,8 @@ class FieldVisionEnv(ParallelEnv):
             "on_time_rate": 100.0 * self._n_on_time / total,
             "deadline_violation": 100.0 - 100.0 * self._n_on_time / total,
             "episode_reward": self._ep_reward,
-            "mean_latency": float(np.mean(lats)) if lats else 0.0,
-            "median_latency": float(np.median(lats)) if lats else 0.0,
+            "mean_latency": sum(lats) / len(lats) if lats else 0.0,
+            "median_latency": statistics.median(lats) if lats else 0.0,
             "latencies": list(lats),
             "battery_usage": 100.0 * (1.0 - sum(self._battery) / self.n_drones),
             "episode_length": self.t,

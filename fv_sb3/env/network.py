@@ -3,7 +3,7 @@
 A model draws link states in blocks of steps, from the env's own generator, as a
 :class:`NetworkTrace` for steps ``start..stop-1`` (the state at ``t = 0`` is the one the first
 observation shows). The env asks for the blocks in order, so the episode is a pure function of the
-seed, and ``step`` only indexes lists. New models (Markov regimes, recorded traces) implement the same
+seed; the env turns each block into Python lists once, so ``step`` only indexes lists. New models (Markov regimes, recorded traces) implement the same
 :class:`NetworkModel` interface and register in :data:`NETWORK_MODELS`.
 """
 
@@ -19,19 +19,19 @@ from fv_sb3.env.config import EnvConfig
 
 @dataclass
 class NetworkTrace:
-    """Link states of a block of steps; each field is a list over steps (inner lists over drones)."""
+    """Link states of a block of steps: arrays of shape (steps, drones), or (steps,) for the cloud link."""
 
-    bandwidth: list[list[float]]
+    bandwidth: np.ndarray
     """drone-link bandwidth, Mbit/s"""
-    latency: list[list[float]]
+    latency: np.ndarray
     """drone-link latency, ms"""
-    loss: list[list[float]]
+    loss: np.ndarray
     """drone-link loss rate"""
-    connected: list[list[bool]]
-    """whether a drone's link is up"""
-    cloud_bandwidth: list[float]
+    connected: np.ndarray
+    """whether a drone's link is up (bool)"""
+    cloud_bandwidth: np.ndarray
     """ground-to-cloud bandwidth, Mbit/s"""
-    cloud_latency: list[float]
+    cloud_latency: np.ndarray
     """ground-to-cloud latency, ms"""
 
 
@@ -74,14 +74,7 @@ class SinusoidNetwork:
         cloud_lat = np.clip(
             c.cloud_latency_mean_ms + c.cloud_latency_std_ms * cloud[1], c.cloud_latency_min_ms, c.cloud_latency_max_ms
         )
-        return NetworkTrace(
-            bandwidth=bw.tolist(),
-            latency=lat.tolist(),
-            loss=loss.tolist(),
-            connected=connected.tolist(),
-            cloud_bandwidth=cloud_bw.tolist(),
-            cloud_latency=cloud_lat.tolist(),
-        )
+        return NetworkTrace(bw, lat, loss, connected, cloud_bw, cloud_lat)
 
 
 NETWORK_MODELS: dict[str, type] = {"sinusoid": SinusoidNetwork}
