@@ -480,6 +480,7 @@ def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Seq
         except KeyboardInterrupt:
             status = "interrupted"
             path = run_dir / "checkpoints" / f"model_{model.num_timesteps}_steps.zip"
+            path.parent.mkdir(parents=True, exist_ok=True)
             model.save(path)
             print(f"\ninterrupted: checkpoint saved to {path}; continue with --resume", file=sys.stderr)
         wall = time.perf_counter() - t0

@@ -1,0 +1,148 @@
+"""Training API: reproducibility, save / load / resume, decentralized execution, a real learning test."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch as th
+
+from fv_sb3 import load_model
+from fv_sb3.deploy import DroneActor, policy_from_model
+from fv_sb3.train import TrainConfig, resume, train, validate_config
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = dict(n_steps=16, batch_size=128)
+
+
+def tiny(tmp_path, name="run", **kw) -> TrainConfig:
+    base = dict(method="mappo", scenario="easy", env_steps=2 * 4 * 16 * 3, seed=0, run_dir=str(tmp_path / name),
+                n_envs=4, hyperparams=TINY, eval_freq=0, eval_episodes=2, checkpoint_freq=0,
+                progress_bar=False, tensorboard=False)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def _curve(run_dir) -> pd.DataFrame:
+    return pd.read_csv(Path(run_dir) / "progress.csv")
+
+
+def test_same_seed_gives_the_same_learning_curve(tmp_path):
+    a = train(tiny(tmp_path, "a"))
+    b = train(tiny(tmp_path, "b"))
+    c = train(tiny(tmp_path, "c", seed=1))
+    cols = ["train/value_loss", "train/policy_gradient_loss", "train/approx_kl"]
+    ca, cb, cc = _curve(a["run_dir"]), _curve(b["run_dir"]), _curve(c["run_dir"])
+    assert np.allclose(ca[cols].to_numpy(), cb[cols].to_numpy(), equal_nan=True)
+    assert not np.allclose(ca[cols].to_numpy(), cc[cols].to_numpy(), equal_nan=True)
+    for pa, pb in zip(a["model"].policy.parameters(), b["model"].policy.parameters()):
+        assert th.equal(pa, pb)
+
+
+@pytest.mark.parametrize("method", ["mappo", "ippo", "cppo", "mappo_masked", "mappo_lstm"])
+def test_every_method_trains_saves_and_loads(tmp_path, method):
+    res = train(tiny(tmp_path, method=method, hyperparams={**TINY, "batch_size": 256}, final_eval=True))
+    run = Path(res["run_dir"])
+    for f in ("config.yml", "command.txt", "versions.json", "progress.csv", "final_model.zip", "result.json"):
+        assert (run / f).exists(), f
+    model = load_model(run / "final_model.zip")
+    assert model.fv_method == method
+    assert json.loads((run / "result.json").read_text())["final_eval"]["episodes"] == 2
+    pol = policy_from_model(run / "final_model.zip")
+    assert pol.obs_layout == ("local" if method in ("mappo", "ippo") else "ctde")
+
+
+def test_resume_continues_to_the_budget(tmp_path):
+    cfg = tiny(tmp_path, env_steps=4 * 4 * 16 * 4)
+    import fv_sb3.train as T
+
+    # a run "interrupted" half way: train half, keep only its checkpoint
+    half = train(tiny(tmp_path, env_steps=4 * 4 * 16 * 2, checkpoint_freq=4 * 16))
+    ckpts = sorted((Path(half["run_dir"]) / "checkpoints").glob("model_*_steps.zip"))
+    assert ckpts
+    (Path(half["run_dir"]) / T.FINAL_MODEL).unlink()
+    res = resume(half["run_dir"], env_steps=cfg.env_steps)
+    assert res["status"] == "finished" and res["env_steps"] >= cfg.env_steps
+    assert load_model(res["model_path"]).num_timesteps == res["timesteps"]
+    assert res["model"].policy.optimizer.param_groups[1]["lr"] == pytest.approx(5e-4)
+
+
+def test_ctrl_c_saves_a_checkpoint(tmp_path):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Interrupt(BaseCallback):
+        def _on_step(self):
+            if self.n_calls == 20:
+                raise KeyboardInterrupt
+            return True
+
+    res = train(tiny(tmp_path, env_steps=10_000), callbacks=[Interrupt()])
+    assert res["status"] == "interrupted"
+    assert list((Path(res["run_dir"]) / "checkpoints").glob("model_*_steps.zip"))
+
+
+def test_drone_actor_reads_only_its_local_features(tmp_path):
+    model = train(tiny(tmp_path))["model"]
+    actor = DroneActor.from_model(model, deterministic=True)
+    obs = np.random.default_rng(0).normal(size=(6, 16 + 4 + 71)).astype(np.float32)
+    with th.no_grad():
+        ref = model.policy.get_distribution(th.as_tensor(obs)).distribution.logits.numpy()
+    z = np.stack([actor.logits(o[:16]) for o in obs])
+    assert np.allclose(z - z.max(1, keepdims=True), ref - ref.max(1, keepdims=True), atol=1e-5)
+    with pytest.raises(ValueError, match="decentralized"):
+        cppo = train(tiny(tmp_path, "cppo", method="cppo"))["model"]
+        DroneActor.from_model(cppo)
+
+
+def test_evaluation_protocol_runs_saved_models(tmp_path):
+    from fv_sb3.evaluation import evaluate
+
+    res = train(tiny(tmp_path))
+    a = evaluate(policy_from_model(res["model_path"]), scenario="easy", episodes=2, seed=10_000)
+    b = evaluate(policy_from_model(res["model_path"]), scenario="easy", episodes=2, seed=10_000)
+    assert a["episode_reward_mean"] == b["episode_reward_mean"]  # sampling seeded by the episode seed
+
+
+@pytest.mark.parametrize("cfg,match", [
+    (dict(method="qmix"), "method='qmix' is not allowed; allowed: mappo, ippo, cppo, mappo_masked, mappo_lstm"),
+    (dict(reward_mode="shared"), "reward_mode='shared'"),
+    (dict(scenario="eazy"), "unknown scenario 'eazy'"),
+    (dict(hyperparams={"n_epoch": 3}), "Did you mean 'n_epochs'"),
+    (dict(hyperparams={"lr_schedule": "cosine"}), "lr_schedule='cosine' is not allowed; allowed: constant, linear"),
+    (dict(eval_seed_base=2_000_000_000), "eval_seed_base"),
+    (dict(env_overrides={"n_drone": 3}), "n_drone"),
+])
+def test_invalid_config_is_refused_before_any_work(tmp_path, cfg, match):
+    with pytest.raises(ValueError, match=match):
+        validate_config(TrainConfig(run_dir=str(tmp_path / "x"), **cfg))
+    assert not (tmp_path / "x").exists()
+
+
+def test_cli_smoke_and_help(tmp_path):
+    out = subprocess.run([sys.executable, "experiments/train.py", "--help"], cwd=ROOT, capture_output=True, text=True)
+    assert "SB3's total_timesteps = env_steps x N" in out.stdout
+    run = tmp_path / "cli"
+    out = subprocess.run(
+        [sys.executable, "experiments/train.py", "--method", "ippo", "--scenario", "easy", "--env-steps", "512",
+         "--run-dir", str(run), "--n-envs", "2", "--hp", "n_steps=16", "--hp", "batch_size=64", "--eval-freq", "0",
+         "--eval-episodes", "1", "--no-progress-bar"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )
+    assert out.returncode == 0, out.stderr
+    assert (run / "final_model.zip").exists() and "--method ippo" in (run / "command.txt").read_text()
+
+
+def test_short_training_on_easy_beats_random(tmp_path):
+    """A real learning test: 30k env steps of MAPPO on `easy` against the random heuristic, same seeds."""
+    from fv_sb3.evaluation import evaluate
+
+    res = train(TrainConfig(method="mappo", scenario="easy", env_steps=30_000, seed=0, run_dir=str(tmp_path / "easy"),
+                            eval_freq=0, eval_episodes=20, checkpoint_freq=0, progress_bar=False, tensorboard=False))
+    rand = evaluate("random", scenario="easy", episodes=20, seed=10_000)
+    learned = res["final_eval"]
+    assert learned["episode_reward_mean"] > rand["episode_reward_mean"] + 2 * rand["episode_reward_std"] / np.sqrt(20)
