@@ -18,7 +18,23 @@ from stable_baselines3 import PPO
 
 
 class GroupLRMixin:
-    """Per-parameter-group learning-rate scales and value-target normalisation for on-policy SB3."""
+    """Per-parameter-group learning-rate scales and value-target normalisation for on-policy SB3.
+
+    Speed (nothing learned changes): ``learn`` turns off torch.distributions' argument validation
+    (a check of every probability tensor, ~10% of an update here) and restores it afterwards.
+    """
+
+    validate_distribution_args: bool = False
+
+    def learn(self, *args, **kwargs):  # type: ignore[override]
+        import torch as th
+
+        previous = th.distributions.Distribution._validate_args
+        th.distributions.Distribution.set_default_validate_args(self.validate_distribution_args)
+        try:
+            return super().learn(*args, **kwargs)  # type: ignore[misc]
+        finally:
+            th.distributions.Distribution.set_default_validate_args(previous)
 
     def _update_learning_rate(self, optimizers) -> None:  # type: ignore[override]
         super()._update_learning_rate(optimizers)  # type: ignore[misc]

@@ -253,6 +253,9 @@ class CTDEMixin:
         to ``schedule(progress) * lr_scale`` at every update. Everything not in the critic (actor MLP,
         action head, actor LSTM) is in the actor group.
         """
+        kwargs = dict(self.optimizer_kwargs)  # type: ignore[attr-defined]
+        if self.optimizer_class is th.optim.Adam:  # type: ignore[attr-defined]
+            kwargs.setdefault("foreach", True)  # same update, one fused kernel per step on CPU
         critic_ids = {id(p) for m in self._critic_modules() for p in m.parameters()}
         params = list(self.parameters())  # type: ignore[attr-defined]
         actor = [p for p in params if id(p) not in critic_ids]
@@ -263,7 +266,7 @@ class CTDEMixin:
                 {"params": critic, "lr": lr * self.critic_lr_scale, "lr_scale": self.critic_lr_scale, "name": "critic"},
             ],
             lr=lr,
-            **self.optimizer_kwargs,  # type: ignore[attr-defined]
+            **kwargs,
         )
 
     def _ctde_constructor_parameters(self, data: dict[str, Any]) -> dict[str, Any]:

@@ -146,3 +146,22 @@ def test_short_training_on_easy_beats_random(tmp_path):
     rand = evaluate("random", scenario="easy", episodes=20, seed=10_000)
     learned = res["final_eval"]
     assert learned["episode_reward_mean"] > rand["episode_reward_mean"] + 2 * rand["episode_reward_std"] / np.sqrt(20)
+
+
+def test_speed_switches_do_not_change_what_is_learned(tmp_path):
+    """Adam's foreach kernel and skipping distribution checks: the same parameters as stock SB3 after training."""
+    from fv_sb3.train import build_model, resolve
+    from fv_sb3.vec_env import make_vec_env
+
+    models = []
+    for stock in (False, True):
+        cfg, hp = resolve(tiny(tmp_path, f"s{stock}"))
+        m = build_model(cfg, hp, make_vec_env("easy", n_envs=4, seed=0))
+        if stock:
+            m.validate_distribution_args = True
+            for g in m.policy.optimizer.param_groups:
+                g["foreach"] = None
+        m.learn(cfg.env_steps * 4)
+        models.append(m)
+    for a, b in zip(models[0].policy.parameters(), models[1].policy.parameters()):
+        assert th.allclose(a, b, atol=1e-6)
