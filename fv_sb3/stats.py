@@ -1,0 +1,169 @@
+"""Statistics the paper lacks: IQM, stratified bootstrap confidence intervals, probability of improvement.
+
+Following Agarwal et al. (2021), "Deep RL at the Edge of the Statistical Precipice" (the ``rliable``
+library). The point estimates come from ``rliable.metrics`` (``aggregate_iqm``,
+``probability_of_improvement``); ``rliable.library``'s bootstrap does not import with the installed
+``arch`` / ``pandas`` pair, so the bootstrap is written here in numpy, with the same percentile method.
+
+Data layout. A method's scores are a list of **strata**, one array per training seed holding that
+seed's evaluation-episode scores (a heuristic has one stratum: its 30 episodes). Two sources of
+noise matter: which training seeds were drawn and which episodes. :func:`stratified_bootstrap_ci`
+therefore resamples in two stages: seeds with replacement, then, within each drawn seed (a stratum),
+its episodes with replacement. With one stratum this is the ordinary bootstrap over episodes.
+
+- :func:`iqm`: interquartile mean (25% trimmed mean) of all episode scores pooled.
+- :func:`probability_of_improvement`: P(X > Y) + 0.5 P(X = Y) for an episode score X of one method and
+  Y of the other (the Mann-Whitney U statistic over all pairs, rliable's definition with one task):
+  1 when every X beats every Y, 0.5 for identical samples.
+- :func:`compare`: everything for one metric and a set of methods, plus a plain verdict.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "as_strata",
+    "compare",
+    "iqm",
+    "probability_of_improvement",
+    "stratified_bootstrap_ci",
+    "poi_ci",
+    "separation_verdict",
+]
+
+Strata = Sequence[np.ndarray]
+
+
+def as_strata(scores: Any) -> list[np.ndarray]:
+    """Normalise ``scores`` to a list of 1-D float arrays (a 1-D input is one stratum, a 2-D one a stratum per row)."""
+    if isinstance(scores, np.ndarray) or (isinstance(scores, Sequence) and scores and np.isscalar(scores[0])):
+        arr = np.asarray(scores, dtype=float)
+        if arr.ndim == 1:
+            return [arr]
+        if arr.ndim == 2:
+            return [row for row in arr]
+        raise ValueError(f"scores must be 1-D or 2-D, got shape {arr.shape}")
+    out = [np.asarray(s, dtype=float).ravel() for s in scores]
+    if not out or any(s.size == 0 for s in out):
+        raise ValueError("scores need at least one stratum, each with at least one value")
+    return out
+
+
+def iqm(scores: Any) -> float:
+    """Interquartile mean of all scores pooled (rliable's ``aggregate_iqm``: scipy's 25% trimmed mean)."""
+    from rliable import metrics
+
+    pooled = np.concatenate(as_strata(scores))
+    return float(metrics.aggregate_iqm(pooled.reshape(-1, 1)))
+
+
+def probability_of_improvement(x: Any, y: Any) -> float:
+    """P(X > Y) + 0.5 P(X = Y) over every pair of pooled scores (rliable's ``probability_of_improvement``, one task)."""
+    from rliable import metrics
+
+    xs = np.concatenate(as_strata(x)).reshape(-1, 1)
+    ys = np.concatenate(as_strata(y)).reshape(-1, 1)
+    return float(metrics.probability_of_improvement(xs, ys))
+
+
+def _poi_fast(x: np.ndarray, y: np.ndarray) -> float:
+    """Vectorised P(X > Y) + 0.5 P(X = Y), equal to :func:`probability_of_improvement` (used inside the bootstrap)."""
+    diff = x[:, None] - y[None, :]
+    return float((np.count_nonzero(diff > 0) + 0.5 * np.count_nonzero(diff == 0)) / diff.size)
+
+
+def _resample(strata: Strata, rng: np.random.Generator) -> np.ndarray:
+    """One two-stage draw: strata with replacement, then values within each drawn stratum with replacement."""
+    k = len(strata)
+    picks = rng.integers(0, k, size=k) if k > 1 else np.zeros(1, dtype=int)
+    parts = []
+    for i in picks:
+        s = strata[i]
+        parts.append(s[rng.integers(0, s.size, size=s.size)])
+    return np.concatenate(parts)
+
+
+def stratified_bootstrap_ci(
+    scores: Any,
+    statistic: Callable[[np.ndarray], float] | None = None,
+    reps: int = 2000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float]:
+    """Percentile confidence interval of ``statistic`` (default: IQM) by the two-stage stratified bootstrap.
+
+    :param scores: strata (see :func:`as_strata`): one array of episode scores per training seed
+    :param statistic: maps the pooled resampled scores to a number
+    :param reps: bootstrap replications
+    :param confidence: coverage of the interval
+    :param seed: seed of the resampling generator (results are reproducible)
+    :return: ``(low, high)``
+    """
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence={confidence!r} must be in (0, 1)")
+    strata = as_strata(scores)
+    stat = statistic or (lambda v: float(_trim_mean(v)))
+    rng = np.random.default_rng(seed)
+    draws = np.array([stat(_resample(strata, rng)) for _ in range(int(reps))])
+    a = (1 - confidence) / 2
+    return float(np.quantile(draws, a)), float(np.quantile(draws, 1 - a))
+
+
+def _trim_mean(v: np.ndarray) -> float:
+    from scipy.stats import trim_mean
+
+    return float(trim_mean(v, 0.25))
+
+
+def poi_ci(x: Any, y: Any, reps: int = 2000, confidence: float = 0.95, seed: int = 0) -> tuple[float, float]:
+    """Percentile CI of :func:`probability_of_improvement`, each method resampled by its own two-stage bootstrap."""
+    sx, sy = as_strata(x), as_strata(y)
+    rng = np.random.default_rng(seed)
+    draws = np.array([_poi_fast(_resample(sx, rng), _resample(sy, rng)) for _ in range(int(reps))])
+    a = (1 - confidence) / 2
+    return float(np.quantile(draws, a)), float(np.quantile(draws, 1 - a))
+
+
+def separation_verdict(a: str, b: str, poi: float, ci: tuple[float, float]) -> str:
+    """Plain words: does ``a`` beat ``b``, lose, or are they within noise (the PoI CI contains 0.5)?"""
+    lo, hi = ci
+    if lo > 0.5:
+        return f"{a} improves on {b} (P = {poi:.2f}, 95% CI {lo:.2f}-{hi:.2f} excludes 0.5)"
+    if hi < 0.5:
+        return f"{b} improves on {a} (P({a} > {b}) = {poi:.2f}, 95% CI {lo:.2f}-{hi:.2f} excludes 0.5)"
+    return f"{a} and {b} do not separate (P = {poi:.2f}, 95% CI {lo:.2f}-{hi:.2f} contains 0.5)"
+
+
+def compare(
+    scores: Mapping[str, Any],
+    reference: str,
+    reps: int = 2000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """IQM with CI for every method, and P(``reference`` improves on each other method) with CI.
+
+    :param scores: method -> strata of scores (one array per training seed)
+    :param reference: the method compared to every other (MAPPO in the ablation)
+    :return: ``{"iqm": {m: {"iqm", "low", "high", "mean", "n"}}, "poi": {m: {"poi", "low", "high", "verdict"}}}``
+    """
+    out: dict[str, Any] = {"iqm": {}, "poi": {}, "reps": reps, "confidence": confidence}
+    for i, (name, s) in enumerate(scores.items()):
+        strata = as_strata(s)
+        lo, hi = stratified_bootstrap_ci(strata, reps=reps, confidence=confidence, seed=seed + i)
+        pooled = np.concatenate(strata)
+        out["iqm"][name] = {"iqm": iqm(strata), "low": lo, "high": hi, "mean": float(pooled.mean()),
+                            "n": int(pooled.size), "strata": len(strata)}
+    if reference in scores:
+        for i, (name, s) in enumerate(scores.items()):
+            if name == reference:
+                continue
+            p = probability_of_improvement(scores[reference], s)
+            ci = poi_ci(scores[reference], s, reps=reps, confidence=confidence, seed=seed + 1000 + i)
+            out["poi"][name] = {"poi": p, "low": ci[0], "high": ci[1],
+                                "verdict": separation_verdict(reference, name, p, ci)}
+    return out
