@@ -72,7 +72,7 @@ def field_docs(cls: type) -> dict[str, str]:
     body = ast.parse(inspect.getsource(cls)).body[0].body
     return {
         node.target.id: nxt.value.value.strip()
-        for node, nxt in zip(body[:-1], body[1:])
+        for node, nxt in zip(body[:-1], body[1:], strict=False)
         if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
     }
 

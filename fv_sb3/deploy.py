@@ -112,7 +112,7 @@ class ModelPolicy:
     def act(self, observations: dict[str, np.ndarray]) -> dict[str, int]:
         agents = list(observations)
         if self.decentralized:
-            return {a: actor.act(observations[a]) for a, actor in zip(agents, self._actors)}
+            return {a: actor.act(observations[a]) for a, actor in zip(agents, self._actors, strict=False)}
         obs = np.stack([observations[a] for a in agents]).astype(np.float32)
         x = th.as_tensor(obs)
         if self.method == "mappo_masked":
@@ -127,7 +127,7 @@ class ModelPolicy:
             dist = self.policy.get_distribution(x)
         probs = dist.distribution.probs.cpu().numpy().astype(np.float64)
         acts = _sample(probs, self.rng, self.deterministic)
-        return {a: int(u) for a, u in zip(agents, acts)}
+        return {a: int(u) for a, u in zip(agents, acts, strict=False)}
 
 
 def mask_from_local(local: np.ndarray, battery_min: float = 0.01) -> np.ndarray:

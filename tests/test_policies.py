@@ -7,7 +7,7 @@ import pytest
 import torch as th
 from mock_env import MockFieldVision
 
-from fv_sb3.algorithms import CTDEMaskablePPO, CTDEPPO, CTDERecurrentPPO, current_learning_rates
+from fv_sb3.algorithms import CTDEPPO, CTDEMaskablePPO, CTDERecurrentPPO, current_learning_rates
 from fv_sb3.policies import CTDEActorCriticPolicy, CTDEMaskablePolicy, CTDERecurrentPolicy, obs_slices
 from fv_sb3.vec_env import make_vec_env
 

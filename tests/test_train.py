@@ -40,7 +40,7 @@ def test_same_seed_gives_the_same_learning_curve(tmp_path):
     ca, cb, cc = _curve(a["run_dir"]), _curve(b["run_dir"]), _curve(c["run_dir"])
     assert np.allclose(ca[cols].to_numpy(), cb[cols].to_numpy(), equal_nan=True)
     assert not np.allclose(ca[cols].to_numpy(), cc[cols].to_numpy(), equal_nan=True)
-    for pa, pb in zip(a["model"].policy.parameters(), b["model"].policy.parameters()):
+    for pa, pb in zip(a["model"].policy.parameters(), b["model"].policy.parameters(), strict=False):
         assert th.equal(pa, pb)
 
 
@@ -163,5 +163,5 @@ def test_speed_switches_do_not_change_what_is_learned(tmp_path):
                 g["foreach"] = None
         m.learn(cfg.env_steps * 4)
         models.append(m)
-    for a, b in zip(models[0].policy.parameters(), models[1].policy.parameters()):
+    for a, b in zip(models[0].policy.parameters(), models[1].policy.parameters(), strict=False):
         assert th.allclose(a, b, atol=1e-6)

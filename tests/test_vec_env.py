@@ -34,7 +34,7 @@ def test_slot_layout_and_team_reward(backend):
         for _, rew, _, infos in _roll(venv, 5):
             own = np.array([i["reward"] for i in infos])
             assert np.allclose(rew, np.repeat(own.reshape(2, 4).sum(axis=1), 4), atol=1e-4)
-            assert all(i["team_reward"] == pytest.approx(r, abs=1e-4) for i, r in zip(infos, rew))
+            assert all(i["team_reward"] == pytest.approx(r, abs=1e-4) for i, r in zip(infos, rew, strict=False))
     finally:
         venv.close()
 
@@ -72,8 +72,8 @@ def test_copies_and_episodes_get_distinct_seeds_and_same_seed_repeats():
     a = _roll(make_vec_env("network_aware", n_envs=3, seed=5), 60)
     b = _roll(make_vec_env("network_aware", n_envs=3, seed=5), 60)
     c = _roll(make_vec_env("network_aware", n_envs=3, seed=6), 60)
-    assert all(np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1]) for x, y in zip(a, b))
-    assert not all(np.array_equal(x[0], y[0]) for x, y in zip(a, c))
+    assert all(np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1]) for x, y in zip(a, b, strict=False))
+    assert not all(np.array_equal(x[0], y[0]) for x, y in zip(a, c, strict=False))
     first = a[0][0]
     assert not np.allclose(first[0, 20:], first[4, 20:])  # copies differ
     seeds = {train_episode_seed(s, j, k) for s in range(3) for j in range(8) for k in range(50)}
@@ -83,7 +83,7 @@ def test_copies_and_episodes_get_distinct_seeds_and_same_seed_repeats():
 def test_first_episode_identical_in_both_backends():
     a = _roll(make_vec_env("network_aware", n_envs=2, seed=3, backend="native"), 20)
     b = _roll(make_vec_env("network_aware", n_envs=2, seed=3, backend="supersuit"), 20)
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=False):
         if x[2].any():
             break
         assert np.allclose(x[0], y[0]) and np.allclose(x[1], y[1])
