@@ -395,7 +395,7 @@ def learning_curves(out: str | Path, scenario: str, method: str) -> tuple[np.nda
     return np.array(steps), data
 
 
-def fig4_learning_curves(out: str | Path, scenario: str, methods: Sequence[str], path: Path) -> bool:
+def fig4_learning_curves(out: str | Path, scenario: str, methods: Sequence[str], path: Path, episodes: int = 10) -> bool:
     """Fig. 4: held-out reward and completion vs env steps, mean and 95% t-band over seeds."""
     from scipy import stats as sps
 
@@ -410,10 +410,10 @@ def fig4_learning_curves(out: str | Path, scenario: str, methods: Sequence[str],
         n = data.shape[0]
         for j, ax in enumerate(axes):
             mean = data[:, :, j].mean(axis=0)
-            ax.plot(steps, mean, label=f"{DISPLAY.get(m, m)} (n={n})")
+            (line,) = ax.plot(steps, mean, label=f"{DISPLAY.get(m, m)} (n={n} seeds)")
             if n > 1:
                 half = sps.t.ppf(0.975, n - 1) * data[:, :, j].std(axis=0, ddof=1) / math.sqrt(n)
-                ax.fill_between(steps, mean - half, mean + half, alpha=0.2)
+                ax.fill_between(steps, mean - half, mean + half, alpha=0.2, color=line.get_color(), lw=0)
         drawn = True
     if not drawn:
         plt.close(fig)
@@ -424,7 +424,7 @@ def fig4_learning_curves(out: str | Path, scenario: str, methods: Sequence[str],
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"Fig. 4 ({scenario}): learning curves, mean and 95% CI over seeds (10 held-out episodes per point)")
+    fig.suptitle(f"Fig. 4 ({scenario}): learning curves, mean and 95% t-interval over seeds ({episodes} held-out episodes per point)")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -512,7 +512,9 @@ def build_reports(out: str | Path, scenario: str, settings: Mapping[str, Any] | 
         written.update(generalization_md=root / "generalization.md", generalization_csv=root / "generalization.csv")
     if figures:
         learned = [m for m in (*LEARNED, *VARIANTS) if m in res["train"]]
-        if learned and fig4_learning_curves(out, scenario, learned, root / "fig4_learning_curves.png"):
+        if learned and fig4_learning_curves(
+                out, scenario, learned, root / "fig4_learning_curves.png",
+                int((settings or {}).get("eval_episodes_during_training", 10))):
             written["fig4"] = root / "fig4_learning_curves.png"
         fig3_network(scenario, root / "fig3_network.png")
         written["fig3"] = root / "fig3_network.png"
