@@ -1,0 +1,177 @@
+"""Does tuning beat the paper's defaults? Retrain a study's best.yaml at the full budget and compare.
+
+    python hpo/compare_tuned.py --study-dir reports/hpo/mappo_network_aware_reward --seeds 5 --n-jobs 2
+
+Trains the tuned settings (best.yaml: PPO hyperparameters and the tuned reward weights as training
+reward) and the defaults (fv_sb3/hyperparams/<method>.yml, Table II reward) for --seeds run seeds
+0..S-1 at --env-steps, unless a run folder already holds its final model (a rerun only evaluates), or
+--defaults-from names a folder with default runs to reuse (any */final_model.zip below it, e.g. the
+ablation's MAPPO runs). Every final policy is evaluated under the DEFAULT reward with the ablation's
+protocol: 10 episodes on env seeds 10000+i, sampled actions. Per run the KPI means are the unit; the
+comparison reports mean and IQM over runs with 95% percentile-bootstrap confidence intervals
+(10000 resamples), and the tuned - default difference of means with its bootstrap CI. Results:
+<study-dir>/comparison.json, comparison.md, and a section of summary.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+METRICS = ("episode_reward_mean", "completion_rate", "on_time_rate", "battery_usage", "mean_latency")
+FINAL_SEED_BASE = 10_000
+
+
+def _job(args: tuple) -> dict:
+    variant, seed, run_dir, method, scenario, env_steps, hp_file, env_overrides, episodes = args
+    import yaml  # noqa: F401
+
+    from fv_sb3.train import FINAL_MODEL, TrainConfig, evaluate_model, load_model, train
+
+    path = Path(run_dir) / FINAL_MODEL
+    wall = None
+    if path.exists():
+        model = load_model(path)
+    else:
+        cfg = TrainConfig(method=method, scenario=scenario, env_steps=env_steps, seed=seed, run_dir=run_dir,
+                          hyperparams_file=hp_file, env_overrides=env_overrides, eval_freq=0, final_eval=False,
+                          checkpoint_freq=0, progress_bar=False, torch_threads=1)
+        res = train(cfg, command=["hpo/compare_tuned.py", variant, f"seed={seed}"])
+        model, wall = res["model"], res["wall_s"]
+    ev = evaluate_model(model, scenario, episodes, seed=FINAL_SEED_BASE, env_overrides={})
+    row = {"variant": variant, "seed": seed, "run_dir": run_dir, "wall_s": wall, **{m: float(ev[m]) for m in METRICS}}
+    (Path(run_dir) / "default_reward_eval.json").write_text(json.dumps(row, indent=2))
+    print(f"{variant} seed {seed}: reward {row['episode_reward_mean']:.1f}, completion {row['completion_rate']:.1f}%"
+          + (f" ({wall:.0f} s)" if wall else " (reused)"), flush=True)
+    return row
+
+
+def _boot(x, stat, n=10_000, rng=None):
+    import numpy as np
+
+    x = np.asarray(x, float)
+    idx = rng.integers(0, len(x), size=(n, len(x)))
+    return np.percentile([stat(x[i]) for i in idx], [2.5, 97.5])
+
+
+def compare(rows: list[dict], seed: int = 0) -> dict:
+    import numpy as np
+    from scipy.stats import trim_mean
+
+    rng = np.random.default_rng(seed)
+    iqm = lambda v: float(trim_mean(v, 0.25))  # noqa: E731
+    out: dict = {}
+    for m in METRICS:
+        d = {}
+        for variant in ("default", "tuned"):
+            v = np.array([r[m] for r in rows if r["variant"] == variant])
+            d[variant] = {"runs": v.tolist(), "mean": float(v.mean()), "mean_ci": _boot(v, np.mean, rng=rng).tolist(),
+                          "iqm": iqm(v), "iqm_ci": _boot(v, iqm, rng=rng).tolist()}
+        a, b = np.array(d["tuned"]["runs"]), np.array(d["default"]["runs"])
+        diffs = [rng.choice(a, len(a)).mean() - rng.choice(b, len(b)).mean() for _ in range(10_000)]
+        d["diff_mean"] = float(a.mean() - b.mean())
+        d["diff_ci"] = np.percentile(diffs, [2.5, 97.5]).tolist()
+        out[m] = d
+    return out
+
+
+def to_markdown(res: dict, info: dict) -> str:
+    lines = ["## Tuned vs defaults at the full budget", "",
+             f"{info['seeds']} training seeds (0..{info['seeds'] - 1}) x {info['env_steps']} env steps per variant; each "
+             f"final policy evaluated under the **default** reward, {info['episodes']} episodes on env seeds "
+             f"{FINAL_SEED_BASE}+i (sampled actions; the tuning used seeds 20000+i, so these are unseen). "
+             "Unit: a run's mean over its episodes. Brackets: 95% percentile-bootstrap CIs over runs (10000 resamples).",
+             f"Tuned: `{info['best']}` (trial {info.get('trial')}). Defaults: {info['defaults']}.", "",
+             "| metric | default mean [CI] | tuned mean [CI] | default IQM [CI] | tuned IQM [CI] | tuned - default [CI] |",
+             "|-|-|-|-|-|-|"]
+    for m, d in res.items():
+        f = lambda x: f"{x:.2f}"  # noqa: E731
+        ci = lambda c: f"[{c[0]:.2f}, {c[1]:.2f}]"  # noqa: E731
+        lines.append(f"| {m} | {f(d['default']['mean'])} {ci(d['default']['mean_ci'])} | {f(d['tuned']['mean'])} "
+                     f"{ci(d['tuned']['mean_ci'])} | {f(d['default']['iqm'])} {ci(d['default']['iqm_ci'])} | "
+                     f"{f(d['tuned']['iqm'])} {ci(d['tuned']['iqm_ci'])} | {d['diff_mean']:+.2f} {ci(d['diff_ci'])} |")
+    r = res["episode_reward_mean"]
+    lo, hi = r["diff_ci"]
+    verdict = ("tuning **beats** the defaults on the default-reward objective (the difference's CI is above 0)" if lo > 0 else
+               "tuning is **worse** than the defaults on the default-reward objective (the difference's CI is below 0)" if hi < 0 else
+               "**no significant difference**: the CI of the difference contains 0, so this study does not show that tuning beats the defaults")
+    lines += ["", f"Verdict (episode reward under the default reward): {verdict}.", ""]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--study-dir", required=True, help="output folder of hpo/tune_reward.py (holds best.yaml)")
+    p.add_argument("--best", default=None, help="tuned YAML (default: <study-dir>/best.yaml)")
+    p.add_argument("--method", default="mappo", help="training method (default: mappo)")
+    p.add_argument("--scenario", default="network_aware", help="env preset (default: network_aware)")
+    p.add_argument("--seeds", type=int, default=5, help="run seeds 0..S-1 per variant (default: 5)")
+    p.add_argument("--env-steps", type=int, default=200_000, help="training budget per run (default: 200000)")
+    p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per run (default: 10)")
+    p.add_argument("--n-jobs", type=int, default=1, help="worker processes (default: 1)")
+    p.add_argument("--defaults-from", default=None, help="folder with default runs (*/final_model.zip) to reuse")
+    a = p.parse_args(argv)
+    import yaml
+
+    study_dir = Path(a.study_dir)
+    best = Path(a.best or study_dir / "best.yaml")
+    if not best.exists():
+        p.error(f"--best {best} does not exist (run hpo/tune_reward.py first)")
+    if a.seeds < 2 or a.n_jobs < 1:
+        p.error(f"--seeds={a.seeds} must be >= 2 and --n-jobs={a.n_jobs} >= 1")
+    tuned_env = (yaml.safe_load(best.read_text()) or {}).get("env_overrides") or {}
+    head = best.read_text().splitlines()[0]
+    trial = head.split("trial ")[1].split(" ")[0] if "trial " in head else None
+    jobs = []
+    for s in range(a.seeds):
+        jobs.append(("tuned", s, str(study_dir / "final" / "tuned" / f"seed_{s}"), a.method, a.scenario, a.env_steps,
+                     str(best), tuned_env, a.episodes))
+    defaults_desc = f"fv_sb3/hyperparams/{a.method}.yml and the Table II reward, trained here"
+    if a.defaults_from:
+        found = sorted(Path(a.defaults_from).glob("**/final_model.zip"))[: a.seeds]
+        if len(found) < 2:
+            p.error(f"--defaults-from {a.defaults_from}: found {len(found)} final_model.zip, need >= 2")
+        for i, f in enumerate(found):
+            jobs.append(("default", i, str(f.parent), a.method, a.scenario, a.env_steps, None, {}, a.episodes))
+        defaults_desc = f"reused from {a.defaults_from} ({len(found)} runs)"
+    else:
+        for s in range(a.seeds):
+            jobs.append(("default", s, str(study_dir / "final" / "default" / f"seed_{s}"), a.method, a.scenario,
+                         a.env_steps, None, {}, a.episodes))
+    jobs.sort(key=lambda j: (j[1], j[0]))  # interleave variants
+    if a.n_jobs == 1:
+        rows = [_job(j) for j in jobs]
+    else:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(a.n_jobs, maxtasksperchild=1) as pool:
+            rows = pool.map(_job, jobs, chunksize=1)
+    res = compare(rows)
+    info = {"seeds": a.seeds, "env_steps": a.env_steps, "episodes": a.episodes, "best": str(best), "trial": trial,
+            "defaults": defaults_desc, "wall_s": {r["variant"] + f"_{r['seed']}": r["wall_s"] for r in rows}}
+    (study_dir / "comparison.json").write_text(json.dumps({"info": info, "runs": rows, "stats": res}, indent=2))
+    md = to_markdown(res, info)
+    (study_dir / "comparison.md").write_text(md)
+    summary = study_dir / "summary.md"
+    if summary.exists():
+        text = summary.read_text()
+        marker = "## Tuned vs defaults at the full budget"
+        if marker in text:  # replace the old section (it ends at the next "## ")
+            before, after = text.split(marker, 1)
+            rest = after.split("\n## ", 1)
+            text = before + md.strip() + "\n" + ("\n## " + rest[1] if len(rest) > 1 else "")
+        else:
+            text = text.rstrip() + "\n\n" + md
+        summary.write_text(text)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,234 @@
+"""Tune the reward weights (Table II, eq. 3) and PPO's hyperparameters with Optuna (zoo's ``--optimize``).
+
+    python hpo/tune_reward.py --trials 50                          # TPE + median pruner, SQLite under --out
+    python hpo/tune_reward.py --trials 50 --n-jobs 2               # two worker processes, one study
+    python hpo/tune_reward.py --trials 50                          # again: continues the study, keeps finished trials
+    python hpo/tune_reward.py --multi-objective --trials 50        # completion vs battery usage, Pareto front
+    python hpo/tune_reward.py --storage postgresql://user@host/db --study-name s1 --trials 200   # on each machine
+    python hpo/tune_reward.py --quick --trials 3                   # smoke test
+    optuna-dashboard sqlite:///reports/hpo/<study>/study.db        # follow a study live
+
+Each trial samples the reward coefficients and the eq. 3 weight w_L (w_E = 1 - w_L) and PPO's actor and
+critic learning rates, epochs, batch size, rollout length, entropy coefficient, GAE lambda, clip range
+and layer widths (fv_sb3.tuning.sample_reward_params / sample_ppo_params), trains --seeds-per-trial
+runs of --env-steps each, and scores them under the scenario's DEFAULT reward on held-out env seeds
+20000+i (never the sampled reward: the objective must not move with the weights being tuned).
+Intermediate evaluations (--n-evaluations per run) feed the pruner. A diverged (NaN) trial is pruned,
+a failing one recorded as failed; neither stops the study. Ctrl-C marks the running trial failed and
+keeps the finished ones; a rerun continues.
+
+--trials is the study's target: trials that finished (complete, pruned, or failed by an error of
+their own) count towards it; a trial interrupted by Ctrl-C or lost with its process does not.
+
+Outputs in --out (default reports/hpo/<study>/): best.yaml (for experiments/train.py --hyperparams:
+PPO in a zoo `default:` block, the reward weights in `env_overrides:`), trials.csv, history.png,
+importances.png, pareto.png (multi-objective, with pareto/trial_<n>.yaml), summary.md,
+invocations.json (wall-clock of each run) and each trial run's folder with TensorBoard events under
+trials/trial_<n>/seed_<k>/tb (tensorboard --logdir <out>/trials).
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+
+@dataclass
+class Args:
+    trials: int = 50
+    """target number of finished trials of the study (alias --n-trials); a rerun continues up to it"""
+    n_jobs: int = 1
+    """worker processes on this machine (each one torch thread); they share the study through --storage"""
+    storage: str | None = None
+    """Optuna storage URL; default sqlite:///<out>/study.db; a postgresql:// URL lets several machines share the study"""
+    study_name: str | None = None
+    """study name; default <method>_<scenario>_<objective> (or _mo for --multi-objective)"""
+    sampler: str = "tpe"
+    """tpe | random | cmaes (cmaes needs the cmaes package; not with --multi-objective)"""
+    pruner: str | None = None
+    """median | halving | none (default: median; none with --multi-objective, which Optuna cannot prune)"""
+    n_startup_trials: int = 10
+    """trials sampled at random before TPE / CMA-ES model the space, and before the median pruner prunes"""
+    n_evaluations: int = 4
+    """evaluations per training run (the last is its final value); the earlier ones are reported to the pruner"""
+    seeds_per_trial: int = 2
+    """training runs per trial (run seeds 1000+k); the trial's value is their mean (at least 2 recommended)"""
+    eval_episodes: int = 10
+    """episodes per evaluation (env seeds 20000+i, sampled actions, default reward)"""
+    objective: str = "reward"
+    """reward (team episode reward) | completion | on_time | battery (usage, minimised)"""
+    multi_objective: bool = False
+    """optimise completion (max) against battery usage (min) and report the Pareto front"""
+    method: str = "mappo"
+    """training method: mappo | ippo | cppo | mappo_masked | mappo_lstm"""
+    scenario: str = "network_aware"
+    """env preset (fv_sb3.env.list_presets()); its default reward scores the trials"""
+    env_steps: int = 30_000
+    """simulator steps per training run (the full budget is 200000)"""
+    n_envs: int | None = None
+    """env copies per run (default: the method's YAML, 8)"""
+    tune: str = "both"
+    """both | reward | ppo: what the trials sample (the other part stays at its default)"""
+    quick: bool = False
+    """smoke test: 2048 env steps, 2 evaluations, 3 episodes, 4 env copies (overrides those flags)"""
+    out: str | None = None
+    """output folder; default reports/hpo/<study>/"""
+    timeout: float | None = None
+    """stop starting new trials after this many seconds (per worker)"""
+    seed: int = 0
+    """sampler seed (worker i uses seed + 1000 i)"""
+    dry_run: bool = False
+    """no training: a synthetic objective of the parameters (to test storage, workers and resume)"""
+    no_tensorboard: bool = False
+    """do not write TensorBoard events of the trial runs"""
+
+
+ALIASES = {"trials": ["--n-trials"]}
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring under each dataclass field (CleanRL style), for --help."""
+    body = ast.parse(inspect.getsource(cls)).body[0].body
+    return {
+        node.target.id: nxt.value.value.strip()
+        for node, nxt in zip(body[:-1], body[1:], strict=False)
+        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+    }
+
+
+def build_parser():
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    docs = field_docs(Args)
+    for f in dataclasses.fields(Args):
+        flags = [f"--{f.name.replace('_', '-')}", *ALIASES.get(f.name, [])]
+        default = f.default
+        if f.type in (bool, "bool"):
+            parser.add_argument(*flags, dest=f.name, action="store_true", help=docs[f.name])
+        else:
+            t = str(f.type)
+            kind = int if "int" in t else float if "float" in t else str
+            parser.add_argument(*flags, dest=f.name, type=kind, default=default, help=f"{docs[f.name]} (default: {default})")
+    return parser
+
+
+def validate(args: Args) -> list[str]:
+    """Every option checked before any work starts: the messages name the option, the value and what is allowed."""
+    from fv_sb3.env import list_presets
+    from fv_sb3.train import METHODS
+    from fv_sb3.tuning import OBJECTIVES, PRUNERS, SAMPLERS
+
+    errors = []
+
+    def bad(opt, val, allowed):
+        errors.append(f"--{opt}={val!r} is not allowed; allowed: {allowed}")
+
+    if args.sampler not in SAMPLERS:
+        bad("sampler", args.sampler, ", ".join(SAMPLERS))
+    if args.pruner is not None and args.pruner not in PRUNERS:
+        bad("pruner", args.pruner, ", ".join(PRUNERS))
+    if args.objective not in OBJECTIVES:
+        bad("objective", args.objective, ", ".join(OBJECTIVES))
+    if args.method not in METHODS:
+        bad("method", args.method, ", ".join(METHODS))
+    if args.scenario not in list_presets():
+        bad("scenario", args.scenario, ", ".join(list_presets()))
+    if args.tune not in ("both", "reward", "ppo"):
+        bad("tune", args.tune, "both, reward, ppo")
+    for k, low in (("trials", 1), ("n_jobs", 1), ("n_evaluations", 1), ("seeds_per_trial", 1), ("eval_episodes", 1),
+                   ("env_steps", 1), ("n_startup_trials", 0)):
+        if getattr(args, k) < low:
+            bad(k.replace("_", "-"), getattr(args, k), f"an integer >= {low}")
+    if args.n_envs is not None and args.n_envs < 1:
+        bad("n-envs", args.n_envs, "an integer >= 1")
+    if args.timeout is not None and args.timeout <= 0:
+        bad("timeout", args.timeout, "a number of seconds > 0")
+    if args.multi_objective:
+        if args.pruner not in (None, "none"):
+            bad("pruner", args.pruner, "none with --multi-objective (Optuna does not prune multi-objective studies)")
+        if args.sampler == "cmaes":
+            bad("sampler", args.sampler, "tpe or random with --multi-objective (CMA-ES is single-objective)")
+    if args.sampler == "cmaes":
+        try:
+            import cmaes  # noqa: F401
+        except ImportError:
+            errors.append("--sampler=cmaes needs the cmaes package: pip install cmaes")
+    if args.storage is not None and "://" not in args.storage:
+        bad("storage", args.storage, "an SQLAlchemy URL such as sqlite:///path/study.db or postgresql://user:pw@host/db")
+    if args.storage is not None and args.storage.startswith("postgresql"):
+        import importlib.util
+
+        if not any(importlib.util.find_spec(m) for m in ("psycopg2", "psycopg")):
+            errors.append("--storage=postgresql://... needs a driver: pip install psycopg2-binary (or fv_sb3[postgres])")
+    return errors
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    ns = parser.parse_args(argv)
+    args = Args(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(Args)})
+    errors = validate(args)
+    if errors:
+        parser.error("; ".join(errors))
+
+    # ---- derived values ----
+    if args.quick:
+        args.env_steps, args.n_evaluations, args.eval_episodes, args.n_envs = 2048, 2, 3, args.n_envs or 4
+    pruner = args.pruner or ("none" if args.multi_objective else "median")
+    tag = "mo" if args.multi_objective else args.objective
+    study_name = args.study_name or f"{args.method}_{args.scenario}_{tag}" + ("_quick" if args.quick else "")
+    out = Path(args.out or ROOT / "reports" / "hpo" / study_name)
+    out.mkdir(parents=True, exist_ok=True)
+
+    import optuna
+
+    from fv_sb3 import tuning
+
+    storage = args.storage or tuning.default_storage(out)
+    settings = tuning.TuneSettings(
+        method=args.method, scenario=args.scenario, env_steps=args.env_steps, seeds_per_trial=args.seeds_per_trial,
+        n_evaluations=args.n_evaluations, eval_episodes=args.eval_episodes, objective=args.objective,
+        multi_objective=args.multi_objective, out=str(out), n_envs=args.n_envs,
+        tune_reward=args.tune in ("both", "reward"), tune_ppo=args.tune in ("both", "ppo"),
+        tensorboard=not args.no_tensorboard, dry_run=args.dry_run,
+    )
+    spec = tuning.StudySpec(storage=storage, study_name=study_name, settings=settings, sampler=args.sampler,
+                            pruner=pruner, n_startup_trials=args.n_startup_trials, seed=args.seed,
+                            n_trials_total=args.trials, timeout=args.timeout)
+    try:
+        tuning.create_study(storage, study_name, settings.directions)  # checks the storage and the directions
+    except ValueError as exc:
+        parser.error(str(exc))
+    command = " ".join(["hpo/tune_reward.py", *(sys.argv[1:] if argv is None else argv)])
+    print(f"study {study_name!r} in {storage}: target {args.trials} finished trials, {args.n_jobs} worker(s), "
+          f"{args.env_steps} env steps x {args.seeds_per_trial} seeds per trial; outputs in {out}", flush=True)
+    started = time.strftime("%Y-%m-%d %H:%M:%S")
+    res = tuning.run_study(spec, n_jobs=args.n_jobs)
+
+    # ---- outputs (also after Ctrl-C: the study is consistent) ----
+    invocations = tuning.record_invocation(out, {"started": started, "command": command, **{
+        k: res[k] for k in ("ran", "finished", "wall_s", "interrupted")}})
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = tuning.create_study(storage, study_name, settings.directions)
+    info = {"study_name": study_name, "storage": storage, "sampler": args.sampler, "pruner": pruner,
+            "n_startup_trials": args.n_startup_trials, "target_trials": args.trials, "n_jobs": args.n_jobs,
+            "invocations": invocations}
+    written = tuning.write_outputs(study, out, settings, info)
+    print(f"{'interrupted' if res['interrupted'] else 'done'}: {res['ran']} trials now, {res['finished']} finished "
+          f"in the study, {res['wall_s']:.0f} s; best trial {written['best']}; states {written['states']}; "
+          f"summary {out / 'summary.md'}", flush=True)
+    return 130 if res["interrupted"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
