@@ -54,6 +54,8 @@ LEARNED = ("mappo", "ippo", "cppo")
 VARIANTS = ("mappo_masked", "mappo_lstm")
 """This project's sb3-contrib additions (MaskablePPO, RecurrentPPO with the CTDE policies)."""
 JOB_KINDS = ("train", "heuristic", "transfer")
+TRANSFER_HEURISTICS = ("mmde",)
+"""Heuristics also evaluated on the generalization presets (a reference row of the generalization table)."""
 RESULT = "result.json"
 
 
@@ -103,7 +105,7 @@ class Job:
     @property
     def label(self) -> str:
         s = f"{self.method}" + (f" s{self.seed}" if self.seed is not None else "")
-        return s + (f" -> {self.eval_scenario}" if self.kind == "transfer" else f" @ {self.scenario}")
+        return s + (f" -> {self.eval_scenario}" if self.eval_scenario else f" @ {self.scenario}")
 
 
 def train_folder(out: Path, scenario: str, method: str, seed: int) -> Path:
@@ -135,6 +137,10 @@ def build_grid(
             for m in methods:
                 if m in METHODS:
                     jobs.append(Job("train", m, sc, str(train_folder(out, sc, m, s)), seed=s))
+        for ev in (transfer_scenarios or {}).get(sc, ()):
+            for m in methods:
+                if m in TRANSFER_HEURISTICS:
+                    jobs.append(Job("heuristic", m, sc, str(out / sc / "generalization" / f"{m}__{ev}"), eval_scenario=ev))
         for s in seeds:
             for m in methods:
                 if m not in METHODS:
@@ -230,7 +236,8 @@ def _heuristic_job(job: Job, st: AblationSettings) -> dict[str, Any]:
     from fv_sb3.evaluation import evaluate
 
     t0 = time.perf_counter()
-    kpis = evaluate(job.method, scenario=job.scenario, episodes=st.heuristic_episodes, seed=st.heuristic_seed)
+    kpis = evaluate(job.method, scenario=job.eval_scenario or job.scenario, episodes=st.heuristic_episodes,
+                    seed=st.heuristic_seed)
     return _record(job, kpis, {"status": "finished", "wall_s": time.perf_counter() - t0})
 
 
@@ -418,15 +425,17 @@ def load_results(out: str | Path, scenario: str) -> dict[str, Any]:
     """Every saved result of one scenario's ablation, from the files only (reports rebuild without retraining).
 
     :return: ``{"heuristic": {method: result}, "train": {method: {seed: result}},
-        "transfer": {method: {eval_scenario: {seed: result}}}}``
+        "transfer": {method: {eval_scenario: {seed: result}}}, "transfer_heuristic": {method: {eval_scenario: result}}}``
     """
     root = Path(out) / scenario
-    res: dict[str, Any] = {"heuristic": {}, "train": {}, "transfer": {}}
+    res: dict[str, Any] = {"heuristic": {}, "train": {}, "transfer": {}, "transfer_heuristic": {}}
     for path in sorted(root.glob(f"runs/*/{RESULT}")) + sorted(root.glob(f"generalization/*/{RESULT}")):
         data = json.loads(path.read_text())
         job = data.get("job", {})
         kind, m = job.get("kind"), job.get("method")
-        if kind == "heuristic":
+        if kind == "heuristic" and job.get("eval_scenario"):
+            res["transfer_heuristic"].setdefault(m, {})[job["eval_scenario"]] = data
+        elif kind == "heuristic":
             res["heuristic"][m] = data
         elif kind == "train":
             res["train"].setdefault(m, {})[int(job["seed"])] = data

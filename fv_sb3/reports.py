@@ -354,11 +354,23 @@ def generalization_table(res: Mapping[str, Any], scenario: str) -> tuple[str, li
             csv_rows.append({"method": m, "train_scenario": scenario, "eval_scenario": ev, "seeds": k["seeds"],
                              **{kk: v for kk, v in _flatten(k).items() if kk not in ("policy", "scenario", "seeds")}})
         md_rows.append(cells)
+    for m, by_ev in res.get("transfer_heuristic", {}).items():
+        cells = [DISPLAY.get(m, m) + f" `{m}` (heuristic, reference)"]
+        for ev in cols:
+            k = res["heuristic"].get(m, {}).get("kpis") if ev == scenario else by_ev.get(ev, {}).get("kpis")
+            if not k:
+                cells.append("—")
+                continue
+            cells.append(f"{k['episode_reward_mean']:.0f} ± {k['episode_reward_std']:.0f} / {k['completion_rate']:.1f}%")
+            csv_rows.append({"method": m, "train_scenario": "", "eval_scenario": ev, "seeds": 0,
+                             **{kk: v for kk, v in _flatten(k).items() if kk not in ("policy", "scenario", "seeds")}})
+        md_rows.append(cells)
     text = "\n".join([
         f"# Generalization: policies trained on `{scenario}`",
         "",
         "Each cell: episode reward mean ± std / completion %, over the trained seeds × held-out episodes "
-        "(env seeds 10000 + i) of that preset; first column: the training scenario itself. No retraining.",
+        "(env seeds 10000 + i) of that preset; first column: the training scenario itself. No retraining. The "
+        "heuristic reference row (no training) uses its 30-episode protocol (env seeds 42 + i) on each preset.",
         "",
         _md_table(["Method (trained on " + scenario + ")", *[f"`{c}`" for c in cols]], md_rows),
     ])

@@ -162,6 +162,7 @@ def test_quick_smoke_subprocess(tmp_path):
     with (root / "table3.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert [r["method"] for r in rows] == ["onboard", "random", "mmde", "ippo", "mappo"]  # Table III order
+    assert "heuristic, reference" in (root / "generalization.md").read_text()
     assert {"completion_rate", "episode_reward_mean", "true_median_latency", "decision_actions.local"} <= set(rows[0])
     assert float(rows[0]["episode_reward_mean"]) == pytest.approx(-6693.21, abs=0.01)
     assert "(83.3)" in (root / "table3.md").read_text()
@@ -170,4 +171,4 @@ def test_quick_smoke_subprocess(tmp_path):
     # a rerun skips every finished job
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr[-2000:]
-    assert "0 ran, 11 skipped" in p.stdout
+    assert "0 ran, 12 skipped" in p.stdout
