@@ -16,7 +16,7 @@ default:
   critic_lr: 5.0e-4     # applied as critic_lr / actor_lr on the critic parameter group
   lr_schedule: constant # constant | linear (both rates follow it)
   normalize_advantage: true
-  normalize_value: false
+  normalize_value: true  # running mean/std of returns for the critic (MAPPO paper); without it the ~1e4 value loss dominates the shared grad-norm clip
   actor_net: [128, 128]
   critic_net: [256, 256]
   env_steps: 200000     # simulator steps (all drones act once), summed over env copies
