@@ -210,7 +210,8 @@ class FieldVisionEnv(ParallelEnv):
         self._battery = [1.0] * n
         # uploads in flight, per drone and target (0: edge, 1: cloud): all of a drone's uploads to a
         # target move at the same rate and fail together, so each group is a heap of
-        # (cumulative-MB threshold, sequence, chunk) against the group's cumulative MB moved
+        # (cumulative-MB threshold, sequence, chunk, first-step MB, start step) against the
+        # group's cumulative MB moved
         self._uploads: list[list[list]] = [[[], []] for _ in range(n)]
         self._moved = [[0.0, 0.0] for _ in range(n)]
         self._n_uploads = [0, 0]
