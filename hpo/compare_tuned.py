@@ -26,13 +26,14 @@ if str(ROOT) not in sys.path:
 
 METRICS = ("episode_reward_mean", "completion_rate", "on_time_rate", "battery_usage", "mean_latency")
 FINAL_SEED_BASE = 10_000
+EPISODE_KEY = {"episode_reward_mean": "episode_reward"}
 
 
 def _job(args: tuple) -> dict:
     variant, seed, run_dir, method, scenario, env_steps, hp_file, env_overrides, episodes = args
     import yaml  # noqa: F401
 
-    from fv_sb3.train import FINAL_MODEL, TrainConfig, evaluate_model, load_model, train
+    from fv_sb3.train import FINAL_MODEL, TrainConfig, load_model, train
 
     path = Path(run_dir) / FINAL_MODEL
     wall = None
@@ -44,8 +45,13 @@ def _job(args: tuple) -> dict:
                           checkpoint_freq=0, progress_bar=False, torch_threads=1)
         res = train(cfg, command=["hpo/compare_tuned.py", variant, f"seed={seed}"])
         model, wall = res["model"], res["wall_s"]
-    ev = evaluate_model(model, scenario, episodes, seed=FINAL_SEED_BASE, env_overrides={})
-    row = {"variant": variant, "seed": seed, "run_dir": run_dir, "wall_s": wall, **{m: float(ev[m]) for m in METRICS}}
+    from fv_sb3.deploy import policy_from_model
+    from fv_sb3.evaluation import evaluate
+
+    ev = evaluate(policy_from_model(model, deterministic=False), scenario=scenario, episodes=episodes,
+                  seed=FINAL_SEED_BASE, env_overrides={})
+    row = {"variant": variant, "seed": seed, "run_dir": run_dir, "wall_s": wall, **{m: float(ev[m]) for m in METRICS},
+           "episodes": {m: [float(e[EPISODE_KEY.get(m, m)]) for e in ev["per_episode"]] for m in METRICS}}
     (Path(run_dir) / "default_reward_eval.json").write_text(json.dumps(row, indent=2))
     print(f"{variant} seed {seed}: reward {row['episode_reward_mean']:.1f}, completion {row['completion_rate']:.1f}%"
           + (f" ({wall:.0f} s)" if wall else " (reused)"), flush=True)
@@ -77,6 +83,13 @@ def compare(rows: list[dict], seed: int = 0) -> dict:
         diffs = [rng.choice(a, len(a)).mean() - rng.choice(b, len(b)).mean() for _ in range(10_000)]
         d["diff_mean"] = float(a.mean() - b.mean())
         d["diff_ci"] = np.percentile(diffs, [2.5, 97.5]).tolist()
+        try:  # the ablation's statistics: stratified bootstrap over seeds then episodes, probability of improvement
+            from fv_sb3 import stats
+
+            strata = {v: [np.array(r["episodes"][m]) for r in rows if r["variant"] == v] for v in ("tuned", "default")}
+            d["stratified"] = stats.compare(strata, reference="tuned", reps=2000, seed=seed)
+        except ImportError:
+            pass
         out[m] = d
     return out
 
@@ -96,6 +109,17 @@ def to_markdown(res: dict, info: dict) -> str:
         lines.append(f"| {m} | {f(d['default']['mean'])} {ci(d['default']['mean_ci'])} | {f(d['tuned']['mean'])} "
                      f"{ci(d['tuned']['mean_ci'])} | {f(d['default']['iqm'])} {ci(d['default']['iqm_ci'])} | "
                      f"{f(d['tuned']['iqm'])} {ci(d['tuned']['iqm_ci'])} | {d['diff_mean']:+.2f} {ci(d['diff_ci'])} |")
+    if all("stratified" in d for d in res.values()):
+        lines += ["", "Episode-level statistics as in the ablation (`fv_sb3.stats`: IQM over all episodes with the "
+                  "two-stage stratified bootstrap, seeds then episodes; P(tuned > default) per episode pair):", "",
+                  "| metric | default IQM [CI] | tuned IQM [CI] | P(tuned > default) [CI] |", "|-|-|-|-|"]
+        for m, d in res.items():
+            q, p = d["stratified"]["iqm"], d["stratified"]["poi"]["default"]
+            lines.append(f"| {m} | {q['default']['iqm']:.2f} [{q['default']['low']:.2f}, {q['default']['high']:.2f}] | "
+                         f"{q['tuned']['iqm']:.2f} [{q['tuned']['low']:.2f}, {q['tuned']['high']:.2f}] | "
+                         f"{p['poi']:.2f} [{p['low']:.2f}, {p['high']:.2f}] |")
+        lines.append("")
+        lines.append("(For battery_usage and mean_latency lower is better, so P(tuned > default) < 0.5 favours tuning.)")
     r = res["episode_reward_mean"]
     lo, hi = r["diff_ci"]
     verdict = ("tuning **beats** the defaults on the default-reward objective (the difference's CI is above 0)" if lo > 0 else
