@@ -542,6 +542,7 @@ def run_study(spec: StudySpec, n_jobs: int = 1) -> dict[str, Any]:
     shares = [remaining // n_jobs + (1 if i < remaining % n_jobs else 0) for i in range(n_jobs)]
     t0 = time.perf_counter()
     interrupted = False
+    failed: list[str] = []
     if remaining:
         if n_jobs == 1:
             try:
@@ -552,11 +553,14 @@ def run_study(spec: StudySpec, n_jobs: int = 1) -> dict[str, Any]:
             ctx = mp.get_context("spawn")
             procs = [ctx.Process(target=_worker_entry, args=(spec, i, shares[i]), name=f"hpo-worker-{i}")
                      for i in range(n_jobs) if shares[i] > 0]
-            for p in procs:
-                p.start()
             try:
+                for i, p in enumerate(procs):
+                    p.start()
+                    if i == 0:
+                        _wait_no_waiting_trials(study, procs[0])
                 for p in procs:
                     p.join()
+                failed = [f"{p.name} exit code {p.exitcode}" for p in procs if p.exitcode]
             except KeyboardInterrupt:
                 interrupted = True
                 import signal
@@ -565,13 +569,27 @@ def run_study(spec: StudySpec, n_jobs: int = 1) -> dict[str, Any]:
                     if p.is_alive() and p.pid is not None:
                         os.kill(p.pid, signal.SIGINT)
                 for p in procs:
+                    if p.pid is None:  # never started
+                        continue
                     p.join(timeout=60)
                     if p.is_alive():
                         p.terminate()
                         p.join()
     after = count_finished(study)
     return {"ran": after - before, "finished": after, "wall_s": time.perf_counter() - t0, "interrupted": interrupted,
-            "shares": shares}
+            "shares": shares, "worker_errors": failed}
+
+
+def _wait_no_waiting_trials(study, first, timeout: float = 300.0) -> None:
+    """Start the other workers only once the enqueued trials are taken: on SQLite, two processes popping one
+    WAITING trial at the same moment would both run it (SQLite ignores SELECT ... FOR UPDATE)."""
+    from optuna.trial import TrialState
+
+    end = time.time() + timeout
+    while time.time() < end and first.is_alive():
+        if not study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
+            return
+        time.sleep(0.05)
 
 
 # ---- outputs -------------------------------------------------------------------------------------

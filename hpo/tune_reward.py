@@ -227,7 +227,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'interrupted' if res['interrupted'] else 'done'}: {res['ran']} trials now, {res['finished']} finished "
           f"in the study, {res['wall_s']:.0f} s; best trial {written['best']}; states {written['states']}; "
           f"summary {out / 'summary.md'}", flush=True)
-    return 130 if res["interrupted"] else 0
+    if res["worker_errors"]:
+        print(f"worker processes failed: {', '.join(res['worker_errors'])} (see their traceback above); "
+              "rerun the same command to continue the study", file=sys.stderr)
+    if res["interrupted"]:
+        return 130
+    return 1 if res["worker_errors"] and res["finished"] < args.trials else 0
 
 
 if __name__ == "__main__":

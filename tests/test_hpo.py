@@ -162,7 +162,8 @@ def test_bad_options_are_rejected_before_any_work(tmp_path, flags, needle):
 
 def _check_all_trials_once(study, n: int) -> None:
     trials = study.get_trials()
-    assert [t.number for t in trials] == list(range(n))  # none lost, none duplicated
+    seen = [(t.number, t.state.name, t.user_attrs.get("error")) for t in trials]
+    assert [t.number for t in trials] == list(range(n)), seen  # none lost, none duplicated
     assert all(t.state == TrialState.COMPLETE for t in trials)
     assert len({t.user_attrs["pid"] for t in trials}) == 2  # both workers worked
 
