@@ -565,7 +565,11 @@ def run_study(spec: StudySpec, n_jobs: int = 1) -> dict[str, Any]:
                 interrupted = True
                 import signal
 
-                for p in procs:  # a terminal's Ctrl-C reached them already; a kill -INT of the parent did not
+                end = time.time() + 15  # a terminal's Ctrl-C reached the workers too: let them finish up first
+                for p in procs:
+                    if p.pid is not None:
+                        p.join(timeout=max(0.0, end - time.time()))
+                for p in procs:  # a kill -INT of the parent alone did not reach them
                     if p.is_alive() and p.pid is not None:
                         os.kill(p.pid, signal.SIGINT)
                 for p in procs:
