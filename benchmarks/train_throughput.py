@@ -1,15 +1,26 @@
 """Training throughput of MAPPO on Stable-Baselines3, as JSON lines (like benchmarks/env_throughput.py).
 
-    python benchmarks/train_throughput.py                 # one full MAPPO run at the paper budget
+    python benchmarks/train_throughput.py                 # MAPPO at the paper budget, fast path then stock SB3
     python benchmarks/train_throughput.py --env-steps 40000   # shorter; wall time extrapolated too
-    python benchmarks/train_throughput.py --stock         # SB3 as shipped: distribution checks on, Adam for-loop
+    python benchmarks/train_throughput.py --only fast     # one variant (fast or stock)
+
+Variants, both run in the same process one after the other (the machine is shared and noisy: compare
+them by the ratio of one run):
+
+- ``fast`` (the default of fv_sb3.train): :class:`fv_sb3.algorithms.FastOnPolicyMixin` rollouts and
+  updates, no distribution argument checks, Adam foreach;
+- ``stock``: SB3 as shipped: its own ``collect_rollouts`` / ``train``, distribution checks on, Adam for-loop;
+- ``switches`` (only with ``--only switches`` or ``--all``): SB3's own methods with the two earlier speed
+  switches (Adam foreach, no distribution checks), the default before the fast path.
 
 One agent-step is one VecEnv slot-step (one drone acting once), as SB3 counts. Metrics:
 
 - ``vecenv_<backend>_agent_steps_per_s``: the VecEnv alone (native and SuperSuit) under random actions
 - ``mappo_paper_budget_wall_s``: wall seconds of one MAPPO run at the paper budget (200k env steps =
   800k agent-steps, 8 envs x 128 steps, batch 256, 4 epochs), defaults, 1 torch thread, no evaluation
-  or checkpoints (measured, or extrapolated from ``--env-steps`` when shorter: ``..._extrapolated``)
+  or checkpoints (measured, or extrapolated from ``--env-steps`` when shorter: ``..._extrapolated``),
+  fast path; ``mappo_paper_budget_stock_wall_s`` the same for stock SB3, ``mappo_fast_vs_stock_ratio``
+  fast wall / stock wall
 - ``mappo_rollout_agent_steps_per_s``: agent-steps collected per second of rollout phase
 - ``mappo_update_agent_steps_per_s``: rollout agent-steps consumed per second of update phase (4 epochs)
 """
@@ -44,7 +55,7 @@ def bench_vecenv(backend: str, seconds: float = 3.0) -> None:
         venv.close()
 
 
-def bench_mappo(env_steps: int, stock: bool, backend: str) -> None:
+def bench_mappo(env_steps: int, variant: str, backend: str) -> float:
     import torch as th
 
     from fv_sb3.train import TrainConfig, build_model, resolve
@@ -54,6 +65,9 @@ def bench_mappo(env_steps: int, stock: bool, backend: str) -> None:
     cfg, hp = resolve(TrainConfig(method="mappo", env_steps=env_steps, run_dir="/tmp/unused", backend=backend))
     env = make_vec_env(cfg.scenario, n_envs=cfg.n_envs, seed=0, reward_mode=cfg.reward_mode, backend=backend)
     model = build_model(cfg, hp, env)
+    stock = variant == "stock"
+    if variant != "fast":
+        model.fast = False
     if stock:
         model.validate_distribution_args = True
         for g in model.policy.optimizer.param_groups:
@@ -74,28 +88,39 @@ def bench_mappo(env_steps: int, stock: bool, backend: str) -> None:
     env.close()
     steps = model.num_timesteps
     rollout_s = wall - update["s"]
-    tag = dict(stock=stock, backend=backend, env_steps=steps // n_agents, agent_steps=steps, torch_threads=1)
+    tag = dict(variant=variant, backend=backend, env_steps=steps // n_agents, agent_steps=steps, torch_threads=1)
     paper_agent_steps = 200_000 * n_agents
+    v = "" if variant == "fast" else f"_{variant}"
+    paper_wall = wall * paper_agent_steps / steps
     if steps >= paper_agent_steps:
-        emit("mappo_paper_budget_wall_s", wall, "s", **tag)
+        emit(f"mappo_paper_budget{v}_wall_s", wall, "s", **tag)
     else:
-        emit("mappo_paper_budget_wall_s_extrapolated", wall * paper_agent_steps / steps, "s", measured_wall_s=round(wall, 2), **tag)
-    emit("mappo_rollout_agent_steps_per_s", steps / rollout_s, "agent-steps/s", rollout_s=round(rollout_s, 2), **tag)
-    emit("mappo_update_agent_steps_per_s", steps / update["s"], "agent-steps/s", update_s=round(update["s"], 2), **tag)
-    emit("mappo_agent_steps_per_s", steps / wall, "agent-steps/s", **tag)
+        emit(f"mappo_paper_budget{v}_wall_s_extrapolated", paper_wall, "s", measured_wall_s=round(wall, 2), **tag)
+    emit(f"mappo{v}_rollout_agent_steps_per_s", steps / rollout_s, "agent-steps/s", rollout_s=round(rollout_s, 2), **tag)
+    emit(f"mappo{v}_update_agent_steps_per_s", steps / update["s"], "agent-steps/s", update_s=round(update["s"], 2), **tag)
+    emit(f"mappo{v}_agent_steps_per_s", steps / wall, "agent-steps/s", **tag)
+    return paper_wall
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env-steps", type=int, default=200_000, help="simulator steps of the MAPPO run (paper: 200000)")
-    p.add_argument("--stock", action="store_true", help="SB3 as shipped (for the before/after comparison)")
+    p.add_argument("--only", choices=("fast", "stock", "switches"), help="run one variant (default: fast, then stock SB3)")
+    p.add_argument("--all", action="store_true", help="also run the 'switches' variant (SB3's methods, earlier speed switches)")
     p.add_argument("--backend", default="native", choices=("native", "supersuit"), help="VecEnv backend of the MAPPO run")
     p.add_argument("--skip-vecenv", action="store_true", help="skip the VecEnv-only measurements")
     a = p.parse_args()
     if not a.skip_vecenv:
         for backend in ("native", "supersuit"):
             bench_vecenv(backend)
-    bench_mappo(a.env_steps, a.stock, a.backend)
+    walls = {}
+    variants = [a.only] if a.only else ["fast", "stock"] + (["switches"] if a.all else [])
+    for variant in variants:
+        walls[variant] = bench_mappo(a.env_steps, variant, a.backend)
+    if "fast" in walls and "stock" in walls:
+        emit("mappo_fast_vs_stock_ratio", walls["fast"] / walls["stock"], "ratio", env_steps=a.env_steps, backend=a.backend)
+    if "fast" in walls and "switches" in walls:
+        emit("mappo_fast_vs_switches_ratio", walls["fast"] / walls["switches"], "ratio", env_steps=a.env_steps, backend=a.backend)
 
 
 if __name__ == "__main__":

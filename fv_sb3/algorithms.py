@@ -9,12 +9,19 @@ it (``normalize_value=True``) and logs both rates (``train/learning_rate_actor``
 ``train/learning_rate_critic``).
 
 Nothing else of SB3's algorithms is changed: same losses, same minibatching, same schedules.
+:class:`FastOnPolicyMixin` runs PPO's and MaskablePPO's rollouts and updates with the same math and
+random draws but far less overhead (``fast = False`` falls back to SB3's methods).
 """
 
 from __future__ import annotations
 
+import numpy as np
+import torch as th
+from gymnasium import spaces
 from sb3_contrib import MaskablePPO, RecurrentPPO
 from stable_baselines3 import PPO
+from stable_baselines3.common.utils import explained_variance
+from torch.nn import functional as F
 
 
 class GroupLRMixin:
@@ -57,12 +64,304 @@ class GroupLRMixin:
         super().train()  # type: ignore[misc]
 
 
-class CTDEPPO(GroupLRMixin, PPO):
+# ---- the fast path: SB3's rollout and update math with fewer Python and tensor ops ----------------
+
+_FINFO_MIN = th.finfo(th.float32).min
+_HUGE_NEG = -1e8
+
+
+def _categorical(raw_logits: th.Tensor, masks: th.Tensor | None = None) -> th.Tensor:
+    """Normalised logits exactly as torch's ``Categorical(logits=...)`` (and sb3-contrib's masking) build them."""
+    logits = raw_logits - raw_logits.logsumexp(-1, keepdim=True)
+    if masks is not None:
+        # MaskableCategorical: Categorical(logits) then where(mask, normalised, -1e8), normalised again
+        logits = th.where(masks, logits, th.tensor(_HUGE_NEG, dtype=logits.dtype))
+        logits = logits - logits.logsumexp(-1, keepdim=True)
+    return logits
+
+
+def _entropy(logits: th.Tensor, probs: th.Tensor, masks: th.Tensor | None) -> th.Tensor:
+    if masks is None:  # torch Categorical.entropy
+        return -(th.clamp(logits, min=_FINFO_MIN) * probs).sum(-1)
+    return -th.where(masks, logits * probs, th.tensor(0.0)).sum(-1)  # MaskableCategorical.entropy
+
+
+class FastOnPolicyMixin:
+    """``collect_rollouts`` and ``train`` of SB3's PPO (and sb3-contrib's MaskablePPO), same math, lighter.
+
+    What is learned does not change: the same losses in the same order, the same minibatches (one
+    ``np.random.permutation`` per epoch, as ``RolloutBuffer.get``), the same action sampling (one
+    ``torch.multinomial`` on the same probabilities per step, as ``Categorical.sample``), the same
+    timeout bootstrapping, callbacks called at every step with the same locals. What is saved:
+    building torch distributions (two normalisations per Categorical, validation), per-minibatch
+    index copies in numpy and numpy->torch conversions (the rollout is converted once per update),
+    the critic's input concatenation per minibatch (done once per update), per-minibatch ``.item()``
+    logging (accumulated and converted once), autograd graphs for logging-only values.
+
+    ``fast = False`` (attribute, or ``TrainConfig.fast``) runs SB3's own methods. The fast path
+    is used only where it is exactly SB3's math: a CTDE policy with the flatten features extractor,
+    a Discrete action space, SB3's rollout buffer class, no gSDE; anything else falls back.
+    """
+
+    fast: bool = True
+
+    # ---- when the fast path applies --------------------------------------------------------------
+
+    def _fast_applicable(self) -> bool:
+        from stable_baselines3.common.torch_layers import FlattenExtractor
+
+        from fv_sb3.policies import CTDEActorCriticPolicy, CTDEMaskablePolicy
+
+        p = getattr(self, "policy", None)
+        if not getattr(self, "fast", False) or not isinstance(p, (CTDEActorCriticPolicy, CTDEMaskablePolicy)):
+            return False
+        from stable_baselines3.common.buffers import RolloutBuffer
+
+        buf_ok = type(self.rollout_buffer) is (self._fast_buffer_class() or RolloutBuffer)  # type: ignore[attr-defined]
+        return (
+            buf_ok
+            and isinstance(self.action_space, spaces.Discrete)  # type: ignore[attr-defined]
+            and not getattr(self, "use_sde", False)
+            and p.share_features_extractor
+            and type(p.features_extractor) is FlattenExtractor
+            and not p.mlp_extractor.sliced_inputs
+            and len(self.observation_space.shape) == 1  # type: ignore[attr-defined]
+        )
+
+    def _fast_buffer_class(self):
+        return None
+
+    # ---- policy pieces ---------------------------------------------------------------------------
+
+    def _branches(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Actor and critic inputs of a batch of CTDE observations (the MlpExtractor's own slicing)."""
+        mlp = self.policy.mlp_extractor  # type: ignore[attr-defined]
+        return mlp.actor_slice(obs), mlp.critic_slice(obs)
+
+    def _values(self, critic_in: th.Tensor) -> th.Tensor:
+        p = self.policy  # type: ignore[attr-defined]
+        return p.value_net(p.mlp_extractor.value_net(critic_in))
+
+    def _act(self, obs: th.Tensor, masks: th.Tensor | None) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """What ``policy.forward(obs)`` returns (actions, de-normalised values, log-probs), same sampling."""
+        p = self.policy  # type: ignore[attr-defined]
+        a_in, c_in = self._branches(obs)
+        values = p._denorm(p.value_net(p.mlp_extractor.value_net(c_in)))
+        logits = _categorical(p.action_net(p.mlp_extractor.policy_net(a_in)), masks)
+        probs = th.softmax(logits, -1)
+        actions = th.multinomial(probs.reshape(-1, probs.shape[-1]), 1, True).T.reshape(probs.shape[:-1])
+        log_prob = logits.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+        return actions, values, log_prob
+
+    # ---- rollouts ----------------------------------------------------------------------------------
+
+    def _rollout_masks(self, env) -> np.ndarray | None:
+        return None
+
+    def _fast_rollout_args_ok(self, args: tuple, kwargs: dict) -> bool:
+        return not args and not kwargs
+
+    def collect_rollouts(self, env, callback, rollout_buffer, n_rollout_steps: int, *args, **kwargs) -> bool:  # type: ignore[override]
+        if not self._fast_rollout_args_ok(args, kwargs) or not self._fast_applicable():
+            return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps, *args, **kwargs)  # type: ignore[misc]
+        assert self._last_obs is not None, "No previous observation was provided"  # type: ignore[attr-defined]
+        policy = self.policy  # type: ignore[attr-defined]
+        policy.set_training_mode(False)
+        n_steps = 0
+        rollout_buffer.reset()
+        callback.on_rollout_start()
+        buf = rollout_buffer
+        n_envs = env.num_envs
+        gamma = self.gamma  # type: ignore[attr-defined]
+        while n_steps < n_rollout_steps:
+            action_masks = self._rollout_masks(env)
+            with th.no_grad():
+                obs_tensor = th.as_tensor(self._last_obs)  # type: ignore[attr-defined]
+                m = None if action_masks is None else th.as_tensor(action_masks, dtype=th.bool).reshape(n_envs, -1)
+                actions_t, values, log_probs = self._act(obs_tensor, m)
+            actions = actions_t.numpy()
+            clipped_actions = actions
+            new_obs, rewards, dones, infos = env.step(clipped_actions)
+            self.num_timesteps += n_envs  # type: ignore[attr-defined]
+            callback.update_locals(locals())
+            if not callback.on_step():
+                return False
+            self._update_info_buffer(infos, dones)  # type: ignore[attr-defined]
+            n_steps += 1
+            actions = actions.reshape(-1, 1)
+            if dones.any():
+                # timeout bootstrapping (SB3 issue #633); one critic pass per slot as SB3 (a batched pass
+                # rounds differently, and this runs only at the time limit)
+                for i in np.flatnonzero(dones):
+                    info = infos[i]
+                    if info.get("terminal_observation") is not None and info.get("TimeLimit.truncated", False):
+                        term = th.as_tensor(np.asarray(info["terminal_observation"], dtype=np.float32)).reshape(1, -1)
+                        with th.no_grad():
+                            terminal_value = policy._denorm(self._values(self._branches(term)[1]))[0]
+                        rewards[i] += gamma * terminal_value
+            pos = buf.pos
+            buf.observations[pos] = self._last_obs  # type: ignore[attr-defined]
+            buf.actions[pos] = actions
+            buf.rewards[pos] = rewards
+            buf.episode_starts[pos] = self._last_episode_starts  # type: ignore[attr-defined]
+            buf.values[pos] = values.numpy().reshape(-1)
+            buf.log_probs[pos] = log_probs.numpy()
+            if action_masks is not None:
+                buf.action_masks[pos] = action_masks.reshape((n_envs, buf.mask_dims))
+            buf.pos += 1
+            if buf.pos == buf.buffer_size:
+                buf.full = True
+            self._last_obs = new_obs  # type: ignore[attr-defined]
+            self._last_episode_starts = dones  # type: ignore[attr-defined]
+        with th.no_grad():
+            values = policy._denorm(self._values(self._branches(th.as_tensor(new_obs))[1]))
+        rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)
+        callback.update_locals(locals())
+        callback.on_rollout_end()
+        return True
+
+    # ---- update ------------------------------------------------------------------------------------
+
+    def _train_masks(self, buf) -> th.Tensor | None:
+        return None
+
+    def _normalize_single_minibatch(self) -> bool:
+        return True  # PPO skips advantage normalisation for minibatches of one; MaskablePPO does not
+
+    def train(self) -> None:
+        if not self._fast_applicable():
+            return super().train()  # type: ignore[misc]
+        policy = self.policy  # type: ignore[attr-defined]
+        policy.set_training_mode(True)
+        self._update_learning_rate(policy.optimizer)  # type: ignore[attr-defined]
+        progress = self._current_progress_remaining  # type: ignore[attr-defined]
+        clip_range = self.clip_range(progress)  # type: ignore[attr-defined]
+        clip_range_vf = self.clip_range_vf(progress) if self.clip_range_vf is not None else None  # type: ignore[attr-defined]
+        buf = self.rollout_buffer  # type: ignore[attr-defined]
+        # what RolloutBuffer.get does once per rollout (the buffer is left in the same state)
+        names = ["observations", "actions", "values", "log_probs", "advantages", "returns"]
+        masks = None
+        if hasattr(buf, "action_masks"):
+            names.append("action_masks")
+        if not buf.generator_ready:
+            for name in names:
+                buf.__dict__[name] = buf.swap_and_flatten(buf.__dict__[name])
+            buf.generator_ready = True
+        n = buf.buffer_size * buf.n_envs
+        obs = th.as_tensor(buf.observations)
+        actor_all, critic_all = (t.contiguous() for t in self._branches(obs))
+        actions_all = th.as_tensor(buf.actions).long().flatten()
+        old_values_all = th.as_tensor(buf.values).flatten()
+        old_log_prob_all = th.as_tensor(buf.log_probs).flatten()
+        adv_all = th.as_tensor(buf.advantages).flatten()
+        returns_all = th.as_tensor(buf.returns).flatten()
+        if "action_masks" in names:
+            masks = th.as_tensor(buf.action_masks.reshape(n, -1), dtype=th.bool)
+        mlp = policy.mlp_extractor
+        params = list(policy.parameters())
+        optimizer = policy.optimizer
+        ent_coef, vf_coef = self.ent_coef, self.vf_coef  # type: ignore[attr-defined]
+        normalize = self.normalize_advantage  # type: ignore[attr-defined]
+        bs = self.batch_size  # type: ignore[attr-defined]
+        target_kl = self.target_kl  # type: ignore[attr-defined]
+        entropy_losses: list[th.Tensor] = []
+        pg_losses: list[th.Tensor] = []
+        value_losses: list[th.Tensor] = []
+        clip_fractions: list[th.Tensor] = []
+        approx_kl_divs: list[th.Tensor] = []
+        continue_training = True
+        loss = None
+        for epoch in range(self.n_epochs):  # type: ignore[attr-defined]
+            approx_kl_divs = []
+            perm = th.as_tensor(np.random.permutation(n))  # the same draw as RolloutBuffer.get
+            for start in range(0, n, bs):
+                mb = perm[start : start + bs]
+                latent_pi = mlp.policy_net(actor_all[mb])
+                latent_vf = mlp.value_net(critic_all[mb])
+                m = None if masks is None else masks[mb]
+                logits = _categorical(policy.action_net(latent_pi), m)
+                log_prob = logits.gather(-1, actions_all[mb].unsqueeze(-1)).squeeze(-1)
+                values = policy.value_net(latent_vf).flatten()
+                entropy = _entropy(logits, th.softmax(logits, -1), m)
+                advantages = adv_all[mb]
+                if normalize and (len(advantages) > 1 or not self._normalize_single_minibatch()):
+                    advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+                old_log_prob = old_log_prob_all[mb]
+                ratio = th.exp(log_prob - old_log_prob)
+                policy_loss_1 = advantages * ratio
+                policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
+                policy_loss = -th.min(policy_loss_1, policy_loss_2).mean()
+                if clip_range_vf is None:
+                    values_pred = values
+                else:
+                    old_values = old_values_all[mb]
+                    values_pred = old_values + th.clamp(values - old_values, -clip_range_vf, clip_range_vf)
+                value_loss = F.mse_loss(returns_all[mb], values_pred)
+                entropy_loss = -th.mean(entropy)
+                loss = policy_loss + ent_coef * entropy_loss + vf_coef * value_loss
+                with th.no_grad():
+                    pg_losses.append(policy_loss.detach())
+                    value_losses.append(value_loss.detach())
+                    entropy_losses.append(entropy_loss.detach())
+                    clip_fractions.append(th.mean((th.abs(ratio - 1) > clip_range).float()))
+                    log_ratio = log_prob - old_log_prob
+                    approx_kl_div = th.mean((th.exp(log_ratio) - 1) - log_ratio)
+                    approx_kl_divs.append(approx_kl_div)
+                if target_kl is not None and approx_kl_div.item() > 1.5 * target_kl:
+                    continue_training = False
+                    if self.verbose >= 1:  # type: ignore[attr-defined]
+                        print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div.item():.2f}")
+                    break
+                optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)  # type: ignore[attr-defined]
+                optimizer.step()
+            self._n_updates += 1  # type: ignore[attr-defined]
+            if not continue_training:
+                break
+        explained_var = explained_variance(buf.values.flatten(), buf.returns.flatten())
+
+        def mean(xs: list[th.Tensor]) -> float:  # = np.mean of the per-minibatch .item() floats
+            return float(np.mean(th.stack(xs).numpy().astype(np.float64))) if xs else float("nan")
+
+        log = self.logger  # type: ignore[attr-defined]
+        log.record("train/entropy_loss", mean(entropy_losses))
+        log.record("train/policy_gradient_loss", mean(pg_losses))
+        log.record("train/value_loss", mean(value_losses))
+        log.record("train/approx_kl", mean(approx_kl_divs))
+        log.record("train/clip_fraction", mean(clip_fractions))
+        if loss is not None:
+            log.record("train/loss", loss.item())
+        log.record("train/explained_variance", explained_var)
+        log.record("train/n_updates", self._n_updates, exclude="tensorboard")  # type: ignore[attr-defined]
+        log.record("train/clip_range", clip_range)
+        if clip_range_vf is not None:
+            log.record("train/clip_range_vf", clip_range_vf)
+
+
+class CTDEPPO(GroupLRMixin, FastOnPolicyMixin, PPO):
     """SB3 PPO with per-group learning rates (use with :class:`fv_sb3.policies.CTDEActorCriticPolicy`)."""
 
 
-class CTDEMaskablePPO(GroupLRMixin, MaskablePPO):
+class CTDEMaskablePPO(GroupLRMixin, FastOnPolicyMixin, MaskablePPO):
     """sb3-contrib MaskablePPO with per-group learning rates (:class:`fv_sb3.policies.CTDEMaskablePolicy`)."""
+
+    def _fast_buffer_class(self):
+        from sb3_contrib.common.maskable.buffers import MaskableRolloutBuffer
+
+        return MaskableRolloutBuffer
+
+    def _fast_rollout_args_ok(self, args: tuple, kwargs: dict) -> bool:
+        use_masking = args[0] if args else kwargs.get("use_masking", True)
+        return len(args) + len(kwargs) <= 1 and bool(use_masking)
+
+    def _rollout_masks(self, env) -> np.ndarray | None:
+        from sb3_contrib.common.maskable.utils import get_action_masks
+
+        return get_action_masks(env)
+
+    def _normalize_single_minibatch(self) -> bool:
+        return False
 
 
 class CTDERecurrentPPO(GroupLRMixin, RecurrentPPO):
@@ -74,4 +373,4 @@ def current_learning_rates(model) -> dict[str, float]:
     return {g.get("name", str(i)): float(g["lr"]) for i, g in enumerate(model.policy.optimizer.param_groups)}
 
 
-__all__ = ["CTDEPPO", "CTDEMaskablePPO", "CTDERecurrentPPO", "GroupLRMixin", "current_learning_rates"]
+__all__ = ["CTDEPPO", "CTDEMaskablePPO", "CTDERecurrentPPO", "FastOnPolicyMixin", "GroupLRMixin", "current_learning_rates"]

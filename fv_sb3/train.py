@@ -207,6 +207,9 @@ class TrainConfig:
     """torch device"""
     torch_threads: int = 1
     """torch threads of this process (1: steady timings on small nets, SB3-STACK.md trap 12)"""
+    fast: bool = True
+    """PPO / MaskablePPO rollouts and updates through fv_sb3.algorithms.FastOnPolicyMixin (the same math
+    and random draws as SB3, about 2x faster); False: SB3's own collect_rollouts / train"""
     progress_bar: bool = True
     """show SB3's progress bar"""
     tensorboard: bool = True
@@ -239,6 +242,8 @@ def validate_config(cfg: TrainConfig) -> None:
         raise _bad("eval_episodes", cfg.eval_episodes, "an integer >= 1")
     if not 0 <= cfg.eval_seed_base <= 1_000_000_000 - cfg.eval_episodes:
         raise _bad("eval_seed_base", cfg.eval_seed_base, "0 .. 1e9 - eval_episodes (training seeds start at 1e9)")
+    if not isinstance(cfg.fast, bool):
+        raise _bad("fast", cfg.fast, "True or False")
     if not isinstance(cfg.torch_threads, int) or cfg.torch_threads < 1:
         raise _bad("torch_threads", cfg.torch_threads, "an integer >= 1")
     if not isinstance(cfg.env_overrides, Mapping):
@@ -317,6 +322,7 @@ def build_model(cfg: TrainConfig, hp: Hyperparams, env, tensorboard_log: str | N
         device=cfg.device,
         verbose=cfg.verbose,
     )
+    model.fast = bool(cfg.fast)
     model.fv_method = cfg.method
     model.fv_scenario = cfg.scenario
     model.fv_env_overrides = dict(cfg.env_overrides)
@@ -455,6 +461,7 @@ def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Seq
         total = cfg.env_steps * n_agents
         if _resume_from is not None:
             model = load_model(_resume_from, env=env, device=cfg.device)
+            model.fast = bool(cfg.fast)
             # fresh training episodes after a resume: skip every env seed the first part could have used
             env.venv.episode_offset = model.num_timesteps // env.num_envs + 1
             reset = False

@@ -148,20 +148,62 @@ def test_short_training_on_easy_beats_random(tmp_path):
     assert learned["episode_reward_mean"] > rand["episode_reward_mean"] + 2 * rand["episode_reward_std"] / np.sqrt(20)
 
 
-def test_speed_switches_do_not_change_what_is_learned(tmp_path):
-    """Adam's foreach kernel and skipping distribution checks: the same parameters as stock SB3 after training."""
+def _train_tiny(tmp_path, method, fast, seen_cls, seen, logs):
     from fv_sb3.train import build_model, resolve
     from fv_sb3.vec_env import make_vec_env
 
-    models = []
-    for stock in (False, True):
-        cfg, hp = resolve(tiny(tmp_path, f"s{stock}"))
-        m = build_model(cfg, hp, make_vec_env("easy", n_envs=4, seed=0))
-        if stock:
-            m.validate_distribution_args = True
-            for g in m.policy.optimizer.param_groups:
-                g["foreach"] = None
-        m.learn(cfg.env_steps * 4)
-        models.append(m)
-    for a, b in zip(models[0].policy.parameters(), models[1].policy.parameters(), strict=False):
+    # 4 copies x 16 steps x 8 rollouts = 128 steps per copy; a time limit of 10 steps truncates episodes,
+    # so the terminal-observation bootstrapping is compared too
+    cfg, hp = resolve(tiny(tmp_path, f"s{fast}", method=method, env_steps=4 * 16 * 8, fast=fast))
+    m = build_model(cfg, hp, make_vec_env("easy", n_envs=4, seed=0, env_overrides={"max_steps": 10}))
+    if not fast:
+        m.validate_distribution_args = True
+        for g in m.policy.optimizer.param_groups:
+            g["foreach"] = None
+    assert m._fast_applicable() is fast
+    cb = seen_cls()
+    m.learn(cfg.env_steps * 4, callback=cb)
+    seen.append((cb.steps, cb.dones, cb.truncated, cb.rollouts))
+    logs.append(dict(m.logger.name_to_value))
+    return m
+
+
+@pytest.mark.parametrize("method", ["mappo", "mappo_masked", "cppo"])
+def test_speed_switches_do_not_change_what_is_learned(tmp_path, method):
+    """The fast path (FastOnPolicyMixin rollouts and updates, Adam foreach, no distribution checks) learns
+    exactly what stock SB3 learns: same actions, rollout buffer, logged losses and parameters."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Seen(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.steps, self.dones, self.truncated, self.rollouts = 0, 0, 0, 0
+
+        def _on_step(self):
+            self.steps += 1
+            self.dones += int(np.sum(self.locals["dones"]))
+            self.truncated += sum(bool(i.get("TimeLimit.truncated")) for i in self.locals["infos"])
+            assert len(self.locals["infos"]) == len(self.locals["new_obs"]) == len(self.locals["actions"])
+            return True
+
+        def _on_rollout_end(self):
+            self.rollouts += 1
+
+    models, seen, logs = [], [], []
+    threads = th.get_num_threads()
+    th.set_num_threads(1)  # SB3-STACK.md trap 12: 2 threads make these small updates 10x slower here
+    try:
+        for fast in (True, False):
+            models.append(_train_tiny(tmp_path, method, fast, Seen, seen, logs))
+    finally:
+        th.set_num_threads(threads)
+    assert seen[0] == seen[1] and seen[0][2] > 0  # timeout bootstrapping was exercised
+    fast_m, stock_m = models
+    assert len(fast_m.ep_info_buffer) == len(stock_m.ep_info_buffer) > 0
+    for name in ("observations", "actions", "rewards", "returns", "advantages", "log_probs"):
+        assert np.allclose(getattr(fast_m.rollout_buffer, name), getattr(stock_m.rollout_buffer, name), atol=1e-6), name
+    for k in ("train/value_loss", "train/policy_gradient_loss", "train/entropy_loss", "train/approx_kl",
+              "train/clip_fraction", "train/loss", "train/explained_variance", "train/n_updates"):
+        assert logs[0][k] == pytest.approx(logs[1][k], rel=1e-5, abs=1e-7), k
+    for a, b in zip(fast_m.policy.parameters(), stock_m.policy.parameters(), strict=True):
         assert th.allclose(a, b, atol=1e-6)
