@@ -209,7 +209,7 @@ class TrainConfig:
     """torch threads of this process (1: steady timings on small nets, SB3-STACK.md trap 12)"""
     fast: bool = True
     """PPO / MaskablePPO rollouts and updates through fv_sb3.algorithms.FastOnPolicyMixin (the same math
-    and random draws as SB3, about 2x faster); False: SB3's own collect_rollouts / train"""
+    and random draws as SB3, less Python overhead); False: SB3's own collect_rollouts / train"""
     progress_bar: bool = True
     """show SB3's progress bar"""
     tensorboard: bool = True
