@@ -10,7 +10,7 @@ it (``normalize_value=True``) and logs both rates (``train/learning_rate_actor``
 
 Nothing else of SB3's algorithms is changed: same losses, same minibatching, same schedules.
 :class:`FastOnPolicyMixin` runs PPO's and MaskablePPO's rollouts and updates with the same math and
-random draws but far less overhead (``fast = False`` falls back to SB3's methods).
+random draws but less Python overhead (``fast = False`` falls back to SB3's methods).
 """
 
 from __future__ import annotations
