@@ -741,7 +741,7 @@ def _summary(study, s: TuneSettings, info, states, best, pareto, importances, no
         lines.append(f"Trial {best.number}: " + ", ".join(f"{n} = {v:.4g}" for n, v in zip(names, best.values, strict=False)))
         t0 = next((t for t in complete if t.number == 0), None)
         if t0 is not None and not s.multi_objective:
-            lines.append(f"; the paper's defaults (trial 0) at the same budget: {names[0]} = {t0.values[0]:.4g}")
+            lines += ["", f"The paper's defaults (trial 0) at the same budget: {names[0]} = {t0.values[0]:.4g}."]
         lines += ["", "`best.yaml` (PPO in the `default:` block, reward weights in `env_overrides:`):", "",
                   "| parameter | value |", "|-|-|"]
         for k, v in best.params.items():

@@ -30,7 +30,7 @@ EPISODE_KEY = {"episode_reward_mean": "episode_reward"}
 
 
 def _job(args: tuple) -> dict:
-    variant, seed, run_dir, method, scenario, env_steps, hp_file, env_overrides, episodes = args
+    variant, seed, run_dir, method, scenario, env_steps, hp_file, env_overrides, episodes, eval_dir = args
     import yaml  # noqa: F401
 
     from fv_sb3.train import FINAL_MODEL, TrainConfig, load_model, train
@@ -52,7 +52,8 @@ def _job(args: tuple) -> dict:
                   seed=FINAL_SEED_BASE, env_overrides={})
     row = {"variant": variant, "seed": seed, "run_dir": run_dir, "wall_s": wall, **{m: float(ev[m]) for m in METRICS},
            "episodes": {m: [float(e[EPISODE_KEY.get(m, m)]) for e in ev["per_episode"]] for m in METRICS}}
-    (Path(run_dir) / "default_reward_eval.json").write_text(json.dumps(row, indent=2))
+    Path(eval_dir).mkdir(parents=True, exist_ok=True)  # ours, also for a reused run folder
+    (Path(eval_dir) / "default_reward_eval.json").write_text(json.dumps(row, indent=2))
     print(f"{variant} seed {seed}: reward {row['episode_reward_mean']:.1f}, completion {row['completion_rate']:.1f}%"
           + (f" ({wall:.0f} s)" if wall else " (reused)"), flush=True)
     return row
@@ -139,7 +140,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--env-steps", type=int, default=200_000, help="training budget per run (default: 200000)")
     p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per run (default: 10)")
     p.add_argument("--n-jobs", type=int, default=1, help="worker processes (default: 1)")
-    p.add_argument("--defaults-from", default=None, help="folder with default runs (*/final_model.zip) to reuse")
+    p.add_argument("--defaults-from", default=None,
+                   help="folder with default runs to reuse, e.g. the ablation's reports/network_aware/runs")
+    p.add_argument("--defaults-pattern", default="{method}_s{seed}/train",
+                   help="run folder of seed S below --defaults-from (default: the ablation's {method}_s{seed}/train); "
+                        "a seed without final_model.zip there is trained here")
     a = p.parse_args(argv)
     import yaml
 
@@ -154,20 +159,20 @@ def main(argv: list[str] | None = None) -> int:
     trial = head.split("trial ")[1].split(" ")[0] if "trial " in head else None
     jobs = []
     for s in range(a.seeds):
-        jobs.append(("tuned", s, str(study_dir / "final" / "tuned" / f"seed_{s}"), a.method, a.scenario, a.env_steps,
-                     str(best), tuned_env, a.episodes))
-    defaults_desc = f"fv_sb3/hyperparams/{a.method}.yml and the Table II reward, trained here"
-    if a.defaults_from:
-        found = sorted(Path(a.defaults_from).glob("**/final_model.zip"))[: a.seeds]
-        if len(found) < 2:
-            p.error(f"--defaults-from {a.defaults_from}: found {len(found)} final_model.zip, need >= 2")
-        for i, f in enumerate(found):
-            jobs.append(("default", i, str(f.parent), a.method, a.scenario, a.env_steps, None, {}, a.episodes))
-        defaults_desc = f"reused from {a.defaults_from} ({len(found)} runs)"
-    else:
-        for s in range(a.seeds):
-            jobs.append(("default", s, str(study_dir / "final" / "default" / f"seed_{s}"), a.method, a.scenario,
-                         a.env_steps, None, {}, a.episodes))
+        tdir = str(study_dir / "final" / "tuned" / f"seed_{s}")
+        jobs.append(("tuned", s, tdir, a.method, a.scenario, a.env_steps, str(best), tuned_env, a.episodes, tdir))
+    reused = []
+    for s in range(a.seeds):
+        run_dir = eval_dir = study_dir / "final" / "default" / f"seed_{s}"
+        if a.defaults_from:
+            cand = Path(a.defaults_from) / a.defaults_pattern.format(method=a.method, seed=s)
+            if (cand / "final_model.zip").exists():
+                run_dir = cand
+                reused.append(str(cand))
+        jobs.append(("default", s, str(run_dir), a.method, a.scenario, a.env_steps, None, {}, a.episodes, str(eval_dir)))
+    defaults_desc = (f"fv_sb3/hyperparams/{a.method}.yml and the Table II reward; "
+                     + (f"{len(reused)} of {a.seeds} runs reused from {a.defaults_from} (`{a.defaults_pattern}`), "
+                        f"the others trained here" if a.defaults_from else "trained here"))
     jobs.sort(key=lambda j: (j[1], j[0]))  # interleave variants
     if a.n_jobs == 1:
         rows = [_job(j) for j in jobs]
