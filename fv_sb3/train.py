@@ -136,6 +136,26 @@ def load_hyperparams(
     return hp
 
 
+def load_env_overrides(file: str | Path | None) -> dict[str, Any]:
+    """The ``env_overrides:`` block of a hyperparameter YAML (e.g. the tuned reward weights of
+    ``hpo/tune_reward.py``'s ``best.yaml``): env options applied to training, ``{}`` if absent."""
+    if file is None:
+        return {}
+    data = yaml.safe_load(Path(file).read_text()) or {}
+    block = data.get("env_overrides") or {}
+    if not isinstance(block, Mapping):
+        raise ValueError(f"{file}: 'env_overrides:' must be a mapping of env option -> value")
+    return dict(block)
+
+
+def evaluation_overrides(env_overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """The env options an evaluation keeps: all but the reward coefficients, so that KPIs (episode
+    reward included) are always measured under the scenario's default (Table II) reward."""
+    from fv_sb3.env.config import FIELDS
+
+    return {k: v for k, v in env_overrides.items() if FIELDS[k].metadata["section"] != "reward"}
+
+
 def _validate_hyperparams(hp: Hyperparams, where: str) -> None:
     w = f" (in {where} or the hyperparams overrides)"
     for k in ("n_envs", "n_steps", "batch_size", "n_epochs", "env_steps", "lstm_hidden_size"):
@@ -250,15 +270,18 @@ def validate_config(cfg: TrainConfig) -> None:
         raise _bad("env_overrides", cfg.env_overrides, "a mapping of env option -> value")
     from fv_sb3.env import make_config
 
-    make_config(cfg.scenario, **dict(cfg.env_overrides))  # raises ConfigError naming scenario / option
     load_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams)
+    # raises ConfigError naming scenario / option
+    make_config(cfg.scenario, **{**load_env_overrides(cfg.hyperparams_file), **dict(cfg.env_overrides)})
 
 
 def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
     """Validated copy of ``cfg`` with every ``None`` filled from the method's hyperparameters."""
     validate_config(cfg)
     hp = load_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams)
-    cfg = dataclasses.replace(cfg, env_overrides=dict(cfg.env_overrides), hyperparams=dict(cfg.hyperparams))
+    # the YAML's env_overrides (tuned reward weights) apply to training; explicit ones win
+    env_overrides = {**load_env_overrides(cfg.hyperparams_file), **dict(cfg.env_overrides)}
+    cfg = dataclasses.replace(cfg, env_overrides=env_overrides, hyperparams=dict(cfg.hyperparams))
     if cfg.env_steps is None:
         cfg.env_steps = hp.env_steps
     if cfg.n_envs is None:
@@ -357,13 +380,18 @@ def evaluate_model(
     env_overrides: Mapping[str, Any] | None = None,
     deterministic: bool = False,
 ) -> dict[str, Any]:
-    """KPIs of ``model`` under the evaluation protocol (episode i on env seed ``seed + i``), sampled actions by default."""
+    """KPIs of ``model`` under the evaluation protocol (episode i on env seed ``seed + i``), sampled actions by default.
+
+    Reward coefficients in ``env_overrides`` are dropped (:func:`evaluation_overrides`): the KPIs are
+    measured under the scenario's default reward, whatever reward the model was trained on.
+    """
     from fv_sb3.deploy import policy_from_model
     from fv_sb3.evaluation import evaluate
 
     scenario = scenario or getattr(model, "fv_scenario", "network_aware")
     if env_overrides is None:
         env_overrides = getattr(model, "fv_env_overrides", {})
+    env_overrides = evaluation_overrides(env_overrides)
     res = evaluate(policy_from_model(model, deterministic=deterministic), scenario=scenario, episodes=episodes,
                    seed=seed, env_overrides=env_overrides)
     res.pop("per_episode", None)
@@ -554,6 +582,7 @@ def resume(run_dir: str | Path, callbacks: Sequence[Any] | None = None, **change
 
 
 __all__ = [
-    "HYPERPARAM_KEYS", "METHODS", "Hyperparams", "TrainConfig", "build_model", "evaluate_model", "load_hyperparams",
+    "HYPERPARAM_KEYS", "METHODS", "Hyperparams", "TrainConfig", "build_model", "evaluate_model", "evaluation_overrides",
+    "load_env_overrides", "load_hyperparams",
     "load_model", "resolve", "resume", "train", "validate_config",
 ]

@@ -207,3 +207,20 @@ def test_speed_switches_do_not_change_what_is_learned(tmp_path, method):
         assert logs[0][k] == pytest.approx(logs[1][k], rel=1e-5, abs=1e-7), k
     for a, b in zip(fast_m.policy.parameters(), stock_m.policy.parameters(), strict=True):
         assert th.allclose(a, b, atol=1e-6)
+
+
+def test_hyperparams_yaml_env_overrides_train_but_never_score(tmp_path):
+    """best.yaml's tuned reward weights apply to training; evaluation keeps the default reward."""
+    import yaml
+
+    from fv_sb3.train import TrainConfig, evaluation_overrides, resolve
+
+    f = tmp_path / "best.yaml"
+    f.write_text(yaml.safe_dump({"default": {"n_epochs": 3}, "env_overrides": {"reward_offload": 12.0, "n_drones": 3}}))
+    cfg, hp = resolve(TrainConfig(method="mappo", hyperparams_file=str(f), env_overrides={"n_drones": 2}, run_dir=str(tmp_path)))
+    assert hp.n_epochs == 3
+    assert cfg.env_overrides == {"reward_offload": 12.0, "n_drones": 2}  # explicit options win over the file's
+    assert evaluation_overrides(cfg.env_overrides) == {"n_drones": 2}
+    f.write_text(yaml.safe_dump({"default": {}, "env_overrides": {"reward_ofload": 1.0}}))
+    with pytest.raises(ValueError, match="reward_ofload"):
+        resolve(TrainConfig(method="mappo", hyperparams_file=str(f), run_dir=str(tmp_path)))
