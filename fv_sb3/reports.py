@@ -308,23 +308,51 @@ def learned_verdict(raw: Mapping[str, Any]) -> list[str]:
                 lines.append(f"- {METRICS[metric]}: {c['poi'][m]['verdict']}.")
     if not lines:
         return ["- (MAPPO and at least one other learned method are needed for a verdict.)"]
-    learned = [m for m in ("ippo", "cppo") if any(m in c["poi"] for c in raw.values())]
-    sep = [m for m in learned if any(m in c["poi"] and "do not separate" not in c["poi"][m]["verdict"] for c in raw.values())]
     c0 = next(iter(raw.values()))["iqm"].get("mappo", {})
     size = f"{c0.get('strata', '?')} seeds × {c0.get('n', 0) // max(1, c0.get('strata', 1))} episodes"
-    names = ", ".join(["MAPPO", *(m.upper() for m in learned)])
+    summary, marginal, n_tests = [], False, 0
+    for m in ("ippo", "cppo", *VARIANTS):
+        parts = []
+        for metric, c in raw.items():
+            if m not in c["poi"]:
+                continue
+            p = c["poi"][m]
+            n_tests += 1
+            if p["low"] > 0.5:
+                parts.append(f"MAPPO better on {METRICS[metric]}")
+                marginal |= p["low"] < 0.56
+            elif p["high"] < 0.5:
+                parts.append(f"{m.upper()} better on {METRICS[metric]}")
+                marginal |= p["high"] > 0.44
+            else:
+                parts.append(f"within noise on {METRICS[metric]}")
+            overlap = c["iqm"][m]["low"] <= c0_high(c) and c["iqm"][m]["high"] >= c0_low(c)
+            parts[-1] += " (IQM CIs overlap)" if overlap else " (IQM CIs disjoint)"
+        if parts:
+            summary.append(f"MAPPO vs {m.upper()}: " + "; ".join(parts))
     lines.append("")
-    if not sep:
-        lines.append(f"**In short: {names} do not separate: on both episode reward and completion their differences "
-                     f"are within noise at {size} (every P(MAPPO > X) CI contains 0.5), as in the release.**")
+    if not any("better" in s_ for s_ in summary):
+        lines.append(f"**In short: the learned methods do not separate: every P(MAPPO > X) CI contains 0.5 at {size}, "
+                     "as in the release.**")
     else:
-        lines.append(f"**In short: MAPPO separates from {', '.join(m.upper() for m in sep)} on at least one metric at "
-                     f"{size} (a P(MAPPO > X) CI excludes 0.5, see above); "
-                     + ("the others are within noise.**" if len(sep) < len(learned) else "on the other metric see above.**"))
+        lines.append(f"**In short ({size}): " + ". ".join(summary) + ".**")
+        if marginal:
+            lines.append("")
+            lines.append(f"The separations found are marginal (a CI bound within 0.06 of 0.5) and {n_tests} comparisons "
+                         "are made at 95% each, so read them as weak evidence: the learned methods are close, and none "
+                         "dominates the others on both metrics.")
     return lines
 
 
 # ---- generalization -----------------------------------------------------------------------------
+
+
+def c0_low(c: Mapping[str, Any]) -> float:
+    return float(c["iqm"].get("mappo", {}).get("low", math.nan))
+
+
+def c0_high(c: Mapping[str, Any]) -> float:
+    return float(c["iqm"].get("mappo", {}).get("high", math.nan))
 
 
 def generalization_table(res: Mapping[str, Any], scenario: str) -> tuple[str, list[dict[str, Any]]]:
