@@ -292,72 +292,47 @@ _CTDE_DOC = """
 """
 
 
-class CTDEActorCriticPolicy(CTDEMixin, ActorCriticPolicy):
+class _CTDEFeedForward(CTDEMixin):
+    """The feed-forward CTDE policies (PPO and MaskablePPO): the same constructor and build steps on
+    top of SB3's ``ActorCriticPolicy`` or sb3-contrib's ``MaskableActorCriticPolicy``."""
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Discrete,
+        lr_schedule,
+        ctde_mode: str = "mappo",
+        critic_lr_scale: float = 5e-4 / 3e-4,
+        normalize_value: bool = False,
+        actor_net: tuple[int, ...] | list[int] = ACTOR_NET,
+        critic_net: tuple[int, ...] | list[int] = CRITIC_NET,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        **kwargs: Any,
+    ) -> None:
+        self._init_ctde(ctde_mode, critic_lr_scale, normalize_value, actor_net, critic_net)
+        kwargs.pop("net_arch", None)
+        super().__init__(observation_space, action_space, lr_schedule, activation_fn=activation_fn, **kwargs)
+        self._register_value_norm()
+
+    def _build_mlp_extractor(self) -> None:
+        self.mlp_extractor = CTDEMlpExtractor(
+            self.features_dim, self.ctde_mode, self.actor_net, self.critic_net, self.activation_fn
+        )
+
+    def _build(self, lr_schedule) -> None:
+        super()._build(lr_schedule)
+        self._make_grouped_optimizer(lr_schedule(1))
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return self._ctde_constructor_parameters(super()._get_constructor_parameters())
+
+
+class CTDEActorCriticPolicy(_CTDEFeedForward, ActorCriticPolicy):
     __doc__ = "CTDE policy for SB3's PPO; see the module docstring." + _CTDE_DOC
 
-    def __init__(
-        self,
-        observation_space: spaces.Box,
-        action_space: spaces.Discrete,
-        lr_schedule,
-        ctde_mode: str = "mappo",
-        critic_lr_scale: float = 5e-4 / 3e-4,
-        normalize_value: bool = False,
-        actor_net: tuple[int, ...] | list[int] = ACTOR_NET,
-        critic_net: tuple[int, ...] | list[int] = CRITIC_NET,
-        activation_fn: type[nn.Module] = nn.ReLU,
-        **kwargs: Any,
-    ) -> None:
-        self._init_ctde(ctde_mode, critic_lr_scale, normalize_value, actor_net, critic_net)
-        kwargs.pop("net_arch", None)
-        super().__init__(observation_space, action_space, lr_schedule, activation_fn=activation_fn, **kwargs)
-        self._register_value_norm()
 
-    def _build_mlp_extractor(self) -> None:
-        self.mlp_extractor = CTDEMlpExtractor(
-            self.features_dim, self.ctde_mode, self.actor_net, self.critic_net, self.activation_fn
-        )
-
-    def _build(self, lr_schedule) -> None:
-        super()._build(lr_schedule)
-        self._make_grouped_optimizer(lr_schedule(1))
-
-    def _get_constructor_parameters(self) -> dict[str, Any]:
-        return self._ctde_constructor_parameters(super()._get_constructor_parameters())
-
-
-class CTDEMaskablePolicy(CTDEMixin, MaskableActorCriticPolicy):
+class CTDEMaskablePolicy(_CTDEFeedForward, MaskableActorCriticPolicy):
     __doc__ = "CTDE policy for sb3-contrib's MaskablePPO; see the module docstring." + _CTDE_DOC
-
-    def __init__(
-        self,
-        observation_space: spaces.Box,
-        action_space: spaces.Discrete,
-        lr_schedule,
-        ctde_mode: str = "mappo",
-        critic_lr_scale: float = 5e-4 / 3e-4,
-        normalize_value: bool = False,
-        actor_net: tuple[int, ...] | list[int] = ACTOR_NET,
-        critic_net: tuple[int, ...] | list[int] = CRITIC_NET,
-        activation_fn: type[nn.Module] = nn.ReLU,
-        **kwargs: Any,
-    ) -> None:
-        self._init_ctde(ctde_mode, critic_lr_scale, normalize_value, actor_net, critic_net)
-        kwargs.pop("net_arch", None)
-        super().__init__(observation_space, action_space, lr_schedule, activation_fn=activation_fn, **kwargs)
-        self._register_value_norm()
-
-    def _build_mlp_extractor(self) -> None:
-        self.mlp_extractor = CTDEMlpExtractor(
-            self.features_dim, self.ctde_mode, self.actor_net, self.critic_net, self.activation_fn
-        )
-
-    def _build(self, lr_schedule) -> None:
-        super()._build(lr_schedule)
-        self._make_grouped_optimizer(lr_schedule(1))
-
-    def _get_constructor_parameters(self) -> dict[str, Any]:
-        return self._ctde_constructor_parameters(super()._get_constructor_parameters())
 
 
 class CTDERecurrentPolicy(CTDEMixin, RecurrentActorCriticPolicy):
