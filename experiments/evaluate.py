@@ -14,9 +14,6 @@ Episode ``i`` runs on env seed ``seed + i``; KPIs come from the env's infos only
 from __future__ import annotations
 
 import argparse
-import ast
-import dataclasses
-import inspect
 import json
 import sys
 import time
@@ -25,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from fv_sb3.baselines import ACTION_NAMES, HEURISTICS, make_policy
+from fv_sb3.cli import add_dataclass_args, dataclass_from_namespace
 from fv_sb3.env import list_presets, make_config
 from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
 from fv_sb3.evaluation import evaluate
@@ -48,38 +46,15 @@ class Args:
     """show a progress bar over episodes"""
 
 
-def _field_docs(cls: type) -> dict[str, str]:
-    """The docstring written under each dataclass field (CleanRL style)."""
-    docs: dict[str, str] = {}
-    body = ast.parse(inspect.getsource(cls)).body[0].body
-    for node, nxt in zip(body[:-1], body[1:], strict=True):
-        if (
-            isinstance(node, ast.AnnAssign)
-            and isinstance(node.target, ast.Name)
-            and isinstance(nxt, ast.Expr)
-            and isinstance(nxt.value, ast.Constant)
-            and isinstance(nxt.value.value, str)
-        ):
-            docs[node.target.id] = nxt.value.value.strip()
-    return docs
-
-
 def build_parser() -> argparse.ArgumentParser:
     """Argparse parser built from :class:`Args`, plus every env option (``fv_sb3.env.config``)."""
     parser = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0],
         usage="%(prog)s [--policy NAME|all|PATH.zip] [--scenario NAME] [--episodes N] [--seed S] "
         "[--json FILE] [--deterministic] [--set KEY=VALUE ...] [--env.OPTION VALUE ...] (see --help)",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    docs = _field_docs(Args)
-    for f in dataclasses.fields(Args):
-        flag = f"--{f.name.replace('_', '-')}"
-        if f.type in (bool, "bool"):
-            parser.add_argument(flag, action="store_true", default=f.default, help=docs.get(f.name))
-        else:
-            kind = {"int": int, int: int}.get(f.type, str)
-            parser.add_argument(flag, type=kind, default=f.default, help=docs.get(f.name))
+    add_dataclass_args(parser, Args)
     add_env_args(parser)
     return parser
 
@@ -160,7 +135,7 @@ def print_table(results: dict[str, dict[str, Any]], scenario: str, episodes: int
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     ns = parser.parse_args(argv)
-    args = Args(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(Args)})
+    args = dataclass_from_namespace(Args, ns)
     # Validate everything before any work starts.
     presets = list_presets()
     if args.scenario not in presets:

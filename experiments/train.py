@@ -18,13 +18,13 @@ Ctrl-C saves a checkpoint first; --resume continues from the newest one.
 from __future__ import annotations
 
 import argparse
-import ast
 import dataclasses
-import inspect
 import sys
 from dataclasses import dataclass
 
 import yaml
+
+from fv_sb3.cli import add_dataclass_args, dataclass_from_namespace
 
 
 @dataclass
@@ -67,33 +67,13 @@ class Args:
     """SB3 verbosity (1: print the logger's tables)"""
 
 
-def field_docs(cls: type) -> dict[str, str]:
-    """The docstring under each dataclass field (CleanRL style), for --help."""
-    body = ast.parse(inspect.getsource(cls)).body[0].body
-    return {
-        node.target.id: nxt.value.value.strip()
-        for node, nxt in zip(body[:-1], body[1:], strict=False)
-        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
-    }
-
-
 def build_parser() -> argparse.ArgumentParser:
     from fv_sb3.env.config import add_env_args
 
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    docs = field_docs(Args)
-    for f in dataclasses.fields(Args):
-        flag = f"--{f.name.replace('_', '-')}"
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        if f.type in (bool, "bool"):
-            parser.add_argument(flag, action="store_true", help=docs[f.name])
-        elif f.name == "hp":
-            parser.add_argument(flag, action="append", default=[], metavar="KEY=VALUE", help=docs[f.name])
-        else:
-            kind = int if "int" in str(f.type) else str
-            parser.add_argument(flag, type=kind, default=default, help=f"{docs[f.name]} (default: {default})")
+    add_dataclass_args(parser, Args, append=("hp",))
     add_env_args(parser)
     return parser
 
@@ -101,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     ns = parser.parse_args(argv)
-    args = Args(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(Args)})
+    args = dataclass_from_namespace(Args, ns)
 
     from fv_sb3.env.config import ConfigError, env_overrides_from_args
     from fv_sb3.train import TrainConfig, resume, train, validate_config
