@@ -24,9 +24,7 @@ this script: command, grid, wall-clock).
 from __future__ import annotations
 
 import argparse
-import ast
 import dataclasses
-import inspect
 import json
 import os
 import platform
@@ -35,6 +33,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from fv_sb3.cli import add_dataclass_args, dataclass_from_namespace
 
 DEFAULT_METHODS = "default"
 
@@ -80,38 +80,17 @@ QUICK = dict(methods="mappo,ippo,onboard,random,mmde", seeds="0,1", env_steps=20
 """--quick's values, applied to every option left at its default."""
 
 
-def field_docs(cls: type) -> dict[str, str]:
-    """The docstring under each dataclass field (CleanRL style), for --help."""
-    body = ast.parse(inspect.getsource(cls)).body[0].body
-    return {
-        node.target.id: nxt.value.value.strip()
-        for node, nxt in zip(body[:-1], body[1:])
-        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
-    }
-
-
 def build_parser() -> argparse.ArgumentParser:
     """Argparse parser derived from :class:`Args` (one definition per option)."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    docs = field_docs(Args)
-    for f in dataclasses.fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
-        if f.type in (bool, "bool"):
-            parser.add_argument(flag, action="store_true", default=default, help=docs.get(f.name))
-        elif str(f.type).startswith("list"):
-            parser.add_argument(flag, nargs="+", default=default, help=docs.get(f.name))
-        elif str(f.type).startswith("int"):
-            parser.add_argument(flag, type=int, default=default, help=docs.get(f.name))
-        else:
-            parser.add_argument(flag, type=str, default=default, help=docs.get(f.name))
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_dataclass_args(parser, Args)
     return parser
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
     parser = build_parser()
     ns = parser.parse_args(argv)
-    args = Args(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(Args)})
+    args = dataclass_from_namespace(Args, ns)
     if args.quick:
         defaults = Args()
         for k, v in QUICK.items():
