@@ -478,7 +478,14 @@ def network_trace(scenario: str, seed: int = 42, steps: int | None = None) -> di
     The onboard-only policy keeps every chunk on the drone so the episode runs its full length; the
     network does not depend on the actions.
     """
-    from fv_sb3.baselines import F_BANDWIDTH, F_CONNECTED, F_LATENCY, LATENCY_SCALE_MS, BANDWIDTH_SCALE, make_policy
+    from fv_sb3.baselines import (
+        BANDWIDTH_SCALE,
+        F_BANDWIDTH,
+        F_CONNECTED,
+        F_LATENCY,
+        LATENCY_SCALE_MS,
+        make_policy,
+    )
     from fv_sb3.env import parallel_env
 
     env = parallel_env(scenario=scenario)

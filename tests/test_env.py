@@ -98,8 +98,7 @@ def test_invariants_over_random_episodes(scenario):
     space = env.observation_space(env.possible_agents[0])
     for ep in range(8):
         steps = rollout(env, random_policy(ep), seed=100 + ep)
-        for obs, rew, term, trunc, infos in steps:
-            state = env._state_vec  # the state as of that step is checked through obs below
+        for obs, rew, _term, _trunc, infos in steps:
             for i, agent in enumerate(env.possible_agents):
                 o = obs[agent]
                 assert space.contains(o), (agent, o)
@@ -114,11 +113,10 @@ def test_invariants_over_random_episodes(scenario):
             if rew is not None:
                 assert all(math.isfinite(r) for r in rew.values())
                 assert sum(rew.values()) == pytest.approx(sum(infos[a]["reward"] for a in infos))
-        del state
         ep_kpi = episode_of(steps)
         assert ep_kpi["chunks_total"] == ep_kpi["chunks_processed"] + ep_kpi["chunks_lost"] + ep_kpi["chunks_unfinished"]
         assert min(ep_kpi["chunks_processed"], ep_kpi["chunks_lost"], ep_kpi["chunks_unfinished"]) >= 0
-        assert 1 <= ep_kpi["episode_length"] <= cfg.max_steps == len(steps) - 1 or ep_kpi["episode_length"] == len(steps) - 1
+        assert ep_kpi["episode_length"] == len(steps) - 1 <= cfg.max_steps
         assert 0.0 <= ep_kpi["battery_usage"] <= 100.0
         assert ep_kpi["episode_reward"] == pytest.approx(sum(sum(s[1].values()) for s in steps[1:]))
         assert sum(ep_kpi["action_counts"].values()) == n * ep_kpi["episode_length"]
