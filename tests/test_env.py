@@ -314,3 +314,11 @@ def test_bad_layout_and_render_mode():
     env = parallel_env(render_mode="ansi")
     env.reset(seed=0)
     assert "MPD_0" in env.render()
+
+
+def test_step_and_state_before_reset_ask_for_reset():
+    env = parallel_env("network_aware")
+    with pytest.raises(RuntimeError, match="reset"):
+        env.state()
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step({a: 0 for a in env.possible_agents})

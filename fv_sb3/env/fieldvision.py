@@ -234,7 +234,7 @@ class FieldVisionEnv(ParallelEnv):
 
     def step(self, actions: dict[str, Any]):
         if not self.agents:
-            raise RuntimeError("step() called on a finished episode: call reset() first")
+            raise RuntimeError("step() called before reset() or after the episode ended: call reset() first")
         cfg, n = self.config, self.n_drones
         acts = self._parse_actions(actions)
         t = self.t = self.t + 1
@@ -370,6 +370,8 @@ class FieldVisionEnv(ParallelEnv):
         return obs, rewards, terms, truncs, infos
 
     def state(self) -> np.ndarray:
+        if not hasattr(self, "_state_vec"):
+            raise RuntimeError("state() called before reset(): call reset(seed=...) first")
         return self._state_vec.copy()
 
     def render(self) -> str | None:
