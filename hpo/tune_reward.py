@@ -29,9 +29,6 @@ trials/trial_<n>/seed_<k>/tb (tensorboard --logdir <out>/trials).
 
 from __future__ import annotations
 
-import ast
-import dataclasses
-import inspect
 import sys
 import time
 from dataclasses import dataclass
@@ -40,6 +37,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+from fv_sb3.cli import add_dataclass_args, dataclass_from_namespace  # noqa: E402
 
 
 @dataclass
@@ -95,30 +94,11 @@ class Args:
 ALIASES = {"trials": ["--n-trials"]}
 
 
-def field_docs(cls: type) -> dict[str, str]:
-    """The docstring under each dataclass field (CleanRL style), for --help."""
-    body = ast.parse(inspect.getsource(cls)).body[0].body
-    return {
-        node.target.id: nxt.value.value.strip()
-        for node, nxt in zip(body[:-1], body[1:], strict=False)
-        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
-    }
-
-
 def build_parser():
     import argparse
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    docs = field_docs(Args)
-    for f in dataclasses.fields(Args):
-        flags = [f"--{f.name.replace('_', '-')}", *ALIASES.get(f.name, [])]
-        default = f.default
-        if f.type in (bool, "bool"):
-            parser.add_argument(*flags, dest=f.name, action="store_true", help=docs[f.name])
-        else:
-            t = str(f.type)
-            kind = int if "int" in t else float if "float" in t else str
-            parser.add_argument(*flags, dest=f.name, type=kind, default=default, help=f"{docs[f.name]} (default: {default})")
+    add_dataclass_args(parser, Args, aliases=ALIASES)
     return parser
 
 
@@ -176,7 +156,7 @@ def validate(args: Args) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     ns = parser.parse_args(argv)
-    args = Args(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(Args)})
+    args = dataclass_from_namespace(Args, ns)
     errors = validate(args)
     if errors:
         parser.error("; ".join(errors))
