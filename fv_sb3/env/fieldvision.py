@@ -492,9 +492,8 @@ class FieldVisionEnv(ParallelEnv):
 
     def _advance_uploads(self, t, link, rew, done_now, failed) -> None:
         """Sub-step 3: a drone whose link is down loses all its uploads; others move, some arrive."""
-        cfg = self.config
-        bw, _, conn, loss, cloud_bw, _ = link
-        e_tx, overheads = cfg.transmit_energy_per_mb, cfg.link_overheads
+        cfg, conn = self.config, link[2]
+        e_tx = cfg.transmit_energy_per_mb
         for i in range(self.n_drones):
             groups = self._uploads[i]
             if not (groups[0] or groups[1]):
@@ -517,10 +516,7 @@ class FieldVisionEnv(ParallelEnv):
                 heap = groups[g]
                 if not heap:
                     continue
-                b = bw[i]
-                if g == 1 and cloud_bw < b:
-                    b = cloud_bw
-                rate = b * (1.0 - loss[i]) / 8.0 if overheads else b / 8.0
+                rate = self._upload_rates(i, g, link)[0]
                 before = self._moved[i][g]
                 now = self._moved[i][g] = before + rate
                 if e_tx > 0.0:  # MB moved this step: `first` (capped) for new uploads, else up to `rate`
