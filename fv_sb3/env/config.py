@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -363,8 +363,6 @@ def add_env_args(parser: argparse.ArgumentParser) -> None:
 
     The flags are generated from :class:`EnvConfig`; read them back with :func:`config_from_args`.
     """
-    from fv_sb3.env.presets import list_presets
-
     g = parser.add_argument_group("simulator options (any EnvConfig field; default: the preset's value)")
     g.add_argument("--env-config", metavar="FILE", default=None, help="YAML file of env options (flat or by section)")
     g.add_argument(
@@ -379,7 +377,6 @@ def add_env_args(parser: argparse.ArgumentParser) -> None:
             f"--env.{name}", dest=f"env__{name}", metavar=name.upper(), default=None,
             help=f"[{f.metadata['section']}] {f.metadata['help']}",
         )
-    parser.set_defaults(_env_presets=list_presets())
 
 
 def env_overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
@@ -401,6 +398,3 @@ def env_overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
             raise unknown_option_error(k)
     return out
 
-
-def option_names() -> Iterable[str]:
-    return FIELDS.keys()
