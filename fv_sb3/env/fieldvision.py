@@ -592,11 +592,7 @@ class FieldVisionEnv(ParallelEnv):
             if q:
                 h = q[0]
                 # queue mode: after sub-step 5 of step t, i.e. as seen before sub-step 5 of step t + 1
-                if wallclock:
-                    rem = h.deadline_t - t
-                else:
-                    rem = h.init_deadline - (t + 1 - h.tick_start)
-                ratio = (rem if rem > 0.0 else 0.0) / h.init_deadline
+                ratio = self._remaining(h, t if wallclock else t + 1, wallclock) / h.init_deadline
                 prio = h.priority
                 # actions that can succeed, from the drone's own observation (for masked learners)
                 masks.append(_MASKS[(node.busy < node.slots and b > bmin, conn[i])])
