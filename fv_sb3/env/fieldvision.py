@@ -12,7 +12,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from fv_sb3.env.config import EnvConfig
-from fv_sb3.env.network import make_network
+from fv_sb3.env.network import NetworkTrace, make_network
 from fv_sb3.env.presets import make_config
 from fv_sb3.env.tasks import Chunk, schedule
 
@@ -28,6 +28,36 @@ LOCAL, EDGE, CLOUD = 0, 1, 2
 _EPS_MB = 1e-9  # MB: tolerance of "progress reaches size" and "load reaches 0"
 _TRACE_BLOCK = 64  # steps of link states drawn at a time
 _NEVER = 1 << 60  # a step that never comes
+_ACTION_INDEX = {0: 0, 1: 1, 2: 2}  # values equal to a valid action (ints, numpy ints, 1.0 ...), as int
+
+
+def link_block(trace: NetworkTrace, link_overheads: bool) -> np.ndarray:
+    """What the env reads of a block of link states, shape (steps, drones, 8): the observation's link
+    features (bandwidth / 15, latency / 200 ms, connected, loss), then the upload goodput in MB per
+    step: ``[..., 4 + g]`` what a drone's uploads to target ``g`` (0 edge, 1 cloud) move per step,
+    ``[..., 6 + g]`` what an upload moves on its first step.
+
+    The edge link is the drone's; the cloud path is the narrower of the drone's link and the
+    ground-to-cloud link. With ``link_overheads`` (repair 3) the loss rate thins the goodput and the
+    first step loses the round-trip time (drone latency, plus the cloud latency for the cloud)."""
+    bw = trace.bandwidth
+    out = np.empty(bw.shape + (8,))
+    out[..., 0] = bw / 15.0
+    out[..., 1] = trace.latency / 200.0
+    out[..., 2] = trace.connected
+    out[..., 3] = trace.loss
+    edge = bw / 8.0
+    cloud = np.minimum(bw, trace.cloud_bandwidth[:, None]) / 8.0
+    if not link_overheads:
+        out[..., 4] = out[..., 6] = edge
+        out[..., 5] = out[..., 7] = cloud
+        return out
+    keep = 1.0 - trace.loss
+    out[..., 4] = edge = edge * keep
+    out[..., 5] = cloud = cloud * keep
+    out[..., 6] = edge * np.maximum(0.0, 1.0 - trace.latency / 1000.0)
+    out[..., 7] = cloud * np.maximum(0.0, 1.0 - (trace.latency + trace.cloud_latency[:, None]) / 1000.0)
+    return out
 
 
 def _frozen_mask(bits: tuple[int, int, int]) -> np.ndarray:
@@ -192,7 +222,7 @@ class FieldVisionEnv(ParallelEnv):
         cfg, rng, n = self.config, self._rng, self.n_drones
         self.agents = list(self.possible_agents)
         self.t = 0
-        self._trace_blocks: list[tuple[list, list]] = []
+        self._trace_blocks: list[tuple] = []
         self._link_state(0)
         chunks, self._tasks = schedule(cfg, rng)
         self._edge_busy = (
@@ -200,8 +230,10 @@ class FieldVisionEnv(ParallelEnv):
             if cfg.edge_busy_prob > 0
             else [False] * (cfg.max_steps + 1)
         )
-        self._queues = [deque(c for c in cs if c.arrival_t == 0) for cs in chunks]
-        self._pending = [deque(c for c in cs if c.arrival_t > 0) for cs in chunks]
+        # chunks come in arrival order: those arriving at t = 0 are queued, the rest pending
+        first_later = [next((k for k, c in enumerate(cs) if c.arrival_t > 0), len(cs)) for cs in chunks]
+        self._queues = [deque(cs[:k]) for cs, k in zip(chunks, first_later)]
+        self._pending = [deque(cs[k:]) for cs, k in zip(chunks, first_later)]
         self._next_arrival = min((p[0].arrival_t for p in self._pending if p), default=_NEVER)
         self._next_deadline = min((task.deadline_t for task in self._tasks), default=_NEVER)
         self._drones = [_Node(s, k, m, d) for s, k, m, d in self._drone_specs]
@@ -223,8 +255,7 @@ class FieldVisionEnv(ParallelEnv):
         self._latencies: list[float] = []
         self._drone_done = [0] * n
         self._drone_lost = [0] * n
-        self._drone_reward = [0.0] * n
-        self._ep_reward = 0.0
+        self._step_rewards: list[list[float]] = []  # per step, each drone's reward
         self._act_counts = [0, 0, 0]
         self._dec_counts = [0, 0, 0]
         obs = self._observe()
@@ -238,8 +269,7 @@ class FieldVisionEnv(ParallelEnv):
         cfg, n = self.config, self.n_drones
         acts = self._parse_actions(actions)
         t = self.t = self.t + 1
-        link = self._link_state(t)
-        conn = link[2]
+        conn = self._link_state(t)
         compute_mode, wallclock = self._compute_mode, self._wallclock
         w = self._w
         rew = [0.0] * n
@@ -261,13 +291,12 @@ class FieldVisionEnv(ParallelEnv):
         # 2. each drone's action applies to the head of its queue, in agent order
         edge, cloud, drones, battery = self._edge, self._cloud, self._drones, self._battery
         edge_refuses = self._edge_busy[t]
-        for i in range(n):
-            a = acts[i]
-            self._act_counts[a] += 1
-            q = self._queues[i]
+        act_counts, dec_counts = self._act_counts, self._dec_counts
+        for i, (a, q) in enumerate(zip(acts, self._queues)):
+            act_counts[a] += 1
             if not q:
                 continue
-            self._dec_counts[a] += 1
+            dec_counts[a] += 1
             ch = q[0]
             if a == LOCAL:
                 node = drones[i]
@@ -292,17 +321,16 @@ class FieldVisionEnv(ParallelEnv):
                     rew[i] += self._accept(ch, t, wallclock) + cfg.reward_offload
                     if a == CLOUD:
                         rew[i] -= cfg.cloud_cost / 2.0
-                    self._start_upload(ch, i, a - 1, t, link)
+                    self._start_upload(ch, i, a - 1, t)
                 else:
                     rew[i] -= cfg.penalty_invalid
 
         # 3. uploads advance, including those started this step
         if self._n_uploads[0] or self._n_uploads[1]:
-            self._advance_uploads(t, link, rew, done_now, failed)
+            self._advance_uploads(t, conn, rew, done_now, failed)
 
         # 4. compute advances
-        for i in range(n):
-            node = drones[i]
+        for i, node in enumerate(drones):
             if node.load > 0.0:
                 mb = self._compute(node, t, done_now, wallclock) if compute_mode else self._compute_bulk(node)
                 battery[i] = max(0.0, battery[i] - node.drain * mb)
@@ -316,10 +344,9 @@ class FieldVisionEnv(ParallelEnv):
         # 5. queue deadlines tick down: evaluated lazily from each chunk's tick_start
 
         # 6. per-drone penalties, then mission bonuses and misses
-        bmin = cfg.battery_min
-        for i in range(n):
-            b = battery[i]
-            rew[i] -= w["queue"] * len(self._queues[i]) + w["battery"] * (1.0 - b)
+        bmin, w_queue, w_battery = cfg.battery_min, w["queue"], w["battery"]
+        for i, (q, b) in enumerate(zip(self._queues, battery)):
+            rew[i] -= w_queue * len(q) + w_battery * (1.0 - b)
             if b <= bmin:
                 rew[i] -= w["empty"]
         if self._n_done != n_done_before or self._n_lost != n_lost_before or t >= self._next_deadline:
@@ -346,8 +373,7 @@ class FieldVisionEnv(ParallelEnv):
         truncated = (not terminated) and t >= cfg.max_steps
 
         agents = self.agents
-        self._drone_reward = [x + r for x, r in zip(self._drone_reward, rew)]
-        self._ep_reward += sum(rew)
+        self._step_rewards.append(rew)
         obs = self._observe()
         rewards = dict(zip(agents, rew))
         terms = dict.fromkeys(agents, terminated)
@@ -358,10 +384,14 @@ class FieldVisionEnv(ParallelEnv):
         }
         if terminated or truncated:
             episode = self._episode_kpis()
+            drone_reward = [0.0] * n
+            for r in self._step_rewards:
+                for i in range(n):
+                    drone_reward[i] += r[i]
             for i, a in enumerate(agents):
                 infos[a]["episode"] = episode
                 infos[a]["drone"] = {
-                    "reward": self._drone_reward[i],
+                    "reward": drone_reward[i],
                     "completed": self._drone_done[i],
                     "lost": self._drone_lost[i],
                     "battery": battery[i],
@@ -378,10 +408,11 @@ class FieldVisionEnv(ParallelEnv):
         if self.render_mode != "ansi":
             return None
         rows = [f"t={self.t}"]
+        trace, j = self._trace_now
         for i, a in enumerate(self.possible_agents):
             rows.append(
                 f"{a}: queue={len(self._queues[i])} pending={len(self._pending[i])} battery={self._battery[i]:.3f} "
-                f"load={self._drones[i].load:.1f} bw={self._link[0][i]:.2f} connected={self._link[2][i]}"
+                f"load={self._drones[i].load:.1f} bw={trace.bandwidth[j, i]:.2f} connected={bool(trace.connected[j, i])}"
             )
         rows.append(f"edge load={self._edge.load:.1f} cloud load={self._cloud.load:.1f} uploads={sum(self._n_uploads)}")
         return "\n".join(rows)
@@ -390,29 +421,26 @@ class FieldVisionEnv(ParallelEnv):
         pass
 
     # ---- dynamics -------------------------------------------------------------------------------
-    def _link_state(self, t: int) -> tuple:
-        """Link states at step ``t``: drone bandwidth, latency, connected, loss (lists over drones),
-        cloud bandwidth and latency. Blocks of the trace are drawn on first use, in order."""
+    def _link_state(self, t: int) -> list[bool]:
+        """Enter step ``t``'s link state; return whether each drone's link is up. Blocks of the trace
+        are drawn on first use, in order, and turned into Python lists once, so a step only indexes."""
         k, j = divmod(t, _TRACE_BLOCK)
-        while len(self._trace_blocks) <= k:
-            start = len(self._trace_blocks) * _TRACE_BLOCK
+        blocks = self._trace_blocks
+        while len(blocks) <= k:
+            start = len(blocks) * _TRACE_BLOCK
             tr = self._network.sample(self._rng, self.n_drones, start, start + _TRACE_BLOCK)
-            # per step: the link state, and the link features of the observation
-            # (bandwidth / 15, latency / 200 ms, connected, loss)
-            feats = np.stack([tr.bandwidth / 15.0, tr.latency / 200.0, tr.connected, tr.loss], axis=-1)
-            states = list(
-                zip(
-                    tr.bandwidth.tolist(), tr.latency.tolist(), tr.connected.tolist(), tr.loss.tolist(),
-                    tr.cloud_bandwidth.tolist(), tr.cloud_latency.tolist(),
-                )
-            )
-            self._trace_blocks.append((states, feats.tolist()))
-        states, feats = self._trace_blocks[k]
-        self._link_feats = feats[j]
-        self._link = link = states[j]
-        return link
+            blocks.append((tr, link_block(tr, self.config.link_overheads).tolist(), tr.connected.tolist()))
+        tr, links, conn = blocks[k]
+        self._trace_now = (tr, j)
+        self._links = links[j]  # per drone: the 8 numbers of link_block
+        self._conn = conn[j]
+        return self._conn
 
     def _parse_actions(self, actions: dict[str, Any]) -> list[int]:
+        try:
+            return [_ACTION_INDEX[actions[a]] for a in self.agents]
+        except (KeyError, TypeError):
+            pass  # a missing agent or an invalid value: find which, below
         try:
             raw = [actions[a] for a in self.agents]
         except KeyError as e:
@@ -470,19 +498,9 @@ class FieldVisionEnv(ParallelEnv):
             self._n_on_time += 1
         ch.task.done += 1
 
-    def _upload_rates(self, i: int, g: int, link: tuple) -> tuple[float, float]:
-        """MB per step of drone ``i``'s uploads to target ``g`` (0 edge, 1 cloud) this step, and the
-        MB an upload moves on its first step (less the RTT with ``link_overheads``)."""
-        bw, lat, _, loss, cloud_bw, cloud_lat = link
-        rate = (bw[i] if g == 0 else min(bw[i], cloud_bw)) / 8.0
-        if not self.config.link_overheads:
-            return rate, rate
-        rate *= 1.0 - loss[i]
-        rtt_s = (lat[i] + (cloud_lat if g == 1 else 0.0)) / 1000.0
-        return rate, rate * max(0.0, 1.0 - rtt_s)
-
-    def _start_upload(self, ch: Chunk, i: int, g: int, t: int, link: tuple) -> None:
-        rate, first = self._upload_rates(i, g, link)
+    def _start_upload(self, ch: Chunk, i: int, g: int, t: int) -> None:
+        li = self._links[i]
+        rate, first = li[4 + g], li[6 + g]
         # progress(t) = moved(t) - offset, with moved(t) the group's cumulative MB after step t; the
         # upload moves `first` MB this step, so offset = moved(t-1) + rate - first
         threshold = self._moved[i][g] + rate - first + ch.size
@@ -490,41 +508,39 @@ class FieldVisionEnv(ParallelEnv):
         heapq.heappush(self._uploads[i][g], (threshold, self._upload_seq, ch, first, t))
         self._n_uploads[g] += 1
 
-    def _advance_uploads(self, t, link, rew, done_now, failed) -> None:
+    def _advance_uploads(self, t, conn, rew, done_now, failed) -> None:
         """Sub-step 3: a drone whose link is down loses all its uploads; others move, some arrive."""
-        cfg, conn = self.config, link[2]
-        e_tx = cfg.transmit_energy_per_mb
-        for i in range(self.n_drones):
-            groups = self._uploads[i]
+        e_tx = self.config.transmit_energy_per_mb
+        n_uploads = self._n_uploads
+        for i, (groups, moved, li) in enumerate(zip(self._uploads, self._moved, self._links)):
             if not (groups[0] or groups[1]):
                 continue
             if not conn[i]:
                 for g in (0, 1):
                     for entry in groups[g]:
-                        ch = entry[2]
-                        ch.task.lost = True
+                        entry[2].task.lost = True
                     k = len(groups[g])
                     self._n_lost += k
                     self._drone_lost[i] += k
-                    self._n_uploads[g] -= k
+                    n_uploads[g] -= k
                     failed[i] += k
                     groups[g] = []
-                rew[i] -= cfg.penalty_transfer_failed * failed[i]
+                rew[i] -= self.config.penalty_transfer_failed * failed[i]
                 continue
             moved_mb = 0.0
             for g in (0, 1):
                 heap = groups[g]
                 if not heap:
                     continue
-                rate = self._upload_rates(i, g, link)[0]
-                before = self._moved[i][g]
-                now = self._moved[i][g] = before + rate
+                rate = li[4 + g]
+                before = moved[g]
+                now = moved[g] = before + rate
                 if e_tx > 0.0:  # MB moved this step: `first` (capped) for new uploads, else up to `rate`
                     for thr, _, ch, first, start in heap:
                         moved_mb += min(first, ch.size) if start == t else min(rate, thr - before)
                 while heap and heap[0][0] <= now + _EPS_MB:
                     ch = heapq.heappop(heap)[2]
-                    self._n_uploads[g] -= 1
+                    n_uploads[g] -= 1
                     self._arrive(ch, g, t, rew, done_now)
             if e_tx > 0.0 and moved_mb > 0.0:
                 self._battery[i] = max(0.0, self._battery[i] - e_tx * moved_mb)
@@ -577,31 +593,29 @@ class FieldVisionEnv(ParallelEnv):
     def _observe(self) -> dict[str, np.ndarray]:
         """Observations after the step just played; also sets the global state and the action masks."""
         cfg, t, n = self.config, self.t, self.n_drones
-        conn, feats = self._link[2], self._link_feats
+        conn, links = self._conn, self._links
         edge, cloud = self._edge, self._cloud
         edge_busy = max(edge.busy / edge.slots, 1.0 if self._edge_busy[t] else 0.0)
         cloud_busy = cloud.busy / cloud.slots
         wallclock, bmin = self._wallclock, cfg.battery_min
-        queues, pending, drones, battery, static = self._queues, self._pending, self._drones, self._battery, self._static
         flat: list[float] = []
         masks: list[np.ndarray] = []
-        for i in range(n):
-            q = queues[i]
-            node = drones[i]
-            b = battery[i]
+        for q, p, node, b, st, li, up in zip(
+            self._queues, self._pending, self._drones, self._battery, self._static, links, conn
+        ):
             if q:
                 h = q[0]
                 # queue mode: after sub-step 5 of step t, i.e. as seen before sub-step 5 of step t + 1
                 ratio = self._remaining(h, t if wallclock else t + 1, wallclock) / h.init_deadline
                 prio = h.priority
                 # actions that can succeed, from the drone's own observation (for masked learners)
-                masks.append(_MASKS[(node.busy < node.slots and b > bmin, conn[i])])
+                masks.append(_MASKS[(node.busy < node.slots and b > bmin, up)])
             else:
                 ratio = prio = 0.0
                 masks.append(_MASK_EMPTY)
             flat += (
-                len(q) * 0.1, ratio, prio, len(pending[i]) * 0.1, b, node.load / node.max_load,
-                node.busy / node.slots, *static[i], *feats[i], edge_busy, cloud_busy,
+                len(q) * 0.1, ratio, prio, len(p) * 0.1, b, node.load / node.max_load,
+                node.busy / node.slots, *st, li[0], li[1], li[2], li[3], edge_busy, cloud_busy,
             )
         n_edge, n_cloud = self._n_uploads
         flat += (
@@ -613,8 +627,10 @@ class FieldVisionEnv(ParallelEnv):
         if self.obs_layout == "local":
             rows = state[: LOCAL_OBS_DIM * n].reshape(n, LOCAL_OBS_DIM).copy()
         else:
-            local = state[: LOCAL_OBS_DIM * n].reshape(n, LOCAL_OBS_DIM)
-            rows = np.concatenate([local, self._onehot, np.broadcast_to(state, (n, self.state_dim))], axis=1)
+            rows = np.empty((n, self._obs_space.shape[0]), dtype=np.float32)
+            rows[:, :LOCAL_OBS_DIM] = state[: LOCAL_OBS_DIM * n].reshape(n, LOCAL_OBS_DIM)
+            rows[:, LOCAL_OBS_DIM : LOCAL_OBS_DIM + n] = self._onehot
+            rows[:, LOCAL_OBS_DIM + n :] = state
         return dict(zip(self.possible_agents, rows))
 
     # ---- KPIs -----------------------------------------------------------------------------------
@@ -632,7 +648,7 @@ class FieldVisionEnv(ParallelEnv):
             "completion_rate": 100.0 * done / total,
             "on_time_rate": 100.0 * self._n_on_time / total,
             "deadline_violation": 100.0 - 100.0 * self._n_on_time / total,
-            "episode_reward": self._ep_reward,
+            "episode_reward": sum(sum(r) for r in self._step_rewards),
             "mean_latency": sum(lats) / len(lats) if lats else 0.0,
             "median_latency": statistics.median(lats) if lats else 0.0,
             "latencies": list(lats),

@@ -53,15 +53,22 @@ class SinusoidNetwork:
 
     def __init__(self, cfg: EnvConfig) -> None:
         self.cfg = cfg
+        self._sinusoids: dict[tuple[int, int, int], np.ndarray] = {}  # the noise-free part, per block
+
+    def _sinusoid(self, n_drones: int, start: int, stop: int) -> np.ndarray:
+        key = (n_drones, start, stop)
+        if key not in self._sinusoids:
+            c = self.cfg
+            t = np.arange(start, stop, dtype=np.float64)[:, None]
+            phase = 2.0 * np.pi * np.arange(n_drones) / n_drones
+            self._sinusoids[key] = c.baseline_mbps + c.amplitude_mbps * np.sin(2.0 * np.pi * t / c.wavelength_steps + phase)
+        return self._sinusoids[key]
 
     def sample(self, rng: np.random.Generator, n_drones: int, start: int, stop: int) -> NetworkTrace:
         c = self.cfg
         horizon = stop - start - 1
-        t = np.arange(start, stop, dtype=np.float64)[:, None]
-        phase = 2.0 * np.pi * np.arange(n_drones) / n_drones
         noise = rng.standard_normal((2, horizon + 1, n_drones))
-        bw = c.baseline_mbps + c.amplitude_mbps * np.sin(2.0 * np.pi * t / c.wavelength_steps + phase)
-        bw = np.maximum(0.0, bw + c.noise_std_mbps * noise[0])
+        bw = np.maximum(0.0, self._sinusoid(n_drones, start, stop) + c.noise_std_mbps * noise[0])
         peak = c.baseline_mbps + c.amplitude_mbps
         deficit = 1.0 - bw / peak if peak > 0 else np.ones_like(bw)
         connected = bw > c.connect_threshold_mbps
