@@ -222,7 +222,9 @@ class FieldVisionEnv(ParallelEnv):
         cfg, rng, n = self.config, self._rng, self.n_drones
         self.agents = list(self.possible_agents)
         self.t = 0
-        self._trace_blocks: list[tuple] = []
+        self._traces: list[NetworkTrace] = []  # blocks of link states drawn so far
+        self._step_links: list[list[list[float]]] = []  # per step and drone: the 8 numbers of link_block
+        self._step_conn: list[list[bool]] = []  # per step and drone: link up
         self._link_state(0)
         chunks, self._tasks = schedule(cfg, rng)
         self._edge_busy = (
@@ -400,15 +402,15 @@ class FieldVisionEnv(ParallelEnv):
         return obs, rewards, terms, truncs, infos
 
     def state(self) -> np.ndarray:
-        if not hasattr(self, "_state_vec"):
+        if not hasattr(self, "_state_flat"):
             raise RuntimeError("state() called before reset(): call reset(seed=...) first")
-        return self._state_vec.copy()
+        return np.array(self._state_flat, dtype=np.float32)
 
     def render(self) -> str | None:
         if self.render_mode != "ansi":
             return None
         rows = [f"t={self.t}"]
-        trace, j = self._trace_now
+        trace, j = self._traces[self.t // _TRACE_BLOCK], self.t % _TRACE_BLOCK
         for i, a in enumerate(self.possible_agents):
             rows.append(
                 f"{a}: queue={len(self._queues[i])} pending={len(self._pending[i])} battery={self._battery[i]:.3f} "
@@ -424,17 +426,15 @@ class FieldVisionEnv(ParallelEnv):
     def _link_state(self, t: int) -> list[bool]:
         """Enter step ``t``'s link state; return whether each drone's link is up. Blocks of the trace
         are drawn on first use, in order, and turned into Python lists once, so a step only indexes."""
-        k, j = divmod(t, _TRACE_BLOCK)
-        blocks = self._trace_blocks
-        while len(blocks) <= k:
-            start = len(blocks) * _TRACE_BLOCK
+        while t >= len(self._step_conn):
+            start = len(self._traces) * _TRACE_BLOCK
             tr = self._network.sample(self._rng, self.n_drones, start, start + _TRACE_BLOCK)
-            blocks.append((tr, link_block(tr, self.config.link_overheads).tolist(), tr.connected.tolist()))
-        tr, links, conn = blocks[k]
-        self._trace_now = (tr, j)
-        self._links = links[j]  # per drone: the 8 numbers of link_block
-        self._conn = conn[j]
-        return self._conn
+            self._traces.append(tr)
+            self._step_links += link_block(tr, self.config.link_overheads).tolist()
+            self._step_conn += tr.connected.tolist()
+        self._links = self._step_links[t]
+        self._conn = conn = self._step_conn[t]
+        return conn
 
     def _parse_actions(self, actions: dict[str, Any]) -> list[int]:
         try:
@@ -615,7 +615,7 @@ class FieldVisionEnv(ParallelEnv):
                 masks.append(_MASK_EMPTY)
             flat += (
                 len(q) * 0.1, ratio, prio, len(p) * 0.1, b, node.load / node.max_load,
-                node.busy / node.slots, *st, li[0], li[1], li[2], li[3], edge_busy, cloud_busy,
+                node.busy / node.slots, st[0], st[1], st[2], li[0], li[1], li[2], li[3], edge_busy, cloud_busy,
             )
         n_edge, n_cloud = self._n_uploads
         flat += (
@@ -623,9 +623,10 @@ class FieldVisionEnv(ParallelEnv):
             n_edge * 0.1, n_cloud * 0.1,
         )
         self._last_masks = masks
-        state = self._state_vec = np.array(flat, dtype=np.float32)
+        self._state_flat = flat  # state() builds its own array from it
+        state = np.array(flat, dtype=np.float32)  # private: the observations below may be views of it
         if self.obs_layout == "local":
-            rows = state[: LOCAL_OBS_DIM * n].reshape(n, LOCAL_OBS_DIM).copy()
+            rows = state[: LOCAL_OBS_DIM * n].reshape(n, LOCAL_OBS_DIM)
         else:
             rows = np.empty((n, self._obs_space.shape[0]), dtype=np.float32)
             rows[:, :LOCAL_OBS_DIM] = state[: LOCAL_OBS_DIM * n].reshape(n, LOCAL_OBS_DIM)
