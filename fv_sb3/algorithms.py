@@ -274,19 +274,25 @@ class FastOnPolicyMixin:
         for epoch in range(self.n_epochs):  # type: ignore[attr-defined]
             approx_kl_divs = []
             perm = th.as_tensor(np.random.permutation(n))  # the same draw as RolloutBuffer.get
+            # the epoch's minibatches are consecutive slices of the permuted rollout: one gather per
+            # tensor per epoch instead of one per minibatch (the same rows, the same values)
+            actor_ep, critic_ep, actions_ep, adv_ep, old_lp_ep, old_v_ep, returns_ep = (
+                x[perm] for x in (actor_all, critic_all, actions_all, adv_all, old_log_prob_all, old_values_all, returns_all)
+            )
+            masks_ep = None if masks is None else masks[perm]
             for start in range(0, n, bs):
-                mb = perm[start : start + bs]
-                latent_pi = mlp.policy_net(actor_all[mb])
-                latent_vf = mlp.value_net(critic_all[mb])
-                m = None if masks is None else masks[mb]
+                mb = slice(start, start + bs)
+                latent_pi = mlp.policy_net(actor_ep[mb])
+                latent_vf = mlp.value_net(critic_ep[mb])
+                m = None if masks_ep is None else masks_ep[mb]
                 logits = _categorical(policy.action_net(latent_pi), m)
-                log_prob = logits.gather(-1, actions_all[mb].unsqueeze(-1)).squeeze(-1)
+                log_prob = logits.gather(-1, actions_ep[mb].unsqueeze(-1)).squeeze(-1)
                 values = policy.value_net(latent_vf).flatten()
                 entropy = _entropy(logits, th.softmax(logits, -1), m)
-                advantages = adv_all[mb]
+                advantages = adv_ep[mb]
                 if normalize and (len(advantages) > 1 or not self._normalize_single_minibatch()):
                     advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-                old_log_prob = old_log_prob_all[mb]
+                old_log_prob = old_lp_ep[mb]
                 ratio = th.exp(log_prob - old_log_prob)
                 policy_loss_1 = advantages * ratio
                 policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
@@ -294,9 +300,9 @@ class FastOnPolicyMixin:
                 if clip_range_vf is None:
                     values_pred = values
                 else:
-                    old_values = old_values_all[mb]
+                    old_values = old_v_ep[mb]
                     values_pred = old_values + th.clamp(values - old_values, -clip_range_vf, clip_range_vf)
-                value_loss = F.mse_loss(returns_all[mb], values_pred)
+                value_loss = F.mse_loss(returns_ep[mb], values_pred)
                 entropy_loss = -th.mean(entropy)
                 loss = policy_loss + ent_coef * entropy_loss + vf_coef * value_loss
                 with th.no_grad():

@@ -161,28 +161,28 @@ class FieldVisionVecEnv(VecEnv):
     def step_wait(self):
         assert self._actions is not None, "step_async must be called before step_wait"
         acts = self._actions.tolist()
-        n = self.n_agents
-        infos_out: list[dict[str, Any]] = [None] * self.num_envs  # type: ignore[list-item]
+        agents, n = self.agents, self.n_agents
+        infos_out: list[dict[str, Any]] = []
         team_mode = self.reward_mode == "team"
         for j, env in enumerate(self.envs):
             base = j * n
-            obs, rews, terms, truncs, infos = env.step({a: acts[base + k] for k, a in enumerate(self.agents)})
-            own = [float(rews[a]) for a in self.agents]
+            obs, rews, terms, truncs, infos = env.step(dict(zip(agents, acts[base : base + n])))
+            own = [float(rews[a]) for a in agents]
             team = float(sum(own))
-            done = all(terms[a] or truncs[a] for a in self.agents)
-            for k, a in enumerate(self.agents):
-                i = base + k
-                self._rews[i] = team if team_mode else own[k]
-                d = _slot_info(infos.get(a, {}), k, team)
-                if done:
+            done = all(terms[a] or truncs[a] for a in agents)
+            self._rews[base : base + n] = team if team_mode else own
+            slots = [_slot_info(infos.get(a, {}), k, team) for k, a in enumerate(agents)]
+            if done:
+                for a, d in zip(agents, slots):
                     d["terminal_observation"] = np.asarray(obs[a], dtype=np.float32)
                     d["TimeLimit.truncated"] = bool(truncs[a]) and not bool(terms[a])
-                else:
-                    self._obs[i] = obs[a]
+            else:
+                self._obs[base : base + n] = [obs[a] for a in agents]
+                for i, d in enumerate(slots, base):
                     m = d.get("action_mask")
                     if m is not None:
-                        self._masks[i] = np.asarray(m, dtype=bool)
-                infos_out[i] = d
+                        self._masks[i] = m
+            infos_out += slots
             self._dones[base : base + n] = done
             if done:
                 self._reset_copy(j)
