@@ -8,7 +8,7 @@ Variants, both run in the same process one after the other (the machine is share
 them by the ratio of one run):
 
 - ``fast`` (the default of fv_sb3.train): :class:`fv_sb3.algorithms.FastOnPolicyMixin` rollouts and
-  updates, no distribution argument checks, Adam foreach;
+  updates, no distribution argument checks, Adam on one flat buffer per parameter group (FlatAdam);
 - ``stock``: SB3 as shipped: its own ``collect_rollouts`` / ``train``, distribution checks on, Adam for-loop;
 - ``switches`` (only with ``--only switches`` or ``--all``): SB3's own methods with the two earlier speed
   switches (Adam foreach, no distribution checks), the default before the fast path.

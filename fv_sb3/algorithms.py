@@ -23,6 +23,8 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.utils import explained_variance
 from torch.nn import functional as F
 
+from fv_sb3.flat_adam import FlatAdam
+
 
 class GroupLRMixin:
     """Per-parameter-group learning-rate scales and value-target normalisation for on-policy SB3.
@@ -104,6 +106,21 @@ class FastOnPolicyMixin:
     """
 
     fast: bool = True
+    flat_adam: bool = True
+    """run Adam on one flat buffer per parameter group (:class:`fv_sb3.flat_adam.FlatAdam`, same result)"""
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_flat_adam_driver"]  # type: ignore[misc]
+
+    def _flat_adam(self, optimizer) -> FlatAdam | None:
+        """The flat-buffer Adam driver of ``optimizer``, or None where it would not be torch's update exactly."""
+        if not self.flat_adam or not FlatAdam.applicable(optimizer):
+            return None
+        driver = self.__dict__.get("_flat_adam_driver")
+        if driver is None or driver.optimizer is not optimizer:
+            driver = self._flat_adam_driver = FlatAdam(optimizer)
+        driver.ensure()
+        return driver
 
     # ---- when the fast path applies --------------------------------------------------------------
 
@@ -260,6 +277,7 @@ class FastOnPolicyMixin:
         mlp = policy.mlp_extractor
         params = list(policy.parameters())
         optimizer = policy.optimizer
+        flat = self._flat_adam(optimizer)
         ent_coef, vf_coef = self.ent_coef, self.vf_coef  # type: ignore[attr-defined]
         normalize = self.normalize_advantage  # type: ignore[attr-defined]
         bs = self.batch_size  # type: ignore[attr-defined]
@@ -318,13 +336,21 @@ class FastOnPolicyMixin:
                     if self.verbose >= 1:  # type: ignore[attr-defined]
                         print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div.item():.2f}")
                     break
-                optimizer.zero_grad()
+                if flat is None:
+                    optimizer.zero_grad()
+                else:
+                    flat.zero_grad()
                 loss.backward()
                 th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)  # type: ignore[attr-defined]
-                optimizer.step()
+                if flat is None:
+                    optimizer.step()
+                else:
+                    flat.step()
             self._n_updates += 1  # type: ignore[attr-defined]
             if not continue_training:
                 break
+        if flat is not None:
+            flat.sync_steps()
         explained_var = explained_variance(buf.values.flatten(), buf.returns.flatten())
 
         def mean(xs: list[th.Tensor]) -> float:  # = np.mean of the per-minibatch .item() floats

@@ -224,3 +224,38 @@ def test_hyperparams_yaml_env_overrides_train_but_never_score(tmp_path):
     f.write_text(yaml.safe_dump({"default": {}, "env_overrides": {"reward_ofload": 1.0}}))
     with pytest.raises(ValueError, match="reward_ofload"):
         resolve(TrainConfig(method="mappo", hyperparams_file=str(f), run_dir=str(tmp_path)))
+
+
+@pytest.mark.parametrize("method", ["mappo", "ippo"])
+def test_flat_adam_is_torch_adam_bit_for_bit(tmp_path, method):
+    """FlatAdam (one flat buffer per parameter group) leaves exactly torch.optim.Adam's parameters and
+    optimizer state, and keeps doing so after a save and a load."""
+    from fv_sb3.train import build_model, resolve
+    from fv_sb3.vec_env import make_vec_env
+
+    def trained(flat: bool, name: str):
+        cfg, hp = resolve(tiny(tmp_path, name, method=method, env_steps=4 * 16 * 4, hyperparams=dict(TINY, n_epochs=2)))
+        m = build_model(cfg, hp, make_vec_env("easy", n_envs=4, seed=0))
+        m.flat_adam = flat
+        m.learn(cfg.env_steps * 4)
+        assert (m.__dict__.get("_flat_adam_driver") is not None) is flat
+        return m
+
+    flat, ref = trained(True, "flat"), trained(False, "ref")
+    for a, b in zip(flat.policy.parameters(), ref.policy.parameters(), strict=True):
+        assert th.equal(a, b)
+    sa, sb = flat.policy.optimizer.state_dict()["state"], ref.policy.optimizer.state_dict()["state"]
+    assert sa.keys() == sb.keys()
+    for k in sa:
+        for name in ("step", "exp_avg", "exp_avg_sq"):
+            assert th.equal(sa[k][name], sb[k][name]), (k, name)
+    # the saved optimizer state reloads into both paths, which go on identically
+    flat.save(tmp_path / "flat.zip")
+    models = []
+    for use_flat in (True, False):
+        m = load_model(tmp_path / "flat.zip", env=make_vec_env("easy", n_envs=4, seed=1))
+        m.flat_adam = use_flat
+        m.learn(4 * 16 * 4 * 2, reset_num_timesteps=False)
+        models.append(m)
+    for a, b in zip(models[0].policy.parameters(), models[1].policy.parameters(), strict=True):
+        assert th.equal(a, b)
