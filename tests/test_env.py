@@ -299,6 +299,24 @@ def test_numpy_actions_are_accepted_and_missing_action_is_named():
         env.step({"MPD_0": 0})
 
 
+@pytest.mark.parametrize("layout", ["local", "ctde"])
+def test_writing_into_an_observation_changes_nothing_else(layout):
+    """Observations belong to the caller: writing into one changes no other drone's, nor state(), nor the episode."""
+    ref, env = parallel_env("network_aware", obs_layout=layout), parallel_env("network_aware", obs_layout=layout)
+    obs_ref, _ = ref.reset(seed=3)
+    obs, _ = env.reset(seed=3)
+    while env.agents:
+        state = env.state()
+        obs["MPD_0"][:] = -1.0
+        assert np.array_equal(env.state(), state) and np.array_equal(env.state(), ref.state())
+        for a in env.agents[1:]:
+            assert np.array_equal(obs[a], obs_ref[a])
+        actions = {a: 1 for a in env.agents}
+        obs_ref, r_ref, *_ = ref.step(actions)
+        obs, r, *_ = env.step(actions)
+        assert r == r_ref and all(np.array_equal(obs[a], obs_ref[a]) for a in obs)
+
+
 def test_step_after_end_asks_for_reset():
     env = parallel_env("easy")
     rollout(env, lambda a, o: 0, seed=0)
