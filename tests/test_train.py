@@ -206,7 +206,7 @@ def test_speed_switches_do_not_change_what_is_learned(tmp_path, method):
               "train/clip_fraction", "train/loss", "train/explained_variance", "train/n_updates"):
         assert logs[0][k] == pytest.approx(logs[1][k], rel=1e-5, abs=1e-7), k
     for a, b in zip(fast_m.policy.parameters(), stock_m.policy.parameters(), strict=True):
-        assert th.allclose(a, b, atol=1e-6)
+        assert th.equal(a, b)  # bit for bit
 
 
 def test_hyperparams_yaml_env_overrides_train_but_never_score(tmp_path):
