@@ -278,6 +278,7 @@ class FastOnPolicyMixin:
         params = list(policy.parameters())
         optimizer = policy.optimizer
         flat = self._flat_adam(optimizer)
+        stepper = optimizer if flat is None else flat  # the same zero_grad() and step()
         ent_coef, vf_coef = self.ent_coef, self.vf_coef  # type: ignore[attr-defined]
         normalize = self.normalize_advantage  # type: ignore[attr-defined]
         bs = self.batch_size  # type: ignore[attr-defined]
@@ -336,16 +337,10 @@ class FastOnPolicyMixin:
                     if self.verbose >= 1:  # type: ignore[attr-defined]
                         print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div.item():.2f}")
                     break
-                if flat is None:
-                    optimizer.zero_grad()
-                else:
-                    flat.zero_grad()
+                stepper.zero_grad()
                 loss.backward()
                 th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)  # type: ignore[attr-defined]
-                if flat is None:
-                    optimizer.step()
-                else:
-                    flat.step()
+                stepper.step()
             self._n_updates += 1  # type: ignore[attr-defined]
             if not continue_training:
                 break
