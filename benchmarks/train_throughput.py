@@ -8,10 +8,12 @@ Variants, both run in the same process one after the other (the machine is share
 them by the ratio of one run):
 
 - ``fast`` (the default of fv_sb3.train): :class:`fv_sb3.algorithms.FastOnPolicyMixin` rollouts and
-  updates, no distribution argument checks, Adam on one flat buffer per parameter group (FlatAdam);
-- ``stock``: SB3 as shipped: its own ``collect_rollouts`` / ``train``, distribution checks on, Adam for-loop;
+  updates, no distribution argument checks, Adam on one flat buffer per parameter group (FlatAdam),
+  denormal floats flushed to zero;
+- ``stock``: SB3 as shipped: its own ``collect_rollouts`` / ``train``, distribution checks on, Adam for-loop,
+  denormals kept;
 - ``switches`` (only with ``--only switches`` or ``--all``): SB3's own methods with the two earlier speed
-  switches (Adam foreach, no distribution checks), the default before the fast path.
+  switches (Adam foreach, no distribution checks) and denormals flushed, the default before the fast path.
 
 One agent-step is one VecEnv slot-step (one drone acting once), as SB3 counts. Metrics:
 
@@ -70,6 +72,7 @@ def bench_mappo(env_steps: int, variant: str, backend: str) -> float:
         model.fast = False
     if stock:
         model.validate_distribution_args = True
+        model.flush_denormal = False
         for g in model.policy.optimizer.param_groups:
             g["foreach"] = None
     update = {"s": 0.0}

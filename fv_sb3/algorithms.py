@@ -29,21 +29,32 @@ from fv_sb3.flat_adam import FlatAdam
 class GroupLRMixin:
     """Per-parameter-group learning-rate scales and value-target normalisation for on-policy SB3.
 
-    Speed (nothing learned changes): ``learn`` turns off torch.distributions' argument validation
-    (a check of every probability tensor, ~10% of an update here) and restores it afterwards.
+    Speed: ``learn`` turns off torch.distributions' argument validation (a check of every
+    probability tensor, ~10% of an update here; nothing learned changes) and, with
+    ``flush_denormal``, makes the CPU flush denormal floats (magnitude < 1.2e-38) to zero
+    (``torch.set_flush_denormal``). Late in a run ~13% of Adam's moments are denormal (the moments of
+    units whose gradient is zero decay geometrically), and every op on them costs 20-50x here: an
+    update of 4.4-5.1 ms per minibatch instead of 3.6-3.8 ms. Flushing them changes an update by
+    far less than a float32 step of any parameter it touches, so the learned parameters come out the
+    same: the default ablation's tables were byte for byte the same with and without it
+    (``reports/evidence/ablation_rerun.md``). Both are restored afterwards (flushing to off).
     """
 
     validate_distribution_args: bool = False
+    flush_denormal: bool = True
 
     def learn(self, *args, **kwargs):  # type: ignore[override]
         import torch as th
 
         previous = th.distributions.Distribution._validate_args
         th.distributions.Distribution.set_default_validate_args(self.validate_distribution_args)
+        flushed = bool(self.flush_denormal) and th.set_flush_denormal(True)  # False where the CPU cannot
         try:
             return super().learn(*args, **kwargs)  # type: ignore[misc]
         finally:
             th.distributions.Distribution.set_default_validate_args(previous)
+            if flushed:
+                th.set_flush_denormal(False)
 
     def _update_learning_rate(self, optimizers) -> None:  # type: ignore[override]
         super()._update_learning_rate(optimizers)  # type: ignore[misc]

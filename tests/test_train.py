@@ -259,3 +259,35 @@ def test_flat_adam_is_torch_adam_bit_for_bit(tmp_path, method):
         models.append(m)
     for a, b in zip(models[0].policy.parameters(), models[1].policy.parameters(), strict=True):
         assert th.equal(a, b)
+
+
+def test_learn_flushes_denormals_only_while_it_runs(tmp_path):
+    """With flush_denormal (the default) a denormal float computes as 0 inside learn(), and as itself
+    again afterwards; flush_denormal=False keeps denormals inside learn() too."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from fv_sb3.train import build_model, resolve
+    from fv_sb3.vec_env import make_vec_env
+
+    if not th.set_flush_denormal(True):
+        pytest.skip("this CPU cannot flush denormals")
+    th.set_flush_denormal(False)
+    denormal = th.tensor(1e-39)
+
+    class Probe(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.seen: list[float] = []
+
+        def _on_step(self):
+            self.seen.append((denormal * 1.0).item())
+            return True
+
+    for flush in (True, False):
+        cfg, hp = resolve(tiny(tmp_path, f"f{flush}", env_steps=4 * 16))
+        m = build_model(cfg, hp, make_vec_env("easy", n_envs=4, seed=0))
+        m.flush_denormal = flush
+        probe = Probe()
+        m.learn(cfg.env_steps * 4, callback=probe)
+        assert probe.seen and all((x == 0.0) is flush for x in probe.seen)
+        assert (denormal * 1.0).item() > 0.0
