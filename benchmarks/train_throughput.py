@@ -60,10 +60,12 @@ def bench_vecenv(backend: str, seconds: float = 3.0) -> None:
 def bench_mappo(env_steps: int, variant: str, backend: str) -> float:
     import torch as th
 
+    from fv_sb3.runtime import keep_freed_memory
     from fv_sb3.train import TrainConfig, build_model, resolve
     from fv_sb3.vec_env import make_vec_env
 
     th.set_num_threads(1)
+    keep_freed_memory()  # the suite's process setting, as experiments/train.py has it
     cfg, hp = resolve(TrainConfig(method="mappo", env_steps=env_steps, run_dir="/tmp/unused", backend=backend))
     env = make_vec_env(cfg.scenario, n_envs=cfg.n_envs, seed=0, reward_mode=cfg.reward_mode, backend=backend)
     model = build_model(cfg, hp, env)

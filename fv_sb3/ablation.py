@@ -274,14 +274,11 @@ def run_job(job: Job, settings: AblationSettings | None = None) -> dict[str, Any
 
 
 def _worker_init() -> None:
-    """One torch thread per worker process (SB3-STACK trap 12): steady timings on 2 cores."""
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    try:
-        import torch as th
+    """One torch thread per worker process (SB3-STACK trap 12: steady timings on 2 cores), and the
+    suite's allocator setting (:func:`fv_sb3.runtime.keep_freed_memory`)."""
+    from fv_sb3.runtime import configure_process
 
-        th.set_num_threads(1)
-    except ImportError:  # pragma: no cover
-        pass
+    configure_process(torch_threads=1)
 
 
 def _pool_job(job: Job, settings: AblationSettings) -> tuple[str, dict[str, Any]]:

@@ -494,10 +494,9 @@ def worker_main(spec: StudySpec, worker: int, n_trials: int) -> None:
     """Run ``n_trials`` trials of the study in this process (one torch thread)."""
     import optuna
 
-    if not spec.settings.dry_run:
-        import torch as th
+    from fv_sb3.runtime import configure_process
 
-        th.set_num_threads(1)
+    configure_process(torch_threads=None if spec.settings.dry_run else 1)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
     study = _load_for_worker(spec, worker)
