@@ -24,6 +24,7 @@ from stable_baselines3.common.utils import explained_variance
 from torch.nn import functional as F
 
 from fv_sb3.flat_adam import FlatAdam
+from fv_sb3.mlp_grad import ReluMLP, clip_grad_norm_
 
 
 class GroupLRMixin:
@@ -119,9 +120,12 @@ class FastOnPolicyMixin:
     fast: bool = True
     flat_adam: bool = True
     """run Adam on one flat buffer per parameter group (:class:`fv_sb3.flat_adam.FlatAdam`, same result)"""
+    manual_mlp: bool = True
+    """run the actor's and critic's ReLU MLPs without nn.Module calls or autograd (:class:`fv_sb3.mlp_grad.ReluMLP`,
+    the same outputs and gradients)"""
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_flat_adam_driver"]  # type: ignore[misc]
+        return [*super()._excluded_save_params(), "_flat_adam_driver", "_rollout_mlps"]  # type: ignore[misc]
 
     def _flat_adam(self, optimizer) -> FlatAdam | None:
         """The flat-buffer Adam driver of ``optimizer``, or None where it would not be torch's update exactly."""
@@ -132,6 +136,19 @@ class FastOnPolicyMixin:
             driver = self._flat_adam_driver = FlatAdam(optimizer)
         driver.ensure()
         return driver
+
+    def _manual_mlps(self, params: list[th.Tensor]) -> tuple[ReluMLP, ReluMLP] | None:
+        """The actor's and the critic's :class:`ReluMLP`, or None where autograd must run them."""
+        p = self.policy  # type: ignore[attr-defined]
+        mlp = p.mlp_extractor
+        branches = ((mlp.policy_net, p.action_net), (mlp.value_net, p.value_net))
+        if not self.manual_mlp or not all(ReluMLP.supported(body, head) for body, head in branches):
+            return None
+        actor, critic = (ReluMLP(body, head) for body, head in branches)
+        covered = {id(t) for t in actor.parameters() + critic.parameters()}
+        if covered != {id(t) for t in params} or len(covered) != len(params):
+            return None  # a parameter outside the two MLPs: autograd's backward reaches it, ours would not
+        return actor, critic
 
     # ---- when the fast path applies --------------------------------------------------------------
 
@@ -174,8 +191,14 @@ class FastOnPolicyMixin:
         """What ``policy.forward(obs)`` returns (actions, de-normalised values, log-probs), same sampling."""
         p = self.policy  # type: ignore[attr-defined]
         a_in, c_in = self._branches(obs)
-        values = p._denorm(p.value_net(p.mlp_extractor.value_net(c_in)))
-        logits = _categorical(p.action_net(p.mlp_extractor.policy_net(a_in)), masks)
+        mlps = self.__dict__.get("_rollout_mlps")
+        if mlps is None:
+            values = p._denorm(p.value_net(p.mlp_extractor.value_net(c_in)))
+            raw_logits = p.action_net(p.mlp_extractor.policy_net(a_in))
+        else:  # the same addmm and relu calls as the modules make, without their Python layers
+            values = p._denorm(mlps[1].forward(c_in)[0])
+            raw_logits = mlps[0].forward(a_in)[0]
+        logits = _categorical(raw_logits, masks)
         probs = th.softmax(logits, -1)
         actions = th.multinomial(probs.reshape(-1, probs.shape[-1]), 1, True).T.reshape(probs.shape[:-1])
         log_prob = logits.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
@@ -195,6 +218,7 @@ class FastOnPolicyMixin:
         assert self._last_obs is not None, "No previous observation was provided"  # type: ignore[attr-defined]
         policy = self.policy  # type: ignore[attr-defined]
         policy.set_training_mode(False)
+        self._rollout_mlps = self._manual_mlps(list(policy.parameters()))
         n_steps = 0
         rollout_buffer.reset()
         callback.on_rollout_start()
@@ -290,6 +314,9 @@ class FastOnPolicyMixin:
         optimizer = policy.optimizer
         flat = self._flat_adam(optimizer)
         stepper = optimizer if flat is None else flat  # the same zero_grad() and step()
+        manual = self._manual_mlps(params)
+        grads = [p.grad for p in params]
+        flat_grads = None if flat is None else flat.flat_grads()
         ent_coef, vf_coef = self.ent_coef, self.vf_coef  # type: ignore[attr-defined]
         normalize = self.normalize_advantage  # type: ignore[attr-defined]
         bs = self.batch_size  # type: ignore[attr-defined]
@@ -312,12 +339,19 @@ class FastOnPolicyMixin:
             masks_ep = None if masks is None else masks[perm]
             for start in range(0, n, bs):
                 mb = slice(start, start + bs)
-                latent_pi = mlp.policy_net(actor_ep[mb])
-                latent_vf = mlp.value_net(critic_ep[mb])
                 m = None if masks_ep is None else masks_ep[mb]
-                logits = _categorical(policy.action_net(latent_pi), m)
+                if manual is None:
+                    raw_logits = policy.action_net(mlp.policy_net(actor_ep[mb]))
+                    raw_values = policy.value_net(mlp.value_net(critic_ep[mb]))
+                else:  # the MLPs outside autograd; the loss below is autograd's, from their outputs on
+                    with th.no_grad():
+                        raw_logits, actor_inputs = manual[0].forward(actor_ep[mb])
+                        raw_values, critic_inputs = manual[1].forward(critic_ep[mb])
+                    raw_logits.requires_grad_()
+                    raw_values.requires_grad_()
+                logits = _categorical(raw_logits, m)
                 log_prob = logits.gather(-1, actions_ep[mb].unsqueeze(-1)).squeeze(-1)
-                values = policy.value_net(latent_vf).flatten()
+                values = raw_values.flatten()
                 entropy = _entropy(logits, th.softmax(logits, -1), m)
                 advantages = adv_ep[mb]
                 if normalize and (len(advantages) > 1 or not self._normalize_single_minibatch()):
@@ -348,9 +382,15 @@ class FastOnPolicyMixin:
                     if self.verbose >= 1:  # type: ignore[attr-defined]
                         print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div.item():.2f}")
                     break
-                stepper.zero_grad()
-                loss.backward()
-                th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)  # type: ignore[attr-defined]
+                if manual is None:
+                    stepper.zero_grad()
+                    loss.backward()
+                    th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)  # type: ignore[attr-defined]
+                else:
+                    grad_logits, grad_values = th.autograd.grad(loss, (raw_logits, raw_values))
+                    manual[0].backward(grad_logits, actor_inputs)  # overwrites every .grad: no zero_grad
+                    manual[1].backward(grad_values, critic_inputs)
+                    clip_grad_norm_(grads, self.max_grad_norm, flat_grads)  # type: ignore[attr-defined]
                 stepper.step()
             self._n_updates += 1  # type: ignore[attr-defined]
             if not continue_training:

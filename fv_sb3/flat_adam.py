@@ -109,14 +109,27 @@ class FlatAdam:
             fg["step"] = step.clone() if step is not None else th.tensor(0.0, dtype=th.float32)
             self._groups.append(fg)
 
+    def flat_grads(self) -> list[th.Tensor]:
+        """The gradient buffer of each group (every parameter's ``.grad`` is a view into one of them)."""
+        return [fg["grad"] for fg in self._groups]
+
     def zero_grad(self) -> None:
         """``optimizer.zero_grad()`` without freeing the gradient views."""
         for fg in self._groups:
             fg["grad"].zero_()
 
     def step(self) -> None:
-        """``optimizer.step()``: torch's foreach Adam on each group's flat buffers."""
-        for g, fg in zip(self.optimizer.param_groups, self._groups):
+        """``optimizer.step()``: torch's foreach Adam on the groups' flat buffers.
+
+        Groups that share ``betas`` and ``eps`` (the actor's and the critic's) go through one sequence
+        of foreach ops, the ops of ``torch.optim.adam._multi_tensor_adam`` with each group's own
+        learning rate and bias correction in the scalar lists; otherwise each group calls torch's
+        ``adam`` on its own. Each op is elementwise, so both give every element the same floats.
+        """
+        groups = self.optimizer.param_groups
+        if len({(tuple(g["betas"]), g["eps"]) for g in groups}) == 1:
+            return self._step_together(groups)
+        for g, fg in zip(groups, self._groups):
             beta1, beta2 = g["betas"]
             _torch_adam(
                 [fg["param"]], [fg["grad"]], [fg["exp_avg"]], [fg["exp_avg_sq"]], [], [fg["step"]],
@@ -124,6 +137,26 @@ class FlatAdam:
                 has_complex=False, amsgrad=False, beta1=beta1, beta2=beta2, lr=g["lr"], weight_decay=0.0,
                 eps=g["eps"], maximize=False,
             )
+
+    def _step_together(self, groups: list[dict]) -> None:
+        beta1, beta2 = groups[0]["betas"]
+        eps = groups[0]["eps"]
+        fgs = self._groups
+        params, grads = [fg["param"] for fg in fgs], [fg["grad"] for fg in fgs]
+        exp_avgs, exp_avg_sqs, steps = [fg["exp_avg"] for fg in fgs], [fg["exp_avg_sq"] for fg in fgs], [fg["step"] for fg in fgs]
+        # _multi_tensor_adam, capturable=False, on CPU, line by line
+        th._foreach_add_(steps, th.tensor(1.0, device="cpu"), alpha=1.0)
+        th._foreach_lerp_(exp_avgs, grads, 1 - beta1)
+        th._foreach_mul_(exp_avg_sqs, beta2)
+        th._foreach_addcmul_(exp_avg_sqs, grads, grads, 1 - beta2)
+        bias_correction1 = [1 - beta1 ** step.item() for step in steps]
+        bias_correction2 = [1 - beta2 ** step.item() for step in steps]
+        step_size = [(g["lr"] / bc) * -1 for g, bc in zip(groups, bias_correction1)]
+        bias_correction2_sqrt = [bc**0.5 for bc in bias_correction2]
+        exp_avg_sq_sqrt = th._foreach_sqrt(exp_avg_sqs)
+        th._foreach_div_(exp_avg_sq_sqrt, bias_correction2_sqrt)
+        th._foreach_add_(exp_avg_sq_sqrt, eps)
+        th._foreach_addcdiv_(params, exp_avgs, exp_avg_sq_sqrt, step_size)
 
     def sync_steps(self) -> None:
         """Write each group's step count back to every parameter's ``state["step"]`` (for saving, SB3's update)."""

@@ -226,6 +226,52 @@ def test_hyperparams_yaml_env_overrides_train_but_never_score(tmp_path):
         resolve(TrainConfig(method="mappo", hyperparams_file=str(f), run_dir=str(tmp_path)))
 
 
+@pytest.mark.parametrize("hidden", [(128, 128), (64,), ()])
+def test_relu_mlp_gives_autograds_outputs_and_gradients_bit_for_bit(hidden):
+    """ReluMLP's forward and hand-written backward equal nn.Sequential + autograd exactly, and the
+    flat-buffer gradient clipping equals torch.nn.utils.clip_grad_norm_."""
+    from fv_sb3.mlp_grad import ReluMLP, clip_grad_norm_
+
+    th.manual_seed(0)
+    layers, d = [], 75
+    for h in hidden:
+        layers += [th.nn.Linear(d, h), th.nn.ReLU()]
+        d = h
+    body, head = th.nn.Sequential(*layers), th.nn.Linear(d, 3)
+    params = [*body.parameters(), *head.parameters()]
+    x, w = th.randn(256, 90)[:, 5:80], th.randn(256, 3)  # a strided slice, as the CTDE observation's
+    assert ReluMLP.supported(body, head) and not ReluMLP.supported(th.nn.Sequential(th.nn.Linear(75, 8), th.nn.Tanh()), head)
+
+    out_ref = head(body(x))
+    (out_ref.log_softmax(-1) * w).sum().backward()
+    ref_grads = [p.grad.clone() for p in params]
+    for p in params:
+        p.grad = None
+    mlp = ReluMLP(body, head)
+    with th.no_grad():
+        out, inputs = mlp.forward(x)
+    assert th.equal(out, out_ref)
+    out.requires_grad_()
+    (g,) = th.autograd.grad((out.log_softmax(-1) * w).sum(), out)
+    mlp.backward(g, inputs)
+    for p, ref in zip(params, ref_grads, strict=True):
+        assert th.equal(p.grad, ref)
+
+    flat = th.cat([p.grad.flatten() for p in params])
+    views, off = [], 0
+    for p in params:
+        views.append(flat[off : off + p.numel()].view_as(p))
+        off += p.numel()
+    clipped_ref = [r.clone() for r in ref_grads]
+    for r, p in zip(clipped_ref, params, strict=True):
+        p.grad = r
+    norm_ref = th.nn.utils.clip_grad_norm_(params, 0.01)
+    norm = clip_grad_norm_(views, 0.01, [flat])
+    assert th.equal(norm, norm_ref) and norm > 0.01
+    for v, r in zip(views, clipped_ref, strict=True):
+        assert th.equal(v, r)
+
+
 @pytest.mark.parametrize("method", ["mappo", "ippo"])
 def test_flat_adam_is_torch_adam_bit_for_bit(tmp_path, method):
     """FlatAdam (one flat buffer per parameter group) leaves exactly torch.optim.Adam's parameters and

@@ -1,0 +1,108 @@
+"""Forward and backward of a ReLU MLP without autograd: torch's own ops, as autograd runs them.
+
+On a CPU, a small network's PPO update spends about as long in autograd's bookkeeping (graph nodes,
+transposes, gradient accumulation, zeroing) as in the matrix products themselves. The CTDE policy's
+branches are plain ``Linear``/``ReLU`` stacks with a ``Linear`` head, whose backward is short:
+for each layer ``h = addmm(b, x, W.t())`` autograd computes ``grad_W = grad.t().mm(x)``,
+``grad_b = grad.sum(0)`` and ``grad_x = grad.mm(W)``, then ReLU's ``threshold_backward``.
+:class:`ReluMLP` calls exactly those ops (the same kernels on the same memory layouts as
+``AddmmBackward0`` and ``ReluBackward0`` in torch's ``FunctionsManual.cpp``) and writes each
+gradient straight into the parameter's ``.grad``. The gradients are the same floats as
+``loss.backward()`` gives: ``tests/test_train.py`` checks a training run against the autograd path
+with ``torch.equal``.
+
+:func:`clip_grad_norm_` is ``torch.nn.utils.clip_grad_norm_``'s computation (per-tensor norms, the
+norm of their stack, the clamped coefficient) with the scaling done on flat gradient buffers where
+there are some (:class:`fv_sb3.flat_adam.FlatAdam`).
+"""
+
+from __future__ import annotations
+
+import torch as th
+from torch import nn
+
+_threshold_backward = th.ops.aten.threshold_backward
+
+
+class ReluMLP:
+    """A ``Sequential`` of ``Linear``/``ReLU`` pairs followed by a ``Linear`` head, run without autograd.
+
+    The layers are read when the object is built: build it again after anything replaced a
+    parameter's tensor (``load_state_dict``, :meth:`fv_sb3.flat_adam.FlatAdam.ensure`).
+
+    :param body: hidden layers, ``Linear, ReLU, Linear, ReLU, ...`` (may be empty)
+    :param head: the output layer
+    """
+
+    def __init__(self, body: nn.Sequential, head: nn.Linear) -> None:
+        linears = [m for m in body if isinstance(m, nn.Linear)] + [head]
+        self.layers = [(lin.weight, lin.bias) for lin in linears]
+        for w, b in self.layers:
+            for p in (w, b):
+                if p.grad is None:
+                    p.grad = th.zeros_like(p)
+
+    @staticmethod
+    def supported(body: nn.Module, head: nn.Module) -> bool:
+        """Whether ``body`` + ``head`` is a ReLU MLP this class runs exactly as autograd would."""
+        if not isinstance(body, nn.Sequential) or type(head) is not nn.Linear or head.bias is None:
+            return False
+        mods = list(body)
+        if len(mods) % 2:
+            return False
+        for lin, act in zip(mods[::2], mods[1::2]):
+            if type(lin) is not nn.Linear or lin.bias is None or type(act) is not nn.ReLU:
+                return False
+        params = [p for m in (*mods, head) for p in m.parameters()]
+        return all(p.dtype == th.float32 and p.device.type == "cpu" and p.requires_grad for p in params)
+
+    def parameters(self) -> list[th.Tensor]:
+        return [p for wb in self.layers for p in wb]
+
+    def forward(self, x: th.Tensor) -> tuple[th.Tensor, list[th.Tensor]]:
+        """Output of the MLP and the inputs of its layers (kept for :meth:`backward`); call under ``no_grad``."""
+        inputs = [x]
+        last = len(self.layers) - 1
+        for i, (w, b) in enumerate(self.layers):
+            x = th.addmm(b, x, w.t())  # F.linear of a 2-D input
+            if i < last:
+                x = x.relu_()
+                inputs.append(x)
+        return x, inputs
+
+    @th.no_grad()
+    def backward(self, grad_out: th.Tensor, inputs: list[th.Tensor]) -> None:
+        """Write d loss / d parameter into each ``.grad`` from d loss / d output (overwrites, no accumulation)."""
+        g = grad_out
+        for i in range(len(self.layers) - 1, -1, -1):
+            w, b = self.layers[i]
+            x = inputs[i]
+            th.mm(g.t(), x, out=w.grad)  # mm_mat2_backward of addmm's column-major mat2 = W.t()
+            th.sum(g, 0, keepdim=True, out=b.grad.view(1, -1))  # the engine's sum_to(grad, bias shape)
+            if i:
+                g = _threshold_backward(th.mm(g, w), x, 0)  # mm_mat1_backward, then ReluBackward0
+
+
+@th.no_grad()
+def clip_grad_norm_(grads: list[th.Tensor], max_norm: float, flat_grads: list[th.Tensor] | None = None) -> th.Tensor:
+    """``torch.nn.utils.clip_grad_norm_`` of CPU float32 gradients, the same floats.
+
+    :param grads: the gradients, in the order of the parameters
+    :param max_norm: the maximal total 2-norm
+    :param flat_grads: buffers that ``grads`` are views of and that hold nothing else; scaled in
+        one op each instead of one per gradient (elementwise: the same result)
+    :return: the total norm before clipping
+    """
+    norms = th._foreach_norm(grads, 2.0)
+    total_norm = th.linalg.vector_norm(th.stack(norms), 2.0)
+    clip_coef = float(max_norm) / (total_norm + 1e-6)
+    clip_coef_clamped = th.clamp(clip_coef, max=1.0)
+    if flat_grads is None:
+        th._foreach_mul_(grads, clip_coef_clamped)
+    else:
+        for g in flat_grads:
+            g.mul_(clip_coef_clamped)
+    return total_norm
+
+
+__all__ = ["ReluMLP", "clip_grad_norm_"]
