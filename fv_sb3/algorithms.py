@@ -25,6 +25,7 @@ from torch.nn import functional as F
 
 from fv_sb3.flat_adam import FlatAdam
 from fv_sb3.mlp_grad import ReluMLP, clip_grad_norm_
+from fv_sb3.ppo_grad import PPOLossGrad
 
 
 class GroupLRMixin:
@@ -110,7 +111,11 @@ class FastOnPolicyMixin:
     building torch distributions (two normalisations per Categorical, validation), per-minibatch
     index copies in numpy and numpy->torch conversions (the rollout is converted once per update),
     the critic's input concatenation per minibatch (done once per update), per-minibatch ``.item()``
-    logging (accumulated and converted once), autograd graphs for logging-only values.
+    logging (accumulated and converted once), autograd graphs for logging-only values. With
+    ``manual_mlp`` (default) the actor's and critic's ReLU MLPs run without ``nn.Module`` calls or
+    autograd (:mod:`fv_sb3.mlp_grad`), and with ``manual_loss`` (default) so does the gradient of PPO's
+    loss where it is the plain one (no action masks, no value clipping: :mod:`fv_sb3.ppo_grad`); both
+    call the ops autograd would, so the gradients are the same floats.
 
     ``fast = False`` (attribute, or ``TrainConfig.fast``) runs SB3's own methods. The fast path
     is used only where it is exactly SB3's math: a CTDE policy with the flatten features extractor,
@@ -123,6 +128,8 @@ class FastOnPolicyMixin:
     manual_mlp: bool = True
     """run the actor's and critic's ReLU MLPs without nn.Module calls or autograd (:class:`fv_sb3.mlp_grad.ReluMLP`,
     the same outputs and gradients)"""
+    manual_loss: bool = True
+    """with ``manual_mlp``, also PPO's loss gradient by hand (:class:`fv_sb3.ppo_grad.PPOLossGrad`, the same floats)"""
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_flat_adam_driver", "_rollout_mlps"]  # type: ignore[misc]
@@ -280,6 +287,27 @@ class FastOnPolicyMixin:
     def _normalize_single_minibatch(self) -> bool:
         return True  # PPO skips advantage normalisation for minibatches of one; MaskablePPO does not
 
+    def _autograd_loss(self, raw_logits, raw_values, masks, actions, advantages, old_log_prob, old_values, returns,
+                       clip_range: float, clip_range_vf: float | None) -> dict[str, th.Tensor]:
+        """SB3's PPO loss (and MaskablePPO's) with autograd, from the action and value heads' outputs."""
+        logits = _categorical(raw_logits, masks)
+        log_prob = logits.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+        values = raw_values.flatten()
+        entropy = _entropy(logits, th.softmax(logits, -1), masks)
+        ratio = th.exp(log_prob - old_log_prob)
+        policy_loss_1 = advantages * ratio
+        policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
+        policy_loss = -th.min(policy_loss_1, policy_loss_2).mean()
+        if clip_range_vf is None:
+            values_pred = values
+        else:
+            values_pred = old_values + th.clamp(values - old_values, -clip_range_vf, clip_range_vf)
+        value_loss = F.mse_loss(returns, values_pred)
+        entropy_loss = -th.mean(entropy)
+        loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss  # type: ignore[attr-defined]
+        return dict(loss=loss, policy_loss=policy_loss, value_loss=value_loss, entropy_loss=entropy_loss, ratio=ratio,
+                    log_prob=log_prob)
+
     def train(self) -> None:
         if not self._fast_applicable():
             return super().train()  # type: ignore[misc]
@@ -315,9 +343,11 @@ class FastOnPolicyMixin:
         flat = self._flat_adam(optimizer)
         stepper = optimizer if flat is None else flat  # the same zero_grad() and step()
         manual = self._manual_mlps(params)
+        head = None  # the loss's gradient by hand where it is PPO's plain loss: no action masks, no value clipping
+        if manual is not None and masks is None and clip_range_vf is None and self.manual_loss:
+            head = PPOLossGrad(clip_range, self.ent_coef, self.vf_coef)  # type: ignore[attr-defined]
         grads = [p.grad for p in params]
         flat_grads = None if flat is None else flat.flat_grads()
-        ent_coef, vf_coef = self.ent_coef, self.vf_coef  # type: ignore[attr-defined]
         normalize = self.normalize_advantage  # type: ignore[attr-defined]
         bs = self.batch_size  # type: ignore[attr-defined]
         target_kl = self.target_kl  # type: ignore[attr-defined]
@@ -339,42 +369,33 @@ class FastOnPolicyMixin:
             masks_ep = None if masks is None else masks[perm]
             for start in range(0, n, bs):
                 mb = slice(start, start + bs)
-                m = None if masks_ep is None else masks_ep[mb]
-                if manual is None:
-                    raw_logits = policy.action_net(mlp.policy_net(actor_ep[mb]))
-                    raw_values = policy.value_net(mlp.value_net(critic_ep[mb]))
-                else:  # the MLPs outside autograd; the loss below is autograd's, from their outputs on
-                    with th.no_grad():
-                        raw_logits, actor_inputs = manual[0].forward(actor_ep[mb])
-                        raw_values, critic_inputs = manual[1].forward(critic_ep[mb])
-                    raw_logits.requires_grad_()
-                    raw_values.requires_grad_()
-                logits = _categorical(raw_logits, m)
-                log_prob = logits.gather(-1, actions_ep[mb].unsqueeze(-1)).squeeze(-1)
-                values = raw_values.flatten()
-                entropy = _entropy(logits, th.softmax(logits, -1), m)
                 advantages = adv_ep[mb]
                 if normalize and (len(advantages) > 1 or not self._normalize_single_minibatch()):
                     advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
                 old_log_prob = old_lp_ep[mb]
-                ratio = th.exp(log_prob - old_log_prob)
-                policy_loss_1 = advantages * ratio
-                policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
-                policy_loss = -th.min(policy_loss_1, policy_loss_2).mean()
-                if clip_range_vf is None:
-                    values_pred = values
-                else:
-                    old_values = old_v_ep[mb]
-                    values_pred = old_values + th.clamp(values - old_values, -clip_range_vf, clip_range_vf)
-                value_loss = F.mse_loss(returns_ep[mb], values_pred)
-                entropy_loss = -th.mean(entropy)
-                loss = policy_loss + ent_coef * entropy_loss + vf_coef * value_loss
+                if manual is None:
+                    raw_logits = policy.action_net(mlp.policy_net(actor_ep[mb]))
+                    raw_values = policy.value_net(mlp.value_net(critic_ep[mb]))
+                else:  # the MLPs outside autograd
+                    with th.no_grad():
+                        raw_logits, actor_inputs = manual[0].forward(actor_ep[mb])
+                        raw_values, critic_inputs = manual[1].forward(critic_ep[mb])
+                if head is not None:  # the loss and its gradients by hand too
+                    out = head(raw_logits, raw_values, actions_ep[mb], advantages, old_log_prob, returns_ep[mb])
+                else:  # autograd's, from the MLPs' outputs on
+                    if manual is not None:
+                        raw_logits.requires_grad_()
+                        raw_values.requires_grad_()
+                    m = None if masks_ep is None else masks_ep[mb]
+                    out = self._autograd_loss(raw_logits, raw_values, m, actions_ep[mb], advantages, old_log_prob,
+                                              old_v_ep[mb], returns_ep[mb], clip_range, clip_range_vf)
+                loss, ratio = out["loss"], out["ratio"]
                 with th.no_grad():
-                    pg_losses.append(policy_loss.detach())
-                    value_losses.append(value_loss.detach())
-                    entropy_losses.append(entropy_loss.detach())
+                    pg_losses.append(out["policy_loss"].detach())
+                    value_losses.append(out["value_loss"].detach())
+                    entropy_losses.append(out["entropy_loss"].detach())
                     clip_fractions.append(th.mean((th.abs(ratio - 1) > clip_range).float()))
-                    log_ratio = log_prob - old_log_prob
+                    log_ratio = out["log_prob"] - old_log_prob
                     approx_kl_div = th.mean((th.exp(log_ratio) - 1) - log_ratio)
                     approx_kl_divs.append(approx_kl_div)
                 if target_kl is not None and approx_kl_div.item() > 1.5 * target_kl:
@@ -387,7 +408,10 @@ class FastOnPolicyMixin:
                     loss.backward()
                     th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)  # type: ignore[attr-defined]
                 else:
-                    grad_logits, grad_values = th.autograd.grad(loss, (raw_logits, raw_values))
+                    if head is not None:
+                        grad_logits, grad_values = out["grad_logits"], out["grad_values"]
+                    else:
+                        grad_logits, grad_values = th.autograd.grad(loss, (raw_logits, raw_values))
                     manual[0].backward(grad_logits, actor_inputs)  # overwrites every .grad: no zero_grad
                     manual[1].backward(grad_values, critic_inputs)
                     clip_grad_norm_(grads, self.max_grad_norm, flat_grads)  # type: ignore[attr-defined]

@@ -272,6 +272,43 @@ def test_relu_mlp_gives_autograds_outputs_and_gradients_bit_for_bit(hidden):
         assert th.equal(v, r)
 
 
+@pytest.mark.parametrize("n", [256, 77])
+def test_ppo_loss_gradient_by_hand_is_autograds_bit_for_bit(n):
+    """PPOLossGrad's loss and d loss / d (logits, values) equal autograd's on SB3's loss exactly, over
+    minibatches with clipped, unclipped and exactly-1 ratios and saturated logits."""
+    from torch.nn import functional as F
+
+    from fv_sb3.algorithms import _categorical, _entropy
+    from fv_sb3.ppo_grad import PPOLossGrad
+
+    clip, ent_coef, vf_coef = 0.2, 0.02, 0.5
+    head = PPOLossGrad(clip, ent_coef, vf_coef)
+    for seed in range(40):
+        g = th.Generator().manual_seed(seed)
+        raw = th.randn(n, 3, generator=g) * (1 + seed % 5)
+        raw[: seed % 4] = th.tensor([50.0, -40.0, 0.0])
+        values, returns = th.randn(n, 1, generator=g), th.randn(n, generator=g) * 5
+        actions = th.randint(0, 3, (n,), generator=g)
+        adv = th.randn(n, generator=g)
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        with th.no_grad():
+            old = _categorical(raw).gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+        old[n // 3 :] += th.randn(n - n // 3, generator=g) * 0.2  # a third of the ratios exactly 1
+
+        r, v = raw.clone().requires_grad_(), values.clone().requires_grad_()
+        logits = _categorical(r, None)
+        ratio = th.exp(logits.gather(-1, actions.unsqueeze(-1)).squeeze(-1) - old)
+        policy_loss = -th.min(adv * ratio, adv * th.clamp(ratio, 1 - clip, 1 + clip)).mean()
+        entropy_loss = -th.mean(_entropy(logits, th.softmax(logits, -1), None))
+        loss = policy_loss + ent_coef * entropy_loss + vf_coef * F.mse_loss(returns, v.flatten())
+        grad_logits, grad_values = th.autograd.grad(loss, (r, v))
+
+        out = head(raw, values, actions, adv, old, returns)
+        assert th.equal(out["loss"], loss.detach()) and th.equal(out["ratio"], ratio.detach())
+        assert th.equal(out["grad_logits"], grad_logits), seed
+        assert th.equal(out["grad_values"], grad_values), seed
+
+
 @pytest.mark.parametrize("method", ["mappo", "ippo"])
 def test_flat_adam_is_torch_adam_bit_for_bit(tmp_path, method):
     """FlatAdam (one flat buffer per parameter group) leaves exactly torch.optim.Adam's parameters and
