@@ -194,22 +194,33 @@ class FastOnPolicyMixin:
         p = self.policy  # type: ignore[attr-defined]
         return p.value_net(p.mlp_extractor.value_net(critic_in))
 
-    def _act(self, obs: th.Tensor, masks: th.Tensor | None) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """What ``policy.forward(obs)`` returns (actions, de-normalised values, log-probs), same sampling."""
+    def _act(self, obs: th.Tensor, masks: th.Tensor | None, values: bool = True) -> tuple[th.Tensor, th.Tensor | None, th.Tensor]:
+        """What ``policy.forward(obs)`` returns (actions, de-normalised values, log-probs), same sampling.
+
+        :param values: compute the values (else None: the rollout computes them after the last step)
+        """
         p = self.policy  # type: ignore[attr-defined]
-        a_in, c_in = self._branches(obs)
         mlps = self.__dict__.get("_rollout_mlps")
         if mlps is None:
-            values = p._denorm(p.value_net(p.mlp_extractor.value_net(c_in)))
+            a_in, c_in = self._branches(obs)
+            v = p._denorm(p.value_net(p.mlp_extractor.value_net(c_in)))
             raw_logits = p.action_net(p.mlp_extractor.policy_net(a_in))
         else:  # the same addmm and relu calls as the modules make, without their Python layers
-            values = p._denorm(mlps[1].forward(c_in)[0])
-            raw_logits = mlps[0].forward(a_in)[0]
+            raw_logits = mlps[0].forward(p.mlp_extractor.actor_slice(obs))[0]
+            v = self._rollout_values(obs) if values else None
         logits = _categorical(raw_logits, masks)
         probs = th.softmax(logits, -1)
+        if probs.dim() == 2:  # one sample per row, as Categorical.sample: the same draws, fewer view ops
+            picked = th.multinomial(probs, 1, True)
+            return picked.view(-1), v, logits.gather(-1, picked).view(-1)
         actions = th.multinomial(probs.reshape(-1, probs.shape[-1]), 1, True).T.reshape(probs.shape[:-1])
         log_prob = logits.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
-        return actions, values, log_prob
+        return actions, v, log_prob
+
+    def _rollout_values(self, obs: th.Tensor) -> th.Tensor:
+        """De-normalised values of one step's observations through the manual critic MLP."""
+        p = self.policy  # type: ignore[attr-defined]
+        return p._denorm(self._rollout_mlps[1].forward(p.mlp_extractor.critic_slice(obs))[0])
 
     # ---- rollouts ----------------------------------------------------------------------------------
 
@@ -226,6 +237,10 @@ class FastOnPolicyMixin:
         policy = self.policy  # type: ignore[attr-defined]
         policy.set_training_mode(False)
         self._rollout_mlps = self._manual_mlps(list(policy.parameters()))
+        # with the manual MLPs, the values of a step are computed after the rollout, step by step with
+        # the same calls (nothing changes the critic meanwhile): a run of critic passes is cheaper
+        # than one pass between two simulator steps (instruction and data caches stay warm)
+        defer_values = self._rollout_mlps is not None
         n_steps = 0
         rollout_buffer.reset()
         callback.on_rollout_start()
@@ -237,7 +252,7 @@ class FastOnPolicyMixin:
             with th.no_grad():
                 obs_tensor = th.as_tensor(self._last_obs)  # type: ignore[attr-defined]
                 m = None if action_masks is None else th.as_tensor(action_masks, dtype=th.bool).reshape(n_envs, -1)
-                actions_t, values, log_probs = self._act(obs_tensor, m)
+                actions_t, values, log_probs = self._act(obs_tensor, m, values=not defer_values)
             actions = actions_t.numpy()
             clipped_actions = actions
             new_obs, rewards, dones, infos = env.step(clipped_actions)
@@ -263,7 +278,8 @@ class FastOnPolicyMixin:
             buf.actions[pos] = actions
             buf.rewards[pos] = rewards
             buf.episode_starts[pos] = self._last_episode_starts  # type: ignore[attr-defined]
-            buf.values[pos] = values.numpy().reshape(-1)
+            if not defer_values:
+                buf.values[pos] = values.numpy().reshape(-1)
             buf.log_probs[pos] = log_probs.numpy()
             if action_masks is not None:
                 buf.action_masks[pos] = action_masks.reshape((n_envs, buf.mask_dims))
@@ -273,6 +289,10 @@ class FastOnPolicyMixin:
             self._last_obs = new_obs  # type: ignore[attr-defined]
             self._last_episode_starts = dones  # type: ignore[attr-defined]
         with th.no_grad():
+            if defer_values:
+                observations = th.as_tensor(buf.observations)
+                for pos in range(n_steps):
+                    buf.values[pos] = self._rollout_values(observations[pos]).numpy().reshape(-1)
             values = policy._denorm(self._values(self._branches(th.as_tensor(new_obs))[1]))
         rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)
         callback.update_locals(locals())
