@@ -128,6 +128,8 @@ class FastOnPolicyMixin:
     manual_mlp: bool = True
     """run the actor's and critic's ReLU MLPs without nn.Module calls or autograd (:class:`fv_sb3.mlp_grad.ReluMLP`,
     the same outputs and gradients)"""
+    defer_values: bool = True
+    """with ``manual_mlp``, compute the rollout's values after its last step (the same calls, the same floats)"""
     manual_loss: bool = True
     """with ``manual_mlp``, also PPO's loss gradient by hand (:class:`fv_sb3.ppo_grad.PPOLossGrad`, the same floats)"""
 
@@ -240,7 +242,7 @@ class FastOnPolicyMixin:
         # with the manual MLPs, the values of a step are computed after the rollout, step by step with
         # the same calls (nothing changes the critic meanwhile): a run of critic passes is cheaper
         # than one pass between two simulator steps (instruction and data caches stay warm)
-        defer_values = self._rollout_mlps is not None
+        defer_values = self._rollout_mlps is not None and self.defer_values
         n_steps = 0
         rollout_buffer.reset()
         callback.on_rollout_start()

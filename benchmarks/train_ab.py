@@ -1,0 +1,93 @@
+"""A/B of one speed switch of the training fast path, in one process, as JSON lines.
+
+    python benchmarks/train_ab.py manual_mlp                  # 2 pairs of 30k-env-step MAPPO runs
+    python benchmarks/train_ab.py manual_loss --pairs 3
+    python benchmarks/train_ab.py defer_values --env-steps 20000 --method cppo
+
+Each run builds the same model (paper defaults, seed 0, one torch thread), sets the switch on or
+off, and learns; runs alternate on, off, on, off... so the machine's drift hits both alike. The
+update phase (``train()``) and the rest (the rollout) are timed separately.
+Switches (attributes of :class:`fv_sb3.algorithms.FastOnPolicyMixin` / ``GroupLRMixin``):
+``fast``, ``flat_adam``, ``manual_mlp``, ``manual_loss``, ``defer_values``, ``flush_denormal``.
+Figures: per run ``ab_run`` (update and rollout seconds); then ``ab_update_on_vs_off_ratio`` and
+``ab_rollout_on_vs_off_ratio`` (median on / median off; < 1 means the switch saves time) and
+``ab_same_parameters`` (1 when every run learned bit for bit the same parameters).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+SWITCHES = ("fast", "flat_adam", "manual_mlp", "manual_loss", "defer_values", "flush_denormal")
+
+
+def emit(name: str, value: float, unit: str, **extra) -> None:
+    print(json.dumps({"name": name, "scenario": "network_aware", "value": round(float(value), 4), "unit": unit, **extra}), flush=True)
+
+
+def run(method: str, env_steps: int, switch: str, on: bool):
+    import torch as th
+
+    from fv_sb3.train import TrainConfig, build_model, resolve
+    from fv_sb3.vec_env import make_vec_env
+
+    cfg, hp = resolve(TrainConfig(method=method, env_steps=env_steps, run_dir="/tmp/unused"))
+    env = make_vec_env(cfg.scenario, n_envs=cfg.n_envs, seed=0, reward_mode=cfg.reward_mode)
+    model = build_model(cfg, hp, env)
+    setattr(model, switch, on)
+    update = {"s": 0.0}
+    original = model.train
+
+    def timed_train() -> None:
+        t = time.perf_counter()
+        original()
+        update["s"] += time.perf_counter() - t
+
+    model.train = timed_train
+    n_agents = env.num_envs // cfg.n_envs
+    t0 = time.perf_counter()
+    model.learn(env_steps * n_agents)
+    wall = time.perf_counter() - t0
+    env.close()
+    params = [p.detach().clone() for p in model.policy.parameters()]
+    th.set_flush_denormal(False)
+    return wall - update["s"], update["s"], params
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("switch", choices=SWITCHES, help="the attribute toggled between runs")
+    p.add_argument("--pairs", type=int, default=2, help="pairs of runs (on, off)")
+    p.add_argument("--env-steps", type=int, default=30_000, help="simulator steps of each run")
+    p.add_argument("--method", default="mappo", choices=("mappo", "ippo", "cppo", "mappo_masked"), help="method trained")
+    a = p.parse_args()
+    if a.pairs < 1:
+        p.error(f"--pairs={a.pairs} must be >= 1")
+    import torch as th
+
+    from fv_sb3.runtime import keep_freed_memory
+
+    th.set_num_threads(1)
+    keep_freed_memory()
+    times: dict[bool, list[tuple[float, float]]] = {True: [], False: []}
+    learned = []
+    for _ in range(a.pairs):
+        for on in (True, False):
+            rollout_s, update_s, params = run(a.method, a.env_steps, a.switch, on)
+            times[on].append((rollout_s, update_s))
+            learned.append(params)
+            emit("ab_run", update_s, "s", switch=a.switch, on=on, rollout_s=round(rollout_s, 3), method=a.method,
+                 env_steps=a.env_steps)
+    med = {on: [statistics.median(x[i] for x in times[on]) for i in (0, 1)] for on in (True, False)}
+    tag = dict(switch=a.switch, pairs=a.pairs, method=a.method, env_steps=a.env_steps)
+    emit("ab_update_on_vs_off_ratio", med[True][1] / med[False][1], "ratio", **tag)
+    emit("ab_rollout_on_vs_off_ratio", med[True][0] / med[False][0], "ratio", **tag)
+    same = all(all(th.equal(x, y) for x, y in zip(learned[0], ps, strict=True)) for ps in learned[1:])
+    emit("ab_same_parameters", float(same), "bool", **tag)
+
+
+if __name__ == "__main__":
+    main()

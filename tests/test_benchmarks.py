@@ -1,0 +1,29 @@
+"""The benchmark scripts run and print what they promise (their figures are not asserted: speed is not tested)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("switch", ["manual_loss", "defer_values"])
+def test_train_ab_prints_ratios_and_learns_the_same_parameters(switch):
+    out = subprocess.run(
+        [sys.executable, "benchmarks/train_ab.py", switch, "--pairs", "1", "--env-steps", "1024"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300, check=True,
+    ).stdout
+    rows = {r["name"]: r for r in map(json.loads, out.splitlines()) if r.get("name", "").startswith("ab_")}
+    assert rows["ab_update_on_vs_off_ratio"]["value"] > 0 and rows["ab_rollout_on_vs_off_ratio"]["value"] > 0
+    assert rows["ab_same_parameters"]["value"] == 1.0  # the switch changes the speed, not what is learned
+
+
+def test_train_ab_rejects_an_unknown_switch():
+    res = subprocess.run([sys.executable, "benchmarks/train_ab.py", "warp_drive"], cwd=ROOT, capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 2 and "warp_drive" in res.stderr and "manual_mlp" in res.stderr
