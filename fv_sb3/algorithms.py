@@ -107,7 +107,8 @@ class FastOnPolicyMixin:
     What is learned does not change: the same losses in the same order, the same minibatches (one
     ``np.random.permutation`` per epoch, as ``RolloutBuffer.get``), the same action sampling (one
     ``torch.multinomial`` on the same probabilities per step, as ``Categorical.sample``), the same
-    timeout bootstrapping, callbacks called at every step with the same locals. What is saved:
+    timeout bootstrapping, callbacks called at every step with the same locals (but ``values``,
+    None at each step where ``defer_values`` computes them after the rollout's last step). What is saved:
     building torch distributions (two normalisations per Categorical, validation), per-minibatch
     index copies in numpy and numpy->torch conversions (the rollout is converted once per update),
     the critic's input concatenation per minibatch (done once per update), per-minibatch ``.item()``

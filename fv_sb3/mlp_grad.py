@@ -27,8 +27,9 @@ _threshold_backward = th.ops.aten.threshold_backward
 class ReluMLP:
     """A ``Sequential`` of ``Linear``/``ReLU`` pairs followed by a ``Linear`` head, run without autograd.
 
-    The layers are read when the object is built: build it again after anything replaced a
-    parameter's tensor (``load_state_dict``, :meth:`fv_sb3.flat_adam.FlatAdam.ensure`).
+    It holds the ``Parameter`` objects, so it sees their current values (also after
+    :meth:`fv_sb3.flat_adam.FlatAdam.ensure` moved them into flat buffers). Building it gives every
+    parameter without a ``.grad`` a zero one, which :meth:`backward` then overwrites.
 
     :param body: hidden layers, ``Linear, ReLU, Linear, ReLU, ...`` (may be empty)
     :param head: the output layer

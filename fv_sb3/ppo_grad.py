@@ -14,8 +14,9 @@ and d loss / d values, computed with the backward formulas of torch's ``derivati
 ``mse_loss``, ``mean``), and summing the three gradients that reach the normalised logits in the
 order the autograd engine sums them. The gradients are the same floats as
 ``torch.autograd.grad(loss, (raw, values))``: ``tests/test_train.py`` checks it on many minibatches,
-and a whole training run against stock SB3. The graph bookkeeping it saves is about a quarter of a
-minibatch update on this small network.
+and a whole training run against stock SB3. On a minibatch of 256 it takes ~230 us where autograd's
+forward and backward of the same loss take ~390 us (``python benchmarks/train_ab.py manual_loss``:
+0.91x update time).
 """
 
 from __future__ import annotations
