@@ -209,7 +209,7 @@ class FastOnPolicyMixin:
             v = p._denorm(p.value_net(p.mlp_extractor.value_net(c_in)))
             raw_logits = p.action_net(p.mlp_extractor.policy_net(a_in))
         else:  # the same addmm and relu calls as the modules make, without their Python layers
-            raw_logits = mlps[0].forward(p.mlp_extractor.actor_slice(obs))[0]
+            raw_logits = mlps[0].forward(p.mlp_extractor.actor_slice.forward(obs))[0]  # no module call
             v = self._rollout_values(obs) if values else None
         logits = _categorical(raw_logits, masks)
         probs = th.softmax(logits, -1)
@@ -223,7 +223,7 @@ class FastOnPolicyMixin:
     def _rollout_values(self, obs: th.Tensor) -> th.Tensor:
         """De-normalised values of one step's observations through the manual critic MLP."""
         p = self.policy  # type: ignore[attr-defined]
-        return p._denorm(self._rollout_mlps[1].forward(p.mlp_extractor.critic_slice(obs))[0])
+        return p._denorm(self._rollout_mlps[1].forward(p.mlp_extractor.critic_slice.forward(obs))[0])
 
     # ---- rollouts ----------------------------------------------------------------------------------
 

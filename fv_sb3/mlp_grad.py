@@ -27,9 +27,11 @@ _threshold_backward = th.ops.aten.threshold_backward
 class ReluMLP:
     """A ``Sequential`` of ``Linear``/``ReLU`` pairs followed by a ``Linear`` head, run without autograd.
 
-    It holds the ``Parameter`` objects, so it sees their current values (also after
-    :meth:`fv_sb3.flat_adam.FlatAdam.ensure` moved them into flat buffers). Building it gives every
-    parameter without a ``.grad`` a zero one, which :meth:`backward` then overwrites.
+    It keeps views of the parameters and their gradients, which follow in-place updates (Adam's,
+    ``load_state_dict``'s) but not a replaced tensor: build it again after anything replaced a
+    ``.data`` or a ``.grad`` (:meth:`fv_sb3.flat_adam.FlatAdam.ensure` does;
+    :class:`fv_sb3.algorithms.FastOnPolicyMixin` builds one per rollout and per update). Building it
+    gives every parameter without a ``.grad`` a zero one, which :meth:`backward` then overwrites.
 
     :param body: hidden layers, ``Linear, ReLU, Linear, ReLU, ...`` (may be empty)
     :param head: the output layer
@@ -42,6 +44,9 @@ class ReluMLP:
             for p in (w, b):
                 if p.grad is None:
                     p.grad = th.zeros_like(p)
+        # the views each call would otherwise make again: W.t() (F.linear's), the bias gradient as a row
+        self._w_t = [w.t() for w, _ in self.layers]
+        self._grads = [(w.grad, b.grad.view(1, -1)) for w, b in self.layers]
 
     @staticmethod
     def supported(body: nn.Module, head: nn.Module) -> bool:
@@ -64,8 +69,8 @@ class ReluMLP:
         """Output of the MLP and the inputs of its layers (kept for :meth:`backward`); call under ``no_grad``."""
         inputs = [x]
         last = len(self.layers) - 1
-        for i, (w, b) in enumerate(self.layers):
-            x = th.addmm(b, x, w.t())  # F.linear of a 2-D input
+        for i, ((_, b), w_t) in enumerate(zip(self.layers, self._w_t)):
+            x = th.addmm(b, x, w_t)  # F.linear of a 2-D input
             if i < last:
                 x = x.relu_()
                 inputs.append(x)
@@ -76,12 +81,12 @@ class ReluMLP:
         """Write d loss / d parameter into each ``.grad`` from d loss / d output (overwrites, no accumulation)."""
         g = grad_out
         for i in range(len(self.layers) - 1, -1, -1):
-            w, b = self.layers[i]
             x = inputs[i]
-            th.mm(g.t(), x, out=w.grad)  # mm_mat2_backward of addmm's column-major mat2 = W.t()
-            th.sum(g, 0, keepdim=True, out=b.grad.view(1, -1))  # the engine's sum_to(grad, bias shape)
+            w_grad, b_grad_row = self._grads[i]
+            th.mm(g.t(), x, out=w_grad)  # mm_mat2_backward of addmm's column-major mat2 = W.t()
+            th.sum(g, 0, keepdim=True, out=b_grad_row)  # the engine's sum_to(grad, bias shape)
             if i:
-                g = _threshold_backward(th.mm(g, w), x, 0)  # mm_mat1_backward, then ReluBackward0
+                g = _threshold_backward(th.mm(g, self.layers[i][0]), x, 0)  # mm_mat1_backward, then ReluBackward0
 
 
 @th.no_grad()
