@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import time
 
 SWITCHES = ("fast", "flat_adam", "manual_mlp", "manual_loss", "defer_values", "flush_denormal")
 
@@ -29,32 +28,13 @@ def emit(name: str, value: float, unit: str, **extra) -> None:
 
 
 def run(method: str, env_steps: int, switch: str, on: bool):
-    import torch as th
+    """Rollout seconds, update seconds and the learned parameters of one run with ``switch`` set to ``on``."""
+    from train_throughput import build, timed_learn  # this script's directory is on sys.path
 
-    from fv_sb3.train import TrainConfig, build_model, resolve
-    from fv_sb3.vec_env import make_vec_env
-
-    cfg, hp = resolve(TrainConfig(method=method, env_steps=env_steps, run_dir="/tmp/unused"))
-    env = make_vec_env(cfg.scenario, n_envs=cfg.n_envs, seed=0, reward_mode=cfg.reward_mode)
-    model = build_model(cfg, hp, env)
+    model, env, n_agents = build(method, env_steps)
     setattr(model, switch, on)
-    update = {"s": 0.0}
-    original = model.train
-
-    def timed_train() -> None:
-        t = time.perf_counter()
-        original()
-        update["s"] += time.perf_counter() - t
-
-    model.train = timed_train
-    n_agents = env.num_envs // cfg.n_envs
-    t0 = time.perf_counter()
-    model.learn(env_steps * n_agents)
-    wall = time.perf_counter() - t0
-    env.close()
-    params = [p.detach().clone() for p in model.policy.parameters()]
-    th.set_flush_denormal(False)
-    return wall - update["s"], update["s"], params
+    wall, update_s = timed_learn(model, env, env_steps * n_agents)
+    return wall - update_s, update_s, [p.detach().clone() for p in model.policy.parameters()]
 
 
 def main() -> None:

@@ -57,26 +57,18 @@ def bench_vecenv(backend: str, seconds: float = 3.0) -> None:
         venv.close()
 
 
-def bench_mappo(env_steps: int, variant: str, backend: str) -> float:
-    import torch as th
-
-    from fv_sb3.runtime import keep_freed_memory
+def build(method: str, env_steps: int, backend: str = "native"):
+    """The model a run of ``method`` at the paper defaults trains (seed 0), its VecEnv and its number of drones."""
     from fv_sb3.train import TrainConfig, build_model, resolve
     from fv_sb3.vec_env import make_vec_env
 
-    th.set_num_threads(1)
-    keep_freed_memory()  # the suite's process setting, as experiments/train.py has it
-    cfg, hp = resolve(TrainConfig(method="mappo", env_steps=env_steps, run_dir="/tmp/unused", backend=backend))
+    cfg, hp = resolve(TrainConfig(method=method, env_steps=env_steps, run_dir="/tmp/unused", backend=backend))
     env = make_vec_env(cfg.scenario, n_envs=cfg.n_envs, seed=0, reward_mode=cfg.reward_mode, backend=backend)
-    model = build_model(cfg, hp, env)
-    stock = variant == "stock"
-    if variant != "fast":
-        model.fast = False
-    if stock:
-        model.validate_distribution_args = True
-        model.flush_denormal = False
-        for g in model.policy.optimizer.param_groups:
-            g["foreach"] = None
+    return build_model(cfg, hp, env), env, env.num_envs // cfg.n_envs
+
+
+def timed_learn(model, env, agent_steps: int) -> tuple[float, float]:
+    """``model.learn(agent_steps)`` then close ``env``: wall seconds, and the seconds spent in ``train()`` (the update)."""
     update = {"s": 0.0}
     original = model.train
 
@@ -86,13 +78,32 @@ def bench_mappo(env_steps: int, variant: str, backend: str) -> float:
         update["s"] += time.perf_counter() - t
 
     model.train = timed_train
-    n_agents = env.num_envs // cfg.n_envs
     t0 = time.perf_counter()
-    model.learn(env_steps * n_agents)
+    model.learn(agent_steps)
     wall = time.perf_counter() - t0
     env.close()
+    return wall, update["s"]
+
+
+def bench_mappo(env_steps: int, variant: str, backend: str) -> float:
+    import torch as th
+
+    from fv_sb3.runtime import keep_freed_memory
+
+    th.set_num_threads(1)
+    keep_freed_memory()  # the suite's process setting, as experiments/train.py has it
+    model, env, n_agents = build("mappo", env_steps, backend)
+    stock = variant == "stock"
+    if variant != "fast":
+        model.fast = False
+    if stock:
+        model.validate_distribution_args = True
+        model.flush_denormal = False
+        for g in model.policy.optimizer.param_groups:
+            g["foreach"] = None
+    wall, update_s = timed_learn(model, env, env_steps * n_agents)
     steps = model.num_timesteps
-    rollout_s = wall - update["s"]
+    rollout_s = wall - update_s
     tag = dict(variant=variant, backend=backend, env_steps=steps // n_agents, agent_steps=steps, torch_threads=1)
     paper_agent_steps = 200_000 * n_agents
     v = "" if variant == "fast" else f"_{variant}"
@@ -102,7 +113,7 @@ def bench_mappo(env_steps: int, variant: str, backend: str) -> float:
     else:
         emit(f"mappo_paper_budget{v}_wall_s_extrapolated", paper_wall, "s", measured_wall_s=round(wall, 2), **tag)
     emit(f"mappo{v}_rollout_agent_steps_per_s", steps / rollout_s, "agent-steps/s", rollout_s=round(rollout_s, 2), **tag)
-    emit(f"mappo{v}_update_agent_steps_per_s", steps / update["s"], "agent-steps/s", update_s=round(update["s"], 2), **tag)
+    emit(f"mappo{v}_update_agent_steps_per_s", steps / update_s, "agent-steps/s", update_s=round(update_s, 2), **tag)
     emit(f"mappo{v}_agent_steps_per_s", steps / wall, "agent-steps/s", **tag)
     return paper_wall
 

@@ -25,7 +25,7 @@ from torch.nn import functional as F
 
 from fv_sb3.flat_adam import FlatAdam
 from fv_sb3.mlp_grad import ReluMLP, clip_grad_norm_
-from fv_sb3.ppo_grad import PPOLossGrad
+from fv_sb3.ppo_grad import _FINFO_MIN, PPOLossGrad
 
 
 class GroupLRMixin:
@@ -81,7 +81,6 @@ class GroupLRMixin:
 
 # ---- the fast path: SB3's rollout and update math with fewer Python and tensor ops ----------------
 
-_FINFO_MIN = th.finfo(th.float32).min
 _HUGE_NEG = -1e8
 
 
