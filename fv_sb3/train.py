@@ -443,14 +443,52 @@ def _latest_checkpoint(run_dir: Path) -> Path | None:
     return max(ckpts, key=steps)
 
 
-class _CheckpointCallback:
-    """Factory of SB3's CheckpointCallback counted in simulator steps (``model_<timesteps>_steps.zip``)."""
+def _rollout_checkpoints(run_dir: Path, every_timesteps: int):
+    """A callback saving ``model_<timesteps>_steps.zip`` at rollout boundaries (see :class:`_RolloutCheckpoints`)."""
+    from stable_baselines3.common.callbacks import BaseCallback
 
-    @staticmethod
-    def make(run_dir: Path, every_env_steps: int, n_copies: int):
-        from stable_baselines3.common.callbacks import CheckpointCallback
+    class _RolloutCheckpoints(BaseCallback):
+        """Checkpoints taken between two PPO iterations, and the step count to save at Ctrl-C.
 
-        return CheckpointCallback(max(1, every_env_steps // n_copies), str(run_dir / "checkpoints"), name_prefix="model")
+        A checkpoint is saved at the start of the first rollout at or past each multiple of
+        ``every_timesteps``: its ``num_timesteps`` counts exactly the steps its parameters were trained
+        on, so a resume runs the same iterations as an uninterrupted run. SB3's own
+        ``CheckpointCallback`` saves mid-rollout, counting steps whose rollout is then thrown away.
+        """
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.rollout_start = 0
+            self.collecting = False
+            self._next = every_timesteps
+
+        def _init_callback(self) -> None:
+            self._next = (self.model.num_timesteps // every_timesteps + 1) * every_timesteps if every_timesteps else 0
+
+        def _on_rollout_start(self) -> None:
+            self.collecting = True
+            self.rollout_start = self.model.num_timesteps
+            if every_timesteps and self.model.num_timesteps >= self._next:
+                self.save()
+                self._next = (self.model.num_timesteps // every_timesteps + 1) * every_timesteps
+
+        def _on_rollout_end(self) -> None:
+            self.collecting = False
+
+        def _on_step(self) -> bool:
+            return True
+
+        def save(self, model=None) -> Path:
+            """Save ``model`` (default: the one trained); during a rollout (Ctrl-C), as of the rollout's start."""
+            model = self.model if model is None else model
+            if self.collecting:  # the rollout's steps are lost: not trained on
+                model.num_timesteps = self.rollout_start
+            path = run_dir / "checkpoints" / f"model_{model.num_timesteps}_steps.zip"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            model.save(path)
+            return path
+
+    return _RolloutCheckpoints()
 
 
 # ---- train / resume ----------------------------------------------------------------------------
@@ -505,8 +543,8 @@ def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Seq
             cbs.append(HeldOutEvalCallback(
                 lambda m: evaluate_model(m, cfg.scenario, cfg.eval_episodes, cfg.eval_seed_base, cfg.env_overrides),
                 cfg.eval_freq, cfg.n_envs, n_agents, run_dir))
-        if cfg.checkpoint_freq > 0:
-            cbs.append(_CheckpointCallback.make(run_dir, cfg.checkpoint_freq, cfg.n_envs))
+        checkpoints = _rollout_checkpoints(run_dir, cfg.checkpoint_freq * n_agents)
+        cbs.append(checkpoints)
         cbs.extend(callbacks or [])
         remaining = max(0, total - (0 if reset else model.num_timesteps))
         try:
@@ -514,9 +552,7 @@ def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Seq
                         reset_num_timesteps=reset, tb_log_name="tb")
         except KeyboardInterrupt:
             status = "interrupted"
-            path = run_dir / "checkpoints" / f"model_{model.num_timesteps}_steps.zip"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            model.save(path)
+            path = checkpoints.save(model)  # a rollout cut short is not counted (a Ctrl-C in the update is)
             print(f"\ninterrupted: checkpoint saved to {path}; continue with --resume", file=sys.stderr)
         wall = time.perf_counter() - t0
         result: dict[str, Any] = {

@@ -92,7 +92,7 @@ def test_interrupted_job_with_checkpoint_goes_through_resume(tmp_path, monkeypat
     job = build_grid(tmp_path, ["network_aware"], ["mappo"], [0])[0]
     run_dir = Path(job.folder) / "train"
     # a run interrupted after its first checkpoint: checkpoints exist, no final model, no result
-    tr.train(tr.TrainConfig(method="mappo", env_steps=512, seed=0, run_dir=str(run_dir), n_envs=2, eval_freq=0,
+    tr.train(tr.TrainConfig(method="mappo", env_steps=768, seed=0, run_dir=str(run_dir), n_envs=2, eval_freq=0,
                             final_eval=False, checkpoint_freq=512, progress_bar=False, tensorboard=False))
     (run_dir / "final_model.zip").unlink()
     (run_dir / "result.json").unlink()

@@ -72,18 +72,39 @@ def test_resume_continues_to_the_budget(tmp_path):
     assert res["model"].policy.optimizer.param_groups[1]["lr"] == pytest.approx(5e-4)
 
 
-def test_ctrl_c_saves_a_checkpoint(tmp_path):
-    from stable_baselines3.common.callbacks import BaseCallback
+class _Interrupt:
+    """A callback raising KeyboardInterrupt (Ctrl-C) at its ``at``-th step (of the first learn() it sees)."""
 
-    class Interrupt(BaseCallback):
-        def _on_step(self):
-            if self.n_calls == 20:
-                raise KeyboardInterrupt
-            return True
+    @staticmethod
+    def make(at: int):
+        from stable_baselines3.common.callbacks import BaseCallback
 
-    res = train(tiny(tmp_path, env_steps=10_000), callbacks=[Interrupt()])
+        class Interrupt(BaseCallback):
+            def _on_step(self):
+                if self.n_calls == at:
+                    raise KeyboardInterrupt
+                return True
+
+        return Interrupt()
+
+
+@pytest.mark.parametrize("checkpoint_freq", [0, 4 * 16])
+def test_ctrl_c_checkpoint_resumes_to_the_uninterrupted_run(tmp_path, checkpoint_freq):
+    rollout = 4 * 4 * 16  # timesteps per PPO iteration: 4 copies x 4 drones x 16 steps
+    cfg = dict(env_steps=4 * 16 * 5, checkpoint_freq=checkpoint_freq)
+    whole = train(tiny(tmp_path, "whole", **cfg))
+    # Ctrl-C in the middle of the third rollout
+    res = train(tiny(tmp_path, "cut", **cfg), callbacks=[_Interrupt.make(2 * 16 + 5)])
     assert res["status"] == "interrupted"
-    assert list((Path(res["run_dir"]) / "checkpoints").glob("model_*_steps.zip"))
+    ckpts = sorted((Path(res["run_dir"]) / "checkpoints").glob("model_*_steps.zip"))
+    assert ckpts
+    # the checkpoint counts the two rollouts trained on, not the one cut short
+    assert load_model(ckpts[-1]).num_timesteps == 2 * rollout
+    if checkpoint_freq:  # periodic checkpoints fall between iterations too
+        assert all(load_model(p).num_timesteps % rollout == 0 for p in ckpts)
+    done = resume(res["run_dir"])
+    assert done["status"] == "finished"
+    assert done["timesteps"] == whole["timesteps"]  # the same iterations as the uninterrupted run
 
 
 def test_drone_actor_reads_only_its_local_features(tmp_path):
