@@ -34,39 +34,30 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fv_sb3.cli import add_dataclass_args, dataclass_from_namespace
+from fv_sb3.ablation import AblationSettings
+from fv_sb3.cli import add_dataclass_args, dataclass_from_namespace, settings_from
 
 DEFAULT_METHODS = "default"
 
 
 @dataclass
-class Args:
+class Args(AblationSettings):
+    """The command line: :class:`fv_sb3.ablation.AblationSettings`'s options (defined there), then this script's own."""
+
     scenario: list[str] = field(default_factory=lambda: ["network_aware"])
     """training scenario(s), each its own study in <out>/<scenario>/ (fv_sb3.env.list_presets())"""
     methods: str = DEFAULT_METHODS
     """comma-separated methods and groups: mappo, ippo, cppo, mappo_masked, mappo_lstm, any heuristic, or the groups learned (mappo,ippo,cppo), variants (mappo_masked,mappo_lstm), heuristics (all nine), default (learned + heuristics), all"""
     seeds: str = "0-4"
     """training seeds: a range 0-4 and/or a comma list 0,1,7"""
-    env_steps: int | None = None
-    """training budget in simulator steps (default: the YAMLs', the paper's 200000)"""
-    episodes: int = 10
-    """held-out evaluation episodes per trained seed (env seeds 10000 + i), also per generalization cell"""
-    heuristic_episodes: int = 30
-    """episodes per heuristic (env seeds 42 + i; reference protocol: 30)"""
     jobs: int = min(2, os.cpu_count() or 1)
     """worker processes, one torch thread each (0: run every job in this process)"""
     quick: bool = False
     """smoke test: 2 seeds x 2048 env steps of mappo and ippo, 3 episodes, 3 heuristics on 5 episodes, one generalization preset (explicit flags still win)"""
     out: str = "reports"
     """output root: <out>/<scenario>/ gets the run folders, tables and figures"""
-    hyperparams: str | None = None
-    """a YAML replacing fv_sb3/hyperparams/<method>.yml for every learned method (e.g. the tuning issue's best.yaml)"""
     generalization: list[str] = field(default_factory=lambda: ["auto"])
     """presets the network_aware-trained models are also evaluated on: auto (every other preset, for network_aware only), none, or names"""
-    eval_freq: int = 20_000
-    """simulator steps between held-out evaluations during training (the points of Fig. 4)"""
-    checkpoint_freq: int = 50_000
-    """simulator steps between checkpoints (what an interrupted job resumes from)"""
     bootstrap_reps: int = 2000
     """bootstrap replications of the confidence intervals"""
     report_only: bool = False
@@ -75,6 +66,8 @@ class Args:
     """hide the progress bar"""
 
 
+NOT_FLAGS = ("eval_seed_base", "heuristic_seed", "eval_episodes_during_training", "n_envs")
+"""AblationSettings fields kept at the protocol's values on the command line."""
 QUICK = dict(methods="mappo,ippo,onboard,random,mmde", seeds="0,1", env_steps=2048, episodes=3, heuristic_episodes=5,
              generalization=["easy"], eval_freq=1024, checkpoint_freq=1024, bootstrap_reps=200)
 """--quick's values, applied to every option left at its default."""
@@ -83,7 +76,7 @@ QUICK = dict(methods="mappo,ippo,onboard,random,mmde", seeds="0,1", env_steps=20
 def build_parser() -> argparse.ArgumentParser:
     """Argparse parser derived from :class:`Args` (one definition per option)."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dataclass_args(parser, Args)
+    add_dataclass_args(parser, Args, exclude=NOT_FLAGS, rename={"hyperparams_file": "--hyperparams"})
     return parser
 
 
@@ -188,15 +181,15 @@ def validate(args: Args) -> tuple[list[str], list[int], dict[str, list[str]]]:
     for k in ("eval_freq", "checkpoint_freq"):
         if getattr(args, k) < 0:
             raise _bad(k, getattr(args, k), "an integer >= 0 (0 disables)")
-    if args.hyperparams is not None and not Path(args.hyperparams).is_file():
-        raise _bad("hyperparams", args.hyperparams, "an existing YAML file (a default: block, optional per-scenario blocks)")
+    if args.hyperparams_file is not None and not Path(args.hyperparams_file).is_file():
+        raise _bad("hyperparams", args.hyperparams_file, "an existing YAML file (a default: block, optional per-scenario blocks)")
     for m in methods:
         if m in METHODS:
             for sc in args.scenario:
                 try:
-                    load_hyperparams(m, sc, args.hyperparams)
+                    load_hyperparams(m, sc, args.hyperparams_file)
                 except (ValueError, FileNotFoundError) as exc:
-                    raise OptionError(f"--hyperparams {args.hyperparams!r} for method {m}: {exc}") from None
+                    raise OptionError(f"--hyperparams {args.hyperparams_file!r} for method {m}: {exc}") from None
     return methods, seeds, transfer_plan(args, args.scenario)
 
 
@@ -214,14 +207,11 @@ def main(argv: list[str] | None = None) -> int:
     except OptionError as exc:
         build_parser().error(str(exc))
 
-    from fv_sb3.ablation import AblationSettings, build_grid, run_grid
+    from fv_sb3.ablation import build_grid, run_grid
     from fv_sb3.reports import build_reports
 
-    settings = AblationSettings(
-        env_steps=args.env_steps, episodes=args.episodes, heuristic_episodes=args.heuristic_episodes,
-        hyperparams_file=str(Path(args.hyperparams).resolve()) if args.hyperparams else None,
-        eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq,
-    )
+    resolved = str(Path(args.hyperparams_file).resolve()) if args.hyperparams_file else None
+    settings = settings_from(AblationSettings, args, hyperparams_file=resolved)
     out = Path(args.out)
     report_settings = dataclasses.asdict(settings)
 

@@ -24,47 +24,25 @@ from dataclasses import dataclass
 
 import yaml
 
-from fv_sb3.cli import add_dataclass_args, dataclass_from_namespace
+from fv_sb3.cli import add_dataclass_args, dataclass_from_namespace, settings_from
+from fv_sb3.train import TrainConfig
 
 
 @dataclass
-class Args:
-    method: str = "mappo"
-    """mappo | ippo (the paper's Single-Agent PPO) | cppo (Centralized PPO, upper bound) | mappo_masked | mappo_lstm"""
-    scenario: str = "network_aware"
-    """env preset (see fv_sb3.env.list_presets())"""
-    env_steps: int | None = None
-    """simulator steps summed over env copies (default: the YAML's, 200000); SB3 timesteps = env_steps x N drones"""
-    seed: int = 0
-    """run seed; training env seeds are 1e9*(seed+1) + 1e6*copy + episode, held-out eval seeds 10000+i"""
-    run_dir: str | None = None
-    """run folder (config, command, versions, TensorBoard, checkpoints, final model); default runs/<method>_<scenario>_s<seed>_<time>"""
-    n_envs: int | None = None
-    """env copies (default: the YAML's, 8); each gives N drone slots"""
-    reward_mode: str | None = None
-    """team | own (default: own for ippo, team for the others)"""
-    hyperparams: str | None = None
-    """YAML file replacing fv_sb3/hyperparams/<method>.yml (same format: a default: block, optional per-scenario blocks)"""
+class Args(TrainConfig):
+    """The command line: :class:`fv_sb3.train.TrainConfig`'s options (defined there), then this script's own."""
+
     hp: list[str] = dataclasses.field(default_factory=list)
     """override one hyperparameter, repeatable, e.g. --hp n_epochs=10 --hp normalize_value=true"""
-    eval_freq: int = 20_000
-    """simulator steps between held-out evaluations (0: none during training)"""
-    eval_episodes: int = 10
-    """episodes per held-out evaluation (seeds eval_seed_base + i)"""
-    eval_seed_base: int = 10_000
-    """first held-out evaluation seed (must stay below 1e9, where training seeds start)"""
-    checkpoint_freq: int = 50_000
-    """simulator steps between checkpoints (0: only on Ctrl-C)"""
-    backend: str = "native"
-    """VecEnv backend: native (thin loop, faster) | supersuit"""
-    torch_threads: int = 1
-    """torch threads of this process"""
     resume: bool = False
     """continue the run in --run-dir from its newest checkpoint (other flags: only --env-steps, --progress-bar apply)"""
     no_progress_bar: bool = False
     """hide the progress bar"""
-    verbose: int = 0
-    """SB3 verbosity (1: print the logger's tables)"""
+
+
+NOT_FLAGS = ("env_overrides", "hyperparams", "final_eval", "device", "fast", "progress_bar", "tensorboard")
+"""TrainConfig fields without a flag: --set / --env.* give env_overrides, --hp the hyperparameters."""
+FLAGS = {"hyperparams_file": "--hyperparams"}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -73,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    add_dataclass_args(parser, Args, append=("hp",))
+    add_dataclass_args(parser, Args, append=("hp",), exclude=NOT_FLAGS, rename=FLAGS)
     add_env_args(parser)
     return parser
 
@@ -88,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     keep_freed_memory()  # this process is the suite's: see fv_sb3.runtime
 
     from fv_sb3.env.config import ConfigError, env_overrides_from_args
-    from fv_sb3.train import TrainConfig, resume, train, validate_config
+    from fv_sb3.train import resume, train, validate_config
 
     command = [sys.executable, *sys.argv] if argv is None else ["experiments/train.py", *argv]
     if args.resume:
@@ -111,14 +89,8 @@ def main(argv: list[str] | None = None) -> int:
         k, v = item.split("=", 1)
         hp_over[k.strip()] = yaml.safe_load(v)
     try:
-        cfg = TrainConfig(
-            method=args.method, scenario=args.scenario, env_steps=args.env_steps, seed=args.seed,
-            run_dir=args.run_dir, n_envs=args.n_envs, env_overrides=env_overrides_from_args(ns),
-            reward_mode=args.reward_mode, hyperparams=hp_over, hyperparams_file=args.hyperparams,
-            eval_freq=args.eval_freq, eval_episodes=args.eval_episodes, eval_seed_base=args.eval_seed_base,
-            checkpoint_freq=args.checkpoint_freq, backend=args.backend, torch_threads=args.torch_threads,
-            progress_bar=not args.no_progress_bar, verbose=args.verbose,
-        )
+        cfg = settings_from(TrainConfig, args, env_overrides=env_overrides_from_args(ns), hyperparams=hp_over,
+                            progress_bar=not args.no_progress_bar)
         validate_config(cfg)
     except (ValueError, ConfigError, FileNotFoundError) as exc:
         parser.error(str(exc))

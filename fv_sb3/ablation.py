@@ -66,15 +66,15 @@ class AblationSettings:
     env_steps: int | None = None
     """training budget in simulator steps (None: the method's YAML, the paper's 200k)"""
     episodes: int = 10
-    """held-out evaluation episodes per trained seed (and per transfer evaluation)"""
+    """held-out evaluation episodes per trained seed (env seeds eval_seed_base + i: 10000 + i), also per generalization cell"""
     heuristic_episodes: int = 30
-    """episodes per heuristic (reference protocol: 30)"""
+    """episodes per heuristic (env seeds heuristic_seed + i: 42 + i; reference protocol: 30)"""
     eval_seed_base: int = 10_000
     """held-out episode i of a learned method runs on env seed eval_seed_base + i"""
     heuristic_seed: int = 42
     """heuristic episode i runs on env seed heuristic_seed + i (reference protocol)"""
     hyperparams_file: str | None = None
-    """a YAML replacing fv_sb3/hyperparams/<method>.yml for every method (e.g. the tuning issue's best.yaml)"""
+    """a YAML replacing fv_sb3/hyperparams/<method>.yml for every learned method (e.g. the tuning issue's best.yaml)"""
     eval_freq: int = 20_000
     """simulator steps between held-out evaluations during training (the learning curves of Fig. 4)"""
     eval_episodes_during_training: int = 10

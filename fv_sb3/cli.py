@@ -1,8 +1,12 @@
 """Command lines built from an experiment script's ``Args`` dataclass (CleanRL style).
 
 Each field is one flag (``--env-steps`` for ``env_steps``); the docstring written under the field is
-its ``--help`` text. Script-specific behaviour stays in the script: ``aliases`` adds flag spellings
-(rl-baselines3-zoo's ``--n-trials``), ``append`` marks list fields given once per value.
+its ``--help`` text. A script's ``Args`` subclasses the library's settings dataclass (``TrainConfig``,
+``AblationSettings``, ``TuneSettings``), so that an option shared with the library is defined once,
+there, and adds the script's own fields; :func:`settings_from` turns the parsed ``Args`` back into
+the settings. Script-specific behaviour stays in the script: ``aliases`` adds flag spellings
+(rl-baselines3-zoo's ``--n-trials``), ``rename`` gives a field another flag, ``exclude`` keeps
+fields off the command line, ``append`` marks list fields given once per value.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ import argparse
 import ast
 import dataclasses
 import inspect
+import textwrap
 from collections.abc import Iterable, Mapping
 from typing import Any, TypeVar
 
@@ -18,17 +23,22 @@ T = TypeVar("T")
 
 
 def field_docs(cls: type) -> dict[str, str]:
-    """The docstring written under each dataclass field."""
-    body = ast.parse(inspect.getsource(cls)).body[0].body
-    return {
-        node.target.id: nxt.value.value.strip()
-        for node, nxt in zip(body[:-1], body[1:], strict=False)
-        if isinstance(node, ast.AnnAssign)
-        and isinstance(node.target, ast.Name)
-        and isinstance(nxt, ast.Expr)
-        and isinstance(nxt.value, ast.Constant)
-        and isinstance(nxt.value.value, str)
-    }
+    """The docstring written under each dataclass field (a subclass's own docs win over its bases')."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass) or klass is object:
+            continue
+        body = ast.parse(textwrap.dedent(inspect.getsource(klass))).body[0].body
+        docs.update({
+            node.target.id: " ".join(nxt.value.value.split())
+            for node, nxt in zip(body[:-1], body[1:], strict=False)
+            if isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+            and isinstance(nxt.value.value, str)
+        })
+    return docs
 
 
 def _default(f: dataclasses.Field) -> Any:
@@ -40,15 +50,28 @@ def add_dataclass_args(
     cls: type,
     aliases: Mapping[str, Iterable[str]] | None = None,
     append: Iterable[str] = (),
+    exclude: Iterable[str] = (),
+    rename: Mapping[str, str] | None = None,
 ) -> None:
     """Add one flag per field of ``cls``: bools are switches, ``list`` fields take several values
-    (or one per flag, for the fields named in ``append``), ``int``/``float`` fields are converted."""
+    (or one per flag, for the fields named in ``append``), ``int``/``float`` fields are converted.
+
+    :param aliases: extra flags of a field, e.g. ``{"trials": ["--n-trials"]}``
+    :param append: list fields given once per value (``--hp a=1 --hp b=2``)
+    :param exclude: fields without a flag (they keep their default)
+    :param rename: the flag of a field when it is not the field's name, e.g. ``{"hyperparams_file": "--hyperparams"}``
+    """
     docs = field_docs(cls)
     aliases = aliases or {}
+    rename = rename or {}
     append = set(append)
+    excluded = set(exclude)
     for f in dataclasses.fields(cls):
-        flags = [f"--{f.name.replace('_', '-')}", *aliases.get(f.name, ())]
+        if f.name in excluded:
+            continue
+        flags = [rename.get(f.name, f"--{f.name.replace('_', '-')}"), *aliases.get(f.name, ())]
         default = _default(f)
+        named = {"metavar": flags[0].lstrip("-").replace("-", "_").upper()} if f.name in rename else {}
         doc = docs.get(f.name, "")
         shown = doc if default is None else f"{doc} (default: {default})"
         kind = str(f.type)
@@ -60,9 +83,14 @@ def add_dataclass_args(
             parser.add_argument(*flags, dest=f.name, nargs="+", default=default, help=shown)
         else:
             conv = int if kind.startswith("int") else float if kind.startswith("float") else str
-            parser.add_argument(*flags, dest=f.name, type=conv, default=default, help=shown)
+            parser.add_argument(*flags, dest=f.name, type=conv, default=default, help=shown, **named)
 
 
 def dataclass_from_namespace(cls: type[T], ns: argparse.Namespace) -> T:
-    """The ``cls`` instance holding the parsed values of its fields."""
-    return cls(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(cls)})
+    """The ``cls`` instance holding the parsed values of its fields (defaults for the fields without a flag)."""
+    return cls(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(cls) if hasattr(ns, f.name)})
+
+
+def settings_from(cls: type[T], args: Any, **changes: Any) -> T:
+    """The ``cls`` (a base of ``args``'s class) holding ``args``'s values of its fields, then ``changes``."""
+    return cls(**{**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)}, **changes})

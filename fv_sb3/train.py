@@ -192,37 +192,37 @@ class TrainConfig:
     """One training run. ``None`` fields take the method's YAML value."""
 
     method: str = "mappo"
-    """one of mappo, ippo, cppo, mappo_masked, mappo_lstm"""
+    """mappo | ippo (the paper's Single-Agent PPO) | cppo (Centralized PPO, upper bound) | mappo_masked | mappo_lstm"""
     scenario: str = "network_aware"
     """env preset (fv_sb3.env.list_presets())"""
     env_steps: int | None = None
-    """simulator steps (all drones act once) summed over env copies; SB3 timesteps = env_steps x N"""
+    """simulator steps (all drones act once) summed over env copies (None: the YAML's, 200000); SB3 timesteps = env_steps x N drones"""
     seed: int = 0
-    """run seed: torch, SB3's sampler and the training env seeds (see the module docstring)"""
+    """run seed: torch, SB3's sampler and the training env seeds 1e9*(seed+1) + 1e6*copy + episode"""
     run_dir: str | None = None
-    """run folder; None: runs/<method>_<scenario>_s<seed>_<time>"""
+    """run folder (config, command, versions, TensorBoard, checkpoints, final model); None: runs/<method>_<scenario>_s<seed>_<time>"""
     n_envs: int | None = None
-    """env copies (default 8 from the YAML)"""
+    """env copies, each giving N drone slots (None: the YAML's, 8)"""
     env_overrides: dict[str, Any] = field(default_factory=dict)
     """env options overriding the preset, e.g. {"n_drones": 8}"""
     reward_mode: str | None = None
-    """team or own; None: the method's default (own for ippo, team otherwise)"""
+    """team | own (None: the method's default, own for ippo, team for the others)"""
     hyperparams: dict[str, Any] = field(default_factory=dict)
     """overrides of the method's YAML, key by key (Hyperparams fields)"""
     hyperparams_file: str | None = None
-    """a YAML replacing fv_sb3/hyperparams/<method>.yml"""
+    """a YAML replacing fv_sb3/hyperparams/<method>.yml (same format: a default: block, optional per-scenario blocks)"""
     eval_freq: int = 20_000
     """simulator steps between held-out evaluations (0: none during training)"""
     eval_episodes: int = 10
-    """episodes per held-out evaluation"""
+    """episodes per held-out evaluation (env seeds eval_seed_base + i)"""
     eval_seed_base: int = 10_000
-    """held-out evaluation episode i uses env seed eval_seed_base + i (< 1e9: disjoint from training)"""
+    """held-out evaluation episode i uses env seed eval_seed_base + i (must stay below 1e9, where training seeds start)"""
     final_eval: bool = True
     """evaluate the final model on the held-out seeds (result['final_eval'])"""
     checkpoint_freq: int = 50_000
     """simulator steps between checkpoints (0: only on Ctrl-C and at the end)"""
     backend: str = "native"
-    """VecEnv backend: native (thin loop) or supersuit"""
+    """VecEnv backend: native (thin loop, faster) | supersuit"""
     device: str = "cpu"
     """torch device"""
     torch_threads: int = 1
@@ -235,7 +235,7 @@ class TrainConfig:
     tensorboard: bool = True
     """write TensorBoard events under run_dir/tb"""
     verbose: int = 0
-    """SB3 verbosity"""
+    """SB3 verbosity (1: print the logger's tables)"""
 
 
 def validate_config(cfg: TrainConfig) -> None:

@@ -156,21 +156,21 @@ class TuneSettings:
     """What one trial does (the objective's part of ``hpo/tune_reward.py``'s arguments)."""
 
     method: str = "mappo"
-    """training method (fv_sb3.train.METHODS)"""
+    """training method: mappo | ippo | cppo | mappo_masked | mappo_lstm"""
     scenario: str = "network_aware"
-    """env preset; its default reward is the objective's"""
+    """env preset (fv_sb3.env.list_presets()); its default reward scores the trials"""
     env_steps: int = 30_000
-    """simulator steps per training run"""
+    """simulator steps per training run (the full budget is 200000)"""
     seeds_per_trial: int = 2
-    """training runs per trial (run seeds 1000 + k); the trial's value is their mean"""
+    """training runs per trial (run seeds 1000 + k); the trial's value is their mean (at least 2 recommended)"""
     n_evaluations: int = 4
-    """evaluations per run (the last one is the run's final value); intermediate ones feed the pruner"""
+    """evaluations per training run (the last is its final value); the earlier ones are reported to the pruner"""
     eval_episodes: int = 10
-    """episodes per evaluation, env seeds 20_000 + i, sampled actions, default reward"""
+    """episodes per evaluation (env seeds 20000 + i, sampled actions, default reward)"""
     objective: str = "reward"
-    """reward | completion | on_time | battery (see OBJECTIVES)"""
+    """reward (team episode reward) | completion | on_time | battery (usage, minimised); see OBJECTIVES"""
     multi_objective: bool = False
-    """completion (max) against battery usage (min); no pruning"""
+    """optimise completion (max) against battery usage (min) and report the Pareto front (no pruning)"""
     out: str = "reports/hpo/study"
     """output folder; trial runs go to out/trials/trial_<n>/seed_<k>"""
     n_envs: int | None = None
@@ -182,7 +182,7 @@ class TuneSettings:
     tensorboard: bool = True
     """write each trial run's TensorBoard events"""
     dry_run: bool = False
-    """replace training by a cheap synthetic function of the parameters (tests of storage / workers)"""
+    """no training: a cheap synthetic objective of the parameters (to test storage, workers and resume)"""
 
     @property
     def directions(self) -> list[str]:

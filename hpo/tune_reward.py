@@ -38,11 +38,16 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from fv_sb3.cli import add_dataclass_args, dataclass_from_namespace  # noqa: E402
+from fv_sb3.cli import add_dataclass_args, dataclass_from_namespace, settings_from  # noqa: E402
+from fv_sb3.tuning import TuneSettings  # noqa: E402
 
 
 @dataclass
-class Args:
+class Args(TuneSettings):
+    """The command line: :class:`fv_sb3.tuning.TuneSettings`'s options (defined there), then this script's own."""
+
+    out: str | None = None
+    """output folder; default reports/hpo/<study>/"""
     trials: int = 50
     """target number of finished trials of the study (alias --n-trials); a rerun continues up to it"""
     n_jobs: int = 1
@@ -57,40 +62,20 @@ class Args:
     """median | halving | none (default: median; none with --multi-objective, which Optuna cannot prune)"""
     n_startup_trials: int = 10
     """trials sampled at random before TPE / CMA-ES model the space, and before the median pruner prunes"""
-    n_evaluations: int = 4
-    """evaluations per training run (the last is its final value); the earlier ones are reported to the pruner"""
-    seeds_per_trial: int = 2
-    """training runs per trial (run seeds 1000+k); the trial's value is their mean (at least 2 recommended)"""
-    eval_episodes: int = 10
-    """episodes per evaluation (env seeds 20000+i, sampled actions, default reward)"""
-    objective: str = "reward"
-    """reward (team episode reward) | completion | on_time | battery (usage, minimised)"""
-    multi_objective: bool = False
-    """optimise completion (max) against battery usage (min) and report the Pareto front"""
-    method: str = "mappo"
-    """training method: mappo | ippo | cppo | mappo_masked | mappo_lstm"""
-    scenario: str = "network_aware"
-    """env preset (fv_sb3.env.list_presets()); its default reward scores the trials"""
-    env_steps: int = 30_000
-    """simulator steps per training run (the full budget is 200000)"""
-    n_envs: int | None = None
-    """env copies per run (default: the method's YAML, 8)"""
     tune: str = "both"
     """both | reward | ppo: what the trials sample (the other part stays at its default)"""
     quick: bool = False
     """smoke test: 2048 env steps, 2 evaluations, 3 episodes, 4 env copies (overrides those flags)"""
-    out: str | None = None
-    """output folder; default reports/hpo/<study>/"""
     timeout: float | None = None
     """stop starting new trials after this many seconds (per worker)"""
     seed: int = 0
     """sampler seed (worker i uses seed + 1000 i)"""
-    dry_run: bool = False
-    """no training: a synthetic objective of the parameters (to test storage, workers and resume)"""
     no_tensorboard: bool = False
     """do not write TensorBoard events of the trial runs"""
 
 
+NOT_FLAGS = ("tune_reward", "tune_ppo", "tensorboard")
+"""TuneSettings fields given by --tune and --no-tensorboard."""
 ALIASES = {"trials": ["--n-trials"]}
 
 
@@ -98,7 +83,7 @@ def build_parser():
     import argparse
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dataclass_args(parser, Args, aliases=ALIASES)
+    add_dataclass_args(parser, Args, aliases=ALIASES, exclude=NOT_FLAGS)
     return parser
 
 
@@ -179,13 +164,8 @@ def main(argv: list[str] | None = None) -> int:
     from fv_sb3 import tuning
 
     storage = args.storage or tuning.default_storage(out)
-    settings = tuning.TuneSettings(
-        method=args.method, scenario=args.scenario, env_steps=args.env_steps, seeds_per_trial=args.seeds_per_trial,
-        n_evaluations=args.n_evaluations, eval_episodes=args.eval_episodes, objective=args.objective,
-        multi_objective=args.multi_objective, out=str(out), n_envs=args.n_envs,
-        tune_reward=args.tune in ("both", "reward"), tune_ppo=args.tune in ("both", "ppo"),
-        tensorboard=not args.no_tensorboard, dry_run=args.dry_run,
-    )
+    settings = settings_from(TuneSettings, args, out=str(out), tune_reward=args.tune in ("both", "reward"),
+                             tune_ppo=args.tune in ("both", "ppo"), tensorboard=not args.no_tensorboard)
     spec = tuning.StudySpec(storage=storage, study_name=study_name, settings=settings, sampler=args.sampler,
                             pruner=pruner, n_startup_trials=args.n_startup_trials, seed=args.seed,
                             n_trials_total=args.trials, timeout=args.timeout)

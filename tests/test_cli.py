@@ -1,0 +1,70 @@
+"""The command lines are built from the settings dataclasses: one definition per option."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+from fv_sb3.ablation import AblationSettings
+from fv_sb3.cli import field_docs
+from fv_sb3.train import TrainConfig
+from fv_sb3.tuning import TuneSettings
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPTS = {
+    "experiments/train.py": TrainConfig,
+    "experiments/ablation.py": AblationSettings,
+    "hpo/tune_reward.py": TuneSettings,
+}
+
+
+def _script(rel: str):
+    name = "cli_" + Path(rel).stem
+    spec = importlib.util.spec_from_file_location(name, ROOT / rel)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # dataclasses resolve the Args annotations through sys.modules
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _actions(parser) -> dict[str, object]:
+    return {a.dest: a for a in parser._actions}
+
+
+@pytest.mark.parametrize("rel", list(SCRIPTS))
+def test_shared_options_take_default_and_help_from_the_settings(rel):
+    settings = SCRIPTS[rel]
+    mod = _script(rel)
+    assert issubclass(mod.Args, settings)
+    actions = _actions(mod.build_parser())
+    docs = field_docs(settings)
+    own = {f.name for f in dataclasses.fields(mod.Args)} - {f.name for f in dataclasses.fields(settings)}
+    flagged = [f for f in dataclasses.fields(settings) if f.name in actions and f.name not in vars(mod.Args).get("__annotations__", {})]
+    assert len(flagged) >= 5, "the script should take most of its options from the settings"
+    for f in flagged:
+        a = actions[f.name]
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        assert a.default == default, f.name
+        assert a.help.startswith(docs[f.name]), f.name
+    assert own, "the script's own options"
+
+
+@pytest.mark.parametrize("rel", list(SCRIPTS))
+def test_parsed_command_line_gives_back_the_settings(rel):
+    from fv_sb3.cli import dataclass_from_namespace, settings_from
+
+    settings = SCRIPTS[rel]
+    mod = _script(rel)
+    ns = mod.build_parser().parse_args(["--env-steps", "1234"])
+    args = dataclass_from_namespace(mod.Args, ns)
+    got = settings_from(settings, args)
+    assert isinstance(got, settings) and type(got) is settings
+    assert got.env_steps == 1234
+    defaults = settings()
+    for f in dataclasses.fields(settings):
+        if f.name not in ("env_steps", "out"):  # tune_reward's --out means "default folder of the study" when unset
+            assert getattr(got, f.name) == getattr(defaults, f.name), f.name
