@@ -15,6 +15,8 @@ random draws but less Python overhead (``fast = False`` falls back to SB3's meth
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import torch as th
 from gymnasium import spaces
@@ -132,6 +134,9 @@ class FastOnPolicyMixin:
     """with ``manual_mlp``, compute the rollout's values after its last step (the same calls, the same floats)"""
     manual_loss: bool = True
     """with ``manual_mlp``, also PPO's loss gradient by hand (:class:`fv_sb3.ppo_grad.PPOLossGrad`, the same floats)"""
+    scripted_update: bool = True
+    """with ``manual_loss`` and ``flat_adam``, run each epoch's minibatches in TorchScript (:mod:`fv_sb3.scripted`,
+    the same ops, the same floats)"""
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_flat_adam_driver", "_rollout_mlps"]  # type: ignore[misc]
@@ -370,6 +375,24 @@ class FastOnPolicyMixin:
             head = PPOLossGrad(clip_range, self.ent_coef, self.vf_coef)  # type: ignore[attr-defined]
         grads = [p.grad for p in params]
         flat_grads = None if flat is None else flat.flat_grads()
+        epoch_fn = None  # a whole epoch in TorchScript where every piece above is the manual one
+        scripted_stats: list[th.Tensor] = []
+        if self.scripted_update and head is not None and flat is not None and flat.together():
+            from fv_sb3.scripted import compiled
+
+            try:
+                epoch_fn = compiled("ppo_epoch")
+            except (RuntimeError, AttributeError) as exc:  # a torch without TorchScript: the same loop in Python
+                warnings.warn(f"scripted_update off: TorchScript failed ({exc})", RuntimeWarning, stacklevel=2)
+                self.scripted_update = False
+        if epoch_fn is not None:
+            mlp_lists = [[m.biases, m._w_t, m.weights, m.w_grads, m.b_grad_rows] for m in manual]
+            kl_limit = float("inf") if self.target_kl is None else 1.5 * self.target_kl  # type: ignore[attr-defined]
+            fgs = flat._groups
+            groups = optimizer.param_groups
+            adam_args = ([fg["param"] for fg in fgs], [fg["exp_avg"] for fg in fgs], [fg["exp_avg_sq"] for fg in fgs],
+                         [fg["step"] for fg in fgs], [float(g["lr"]) for g in groups],
+                         *(float(b) for b in groups[0]["betas"]), float(groups[0]["eps"]))
         normalize = self.normalize_advantage  # type: ignore[attr-defined]
         bs = self.batch_size  # type: ignore[attr-defined]
         target_kl = self.target_kl  # type: ignore[attr-defined]
@@ -385,10 +408,26 @@ class FastOnPolicyMixin:
             perm = th.as_tensor(np.random.permutation(n))  # the same draw as RolloutBuffer.get
             # the epoch's minibatches are consecutive slices of the permuted rollout: one gather per
             # tensor per epoch instead of one per minibatch (the same rows, the same values)
-            actor_ep, critic_ep, actions_ep, adv_ep, old_lp_ep, old_v_ep, returns_ep = (
-                x[perm] for x in (actor_all, critic_all, actions_all, adv_all, old_log_prob_all, old_values_all, returns_all)
-            )
-            masks_ep = None if masks is None else masks[perm]
+            # (index_select: the same gather as x[perm], ~2.5x faster on rows)
+            columns = (actor_all, critic_all, actions_all, adv_all, old_log_prob_all, old_values_all, returns_all)
+            actor_ep, critic_ep, actions_ep, adv_ep, old_lp_ep, old_v_ep, returns_ep = (th.index_select(x, 0, perm) for x in columns)
+            masks_ep = None if masks is None else th.index_select(masks, 0, perm)
+            if epoch_fn is not None:  # the loop below in TorchScript: the same ops
+                with th.no_grad(), th.jit.optimized_execution(False):
+                    stats, continue_training = epoch_fn(
+                        actor_ep, critic_ep, actions_ep, adv_ep, old_lp_ep, returns_ep, bs, bool(normalize),
+                        not self._normalize_single_minibatch(), mlp_lists[0], mlp_lists[1], float(clip_range),
+                        float(self.ent_coef), float(self.vf_coef), head._zero, grads, flat_grads,  # type: ignore[attr-defined]
+                        float(self.max_grad_norm), kl_limit, *adam_args,  # type: ignore[attr-defined]
+                    )
+                scripted_stats.extend(stats)
+                approx_kl_divs = [x[4] for x in stats]
+                if not continue_training and self.verbose >= 1:  # type: ignore[attr-defined]
+                    print(f"Early stopping at step {epoch} due to reaching max kl: {stats[-1][4].item():.2f}")
+                self._n_updates += 1  # type: ignore[attr-defined]
+                if not continue_training:
+                    break
+                continue
             for start in range(0, n, bs):
                 mb = slice(start, start + bs)
                 advantages = adv_ep[mb]
@@ -443,6 +482,10 @@ class FastOnPolicyMixin:
                 break
         if flat is not None:
             flat.sync_steps()
+        if scripted_stats:  # the same figures as the lists the Python loop fills
+            table = th.stack(scripted_stats)
+            pg_losses, value_losses, entropy_losses, clip_fractions = (list(table[:, i]) for i in range(4))
+            loss = table[-1, 5]
         explained_var = explained_variance(buf.values.flatten(), buf.returns.flatten())
 
         def mean(xs: list[th.Tensor]) -> float:  # = np.mean of the per-minibatch .item() floats

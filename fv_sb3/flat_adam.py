@@ -127,7 +127,7 @@ class FlatAdam:
         ``adam`` on its own. Each op is elementwise, so both give every element the same floats.
         """
         groups = self.optimizer.param_groups
-        if len({(tuple(g["betas"]), g["eps"]) for g in groups}) == 1:
+        if self.together():
             return self._step_together(groups)
         for g, fg in zip(groups, self._groups):
             beta1, beta2 = g["betas"]
@@ -139,24 +139,16 @@ class FlatAdam:
             )
 
     def _step_together(self, groups: list[dict]) -> None:
-        beta1, beta2 = groups[0]["betas"]
-        eps = groups[0]["eps"]
         fgs = self._groups
-        params, grads = [fg["param"] for fg in fgs], [fg["grad"] for fg in fgs]
-        exp_avgs, exp_avg_sqs, steps = [fg["exp_avg"] for fg in fgs], [fg["exp_avg_sq"] for fg in fgs], [fg["step"] for fg in fgs]
-        # _multi_tensor_adam, capturable=False, on CPU, line by line
-        th._foreach_add_(steps, th.tensor(1.0, device="cpu"), alpha=1.0)
-        th._foreach_lerp_(exp_avgs, grads, 1 - beta1)
-        th._foreach_mul_(exp_avg_sqs, beta2)
-        th._foreach_addcmul_(exp_avg_sqs, grads, grads, 1 - beta2)
-        bias_correction1 = [1 - beta1 ** step.item() for step in steps]
-        bias_correction2 = [1 - beta2 ** step.item() for step in steps]
-        step_size = [(g["lr"] / bc) * -1 for g, bc in zip(groups, bias_correction1)]
-        bias_correction2_sqrt = [bc**0.5 for bc in bias_correction2]
-        exp_avg_sq_sqrt = th._foreach_sqrt(exp_avg_sqs)
-        th._foreach_div_(exp_avg_sq_sqrt, bias_correction2_sqrt)
-        th._foreach_add_(exp_avg_sq_sqrt, eps)
-        th._foreach_addcdiv_(params, exp_avgs, exp_avg_sq_sqrt, step_size)
+        adam_foreach(
+            [fg["param"] for fg in fgs], [fg["grad"] for fg in fgs], [fg["exp_avg"] for fg in fgs],
+            [fg["exp_avg_sq"] for fg in fgs], [fg["step"] for fg in fgs], [float(g["lr"]) for g in groups],
+            *(float(b) for b in groups[0]["betas"]), float(groups[0]["eps"]),
+        )
+
+    def together(self) -> bool:
+        """Whether :meth:`step` runs :func:`adam_foreach` (the groups share betas and eps)."""
+        return len({(tuple(g["betas"]), g["eps"]) for g in self.optimizer.param_groups}) == 1
 
     def sync_steps(self) -> None:
         """Write each group's step count back to every parameter's ``state["step"]`` (for saving, SB3's update)."""
@@ -165,4 +157,29 @@ class FlatAdam:
                 self.optimizer.state[p]["step"].copy_(fg["step"])
 
 
-__all__ = ["FlatAdam"]
+def adam_foreach(params: list[th.Tensor], grads: list[th.Tensor], exp_avgs: list[th.Tensor],
+                 exp_avg_sqs: list[th.Tensor], steps: list[th.Tensor], lrs: list[float], beta1: float, beta2: float,
+                 eps: float) -> None:
+    """``torch.optim.adam._multi_tensor_adam`` (capturable=False, on CPU) line by line, one learning rate per tensor.
+
+    Typed for TorchScript (:mod:`fv_sb3.scripted`); Python floats and TorchScript's are both doubles
+    with the C library's ``pow``, so the scalars come out the same.
+    """
+    th._foreach_add_(steps, th.tensor(1.0, device="cpu"), alpha=1.0)
+    th._foreach_lerp_(exp_avgs, grads, 1 - beta1)
+    th._foreach_mul_(exp_avg_sqs, beta2)
+    th._foreach_addcmul_(exp_avg_sqs, grads, grads, 1 - beta2)
+    bias_correction1 = [1 - beta1 ** step.item() for step in steps]
+    bias_correction2 = [1 - beta2 ** step.item() for step in steps]
+    step_size = [(lr / bc) * -1 for lr, bc in zip(lrs, bias_correction1)]
+    bias_correction2_sqrt = [bc**0.5 for bc in bias_correction2]
+    exp_avg_sq_sqrt = th._foreach_sqrt(exp_avg_sqs)
+    # the scalar-list foreach ops, per tensor: on a CPU they are these loops (TorchScript has no Scalar[] of floats)
+    for i in range(len(exp_avg_sq_sqrt)):
+        exp_avg_sq_sqrt[i].div_(bias_correction2_sqrt[i])
+    th._foreach_add_(exp_avg_sq_sqrt, eps)
+    for i in range(len(params)):
+        params[i].addcdiv_(exp_avgs[i], exp_avg_sq_sqrt[i], value=step_size[i])
+
+
+__all__ = ["FlatAdam", "adam_foreach"]

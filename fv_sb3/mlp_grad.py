@@ -21,8 +21,6 @@ from __future__ import annotations
 import torch as th
 from torch import nn
 
-_threshold_backward = th.ops.aten.threshold_backward
-
 
 class ReluMLP:
     """A ``Sequential`` of ``Linear``/``ReLU`` pairs followed by a ``Linear`` head, run without autograd.
@@ -44,9 +42,12 @@ class ReluMLP:
             for p in (w, b):
                 if p.grad is None:
                     p.grad = th.zeros_like(p)
+        self.weights = [w for w, _ in self.layers]
+        self.biases = [b for _, b in self.layers]
         # the views each call would otherwise make again: W.t() (F.linear's), the bias gradient as a row
-        self._w_t = [w.t() for w, _ in self.layers]
-        self._grads = [(w.grad, b.grad.view(1, -1)) for w, b in self.layers]
+        self._w_t = [w.t() for w in self.weights]
+        self.w_grads = [w.grad for w in self.weights]
+        self.b_grad_rows = [b.grad.view(1, -1) for b in self.biases]
 
     @staticmethod
     def supported(body: nn.Module, head: nn.Module) -> bool:
@@ -67,26 +68,40 @@ class ReluMLP:
 
     def forward(self, x: th.Tensor) -> tuple[th.Tensor, list[th.Tensor]]:
         """Output of the MLP and the inputs of its layers (kept for :meth:`backward`); call under ``no_grad``."""
-        inputs = [x]
-        last = len(self.layers) - 1
-        for i, ((_, b), w_t) in enumerate(zip(self.layers, self._w_t)):
-            x = th.addmm(b, x, w_t)  # F.linear of a 2-D input
-            if i < last:
-                x = x.relu_()
-                inputs.append(x)
-        return x, inputs
+        out = mlp_forward(x, self.biases, self._w_t)
+        return out[0], out[1:]
 
     @th.no_grad()
     def backward(self, grad_out: th.Tensor, inputs: list[th.Tensor]) -> None:
         """Write d loss / d parameter into each ``.grad`` from d loss / d output (overwrites, no accumulation)."""
-        g = grad_out
-        for i in range(len(self.layers) - 1, -1, -1):
-            x = inputs[i]
-            w_grad, b_grad_row = self._grads[i]
-            th.mm(g.t(), x, out=w_grad)  # mm_mat2_backward of addmm's column-major mat2 = W.t()
-            th.sum(g, 0, keepdim=True, out=b_grad_row)  # the engine's sum_to(grad, bias shape)
-            if i:
-                g = _threshold_backward(th.mm(g, self.layers[i][0]), x, 0)  # mm_mat1_backward, then ReluBackward0
+        mlp_backward(grad_out, inputs, self.weights, self.w_grads, self.b_grad_rows)
+
+
+# ---- the ops, as functions TorchScript compiles too (fv_sb3.scripted); typed for it ----------------
+
+
+def mlp_forward(x: th.Tensor, biases: list[th.Tensor], weights_t: list[th.Tensor]) -> list[th.Tensor]:
+    """``[output, input of layer 0, input of layer 1, ...]`` of a ReLU MLP: ``addmm(b, x, W.t())`` (F.linear), ``relu_``."""
+    inputs = [x]
+    last = len(biases) - 1
+    for i in range(len(biases)):
+        x = th.addmm(biases[i], x, weights_t[i])
+        if i < last:
+            x = x.relu_()
+            inputs.append(x)
+    return [x] + inputs
+
+
+def mlp_backward(grad_out: th.Tensor, inputs: list[th.Tensor], weights: list[th.Tensor], w_grads: list[th.Tensor],
+                 b_grad_rows: list[th.Tensor]) -> None:
+    """Each layer's weight and bias gradient into ``w_grads`` / ``b_grad_rows`` (bias gradients as ``(1, n)`` views)."""
+    g = grad_out
+    for i in range(len(weights) - 1, -1, -1):
+        x = inputs[i]
+        th.mm(g.t(), x, out=w_grads[i])  # mm_mat2_backward of addmm's column-major mat2 = W.t()
+        th.sum(g, [0], keepdim=True, out=b_grad_rows[i])  # the engine's sum_to(grad, bias shape)
+        if i > 0:
+            g = th.ops.aten.threshold_backward(th.mm(g, weights[i]), x, 0.0)  # mm_mat1_backward, then ReluBackward0
 
 
 @th.no_grad()
@@ -99,9 +114,14 @@ def clip_grad_norm_(grads: list[th.Tensor], max_norm: float, flat_grads: list[th
         one op each instead of one per gradient (elementwise: the same result)
     :return: the total norm before clipping
     """
+    return clip_grad_norm_flat(grads, float(max_norm), flat_grads)
+
+
+def clip_grad_norm_flat(grads: list[th.Tensor], max_norm: float, flat_grads: list[th.Tensor] | None) -> th.Tensor:
+    """:func:`clip_grad_norm_`'s ops (typed for TorchScript)."""
     norms = th._foreach_norm(grads, 2.0)
     total_norm = th.linalg.vector_norm(th.stack(norms), 2.0)
-    clip_coef = float(max_norm) / (total_norm + 1e-6)
+    clip_coef = (total_norm + 1e-6).reciprocal() * max_norm  # max_norm / tensor: Tensor.__rtruediv__'s ops
     clip_coef_clamped = th.clamp(clip_coef, max=1.0)
     if flat_grads is None:
         th._foreach_mul_(grads, clip_coef_clamped)
@@ -111,4 +131,4 @@ def clip_grad_norm_(grads: list[th.Tensor], max_norm: float, flat_grads: list[th
     return total_norm
 
 
-__all__ = ["ReluMLP", "clip_grad_norm_"]
+__all__ = ["ReluMLP", "clip_grad_norm_", "clip_grad_norm_flat", "mlp_backward", "mlp_forward"]

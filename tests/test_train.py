@@ -330,6 +330,34 @@ def test_ppo_loss_gradient_by_hand_is_autograds_bit_for_bit(n):
         assert th.equal(out["grad_values"], grad_values), seed
 
 
+@pytest.mark.filterwarnings("ignore:You have specified a mini-batch size")
+@pytest.mark.parametrize("batch_size, target_kl", [(96, None), (64, 1e-7)])
+def test_scripted_update_is_the_python_loop_bit_for_bit(tmp_path, batch_size, target_kl):
+    """The TorchScript epoch (fv_sb3.scripted) learns and logs exactly what the Python loop does, with a
+    last minibatch shorter than the others (256 = 2 x 96 + 64) and with early stopping on the KL."""
+    from fv_sb3 import scripted
+    from fv_sb3.train import build_model, resolve
+    from fv_sb3.vec_env import make_vec_env
+
+    def trained(on: bool):
+        hp = dict(TINY, batch_size=batch_size, target_kl=target_kl)
+        cfg, hp = resolve(tiny(tmp_path, f"s{on}", env_steps=4 * 16 * 3, hyperparams=hp))
+        m = build_model(cfg, hp, make_vec_env("easy", n_envs=4, seed=0))
+        m.scripted_update = on
+        m.learn(cfg.env_steps * 4)
+        assert m.scripted_update is on  # TorchScript did not fail
+        return m, dict(m.logger.name_to_value)
+
+    (a, log_a), (b, log_b) = trained(True), trained(False)
+    assert "ppo_epoch" in scripted._compiled
+    for x, y in zip(a.policy.parameters(), b.policy.parameters(), strict=True):
+        assert th.equal(x, y)
+    keys = [k for k in log_b if k.startswith("train/")]
+    assert "train/approx_kl" in keys and all(log_a[k] == log_b[k] for k in keys), keys
+    if target_kl is not None:
+        assert log_a["train/n_updates"] < 3 * a.n_epochs  # the KL limit stopped epochs early
+
+
 @pytest.mark.parametrize("method", ["mappo", "ippo"])
 def test_flat_adam_is_torch_adam_bit_for_bit(tmp_path, method):
     """FlatAdam (one flat buffer per parameter group) leaves exactly torch.optim.Adam's parameters and
