@@ -117,7 +117,9 @@ class FastOnPolicyMixin:
     ``manual_mlp`` (default) the actor's and critic's ReLU MLPs run without ``nn.Module`` calls or
     autograd (:mod:`fv_sb3.mlp_grad`), and with ``manual_loss`` (default) so does the gradient of PPO's
     loss where it is the plain one (no action masks, no value clipping: :mod:`fv_sb3.ppo_grad`); both
-    call the ops autograd would, so the gradients are the same floats.
+    call the ops autograd would, so the gradients are the same floats. With those two and the flat
+    Adam, ``scripted_update`` (default) runs each epoch's minibatches in TorchScript
+    (:mod:`fv_sb3.scripted`): the same functions, without the Python interpreter between the ops.
 
     ``fast = False`` (attribute, or ``TrainConfig.fast``) runs SB3's own methods. The fast path
     is used only where it is exactly SB3's math: a CTDE policy with the flatten features extractor,

@@ -4,7 +4,8 @@ On a CPU, ``torch.optim.Adam`` (for-loop or foreach) spends most of a small netw
 per-tensor dispatch: about ten elementwise ops for each of the policy's dozen parameter tensors.
 :class:`FlatAdam` makes each parameter group's parameters, gradients and Adam moments views into
 one contiguous buffer per group and calls torch's own foreach Adam (``torch.optim.adam.adam``) on
-those buffers. Elementwise ops give the same result per element however the tensor is cut, so the
+those buffers (both groups together through :func:`adam_foreach`, the same ops with one learning
+rate per buffer). Elementwise ops give the same result per element however the tensor is cut, so the
 parameters after each step equal ``torch.optim.Adam``'s exactly (``tests/test_train.py`` checks it
 after a training run); a step takes about 2.5x less time here.
 

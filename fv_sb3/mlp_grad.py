@@ -14,6 +14,9 @@ with ``torch.equal``.
 :func:`clip_grad_norm_` is ``torch.nn.utils.clip_grad_norm_``'s computation (per-tensor norms, the
 norm of their stack, the clamped coefficient) with the scaling done on flat gradient buffers where
 there are some (:class:`fv_sb3.flat_adam.FlatAdam`).
+
+The ops themselves are the typed functions :func:`mlp_forward`, :func:`mlp_backward` and
+:func:`clip_grad_norm_flat`, which :mod:`fv_sb3.scripted` also compiles with TorchScript.
 """
 
 from __future__ import annotations

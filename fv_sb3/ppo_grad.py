@@ -8,7 +8,7 @@ SB3's PPO loss (``PPO.train``) on a minibatch is::
     policy_loss = -min(adv * ratio, adv * clamp(ratio, 1 - clip, 1 + clip)).mean()
     loss = policy_loss + ent_coef * -entropy.mean() + vf_coef * mse_loss(returns, values)
 
-:func:`ppo_loss` computes it without recording an autograd graph and returns d loss / d raw logits
+:func:`ppo_loss_grad` computes it without recording an autograd graph and returns d loss / d raw logits
 and d loss / d values, computed with the backward formulas of torch's ``derivatives.yaml`` and
 ``FunctionsManual.cpp`` (``minimum``, ``clamp``, ``exp``, ``gather``, ``softmax``, ``logsumexp``,
 ``mse_loss``, ``mean``), and summing the three gradients that reach the normalised logits in the
@@ -16,7 +16,8 @@ order the autograd engine sums them. The gradients are the same floats as
 ``torch.autograd.grad(loss, (raw, values))``: ``tests/test_train.py`` checks it on many minibatches,
 and a whole training run against stock SB3. On a minibatch of 256 it takes ~230 us where autograd's
 forward and backward of the same loss take ~390 us (``python benchmarks/train_ab.py manual_loss``:
-0.91x update time).
+0.91x update time). :class:`PPOLossGrad` is its Python front end; :mod:`fv_sb3.scripted` runs the
+same function in TorchScript.
 """
 
 from __future__ import annotations
