@@ -384,6 +384,7 @@ class FastOnPolicyMixin:
 
             try:
                 epoch_fn = compiled("ppo_epoch")
+                unoptimized = th.jit.optimized_execution
             except (RuntimeError, AttributeError) as exc:  # a torch without TorchScript: the same loop in Python
                 warnings.warn(f"scripted_update off: TorchScript failed ({exc})", RuntimeWarning, stacklevel=2)
                 self.scripted_update = False
@@ -415,7 +416,7 @@ class FastOnPolicyMixin:
             actor_ep, critic_ep, actions_ep, adv_ep, old_lp_ep, old_v_ep, returns_ep = (th.index_select(x, 0, perm) for x in columns)
             masks_ep = None if masks is None else th.index_select(masks, 0, perm)
             if epoch_fn is not None:  # the loop below in TorchScript: the same ops
-                with th.no_grad(), th.jit.optimized_execution(False):
+                with th.no_grad(), unoptimized(False):
                     stats, continue_training = epoch_fn(
                         actor_ep, critic_ep, actions_ep, adv_ep, old_lp_ep, returns_ep, bs, bool(normalize),
                         not self._normalize_single_minibatch(), mlp_lists[0], mlp_lists[1], float(clip_range),

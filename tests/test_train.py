@@ -358,6 +358,18 @@ def test_scripted_update_is_the_python_loop_bit_for_bit(tmp_path, batch_size, ta
         assert log_a["train/n_updates"] < 3 * a.n_epochs  # the KL limit stopped epochs early
 
 
+def test_scripted_update_falls_back_to_python_when_torchscript_fails(tmp_path, monkeypatch):
+    from fv_sb3 import scripted
+
+    def broken(name):
+        raise RuntimeError("no TorchScript here")
+
+    monkeypatch.setattr(scripted, "compiled", broken)
+    with pytest.warns(RuntimeWarning, match="scripted_update off"):
+        res = train(tiny(tmp_path))
+    assert res["status"] == "finished" and res["model"].scripted_update is False
+
+
 @pytest.mark.parametrize("method", ["mappo", "ippo"])
 def test_flat_adam_is_torch_adam_bit_for_bit(tmp_path, method):
     """FlatAdam (one flat buffer per parameter group) leaves exactly torch.optim.Adam's parameters and
