@@ -12,7 +12,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("switch", ["manual_loss", "defer_values"])
+@pytest.mark.parametrize("switch", ["manual_loss", "defer_values", "scripted_update"])
 def test_train_ab_prints_ratios_and_learns_the_same_parameters(switch):
     out = subprocess.run(
         [sys.executable, "benchmarks/train_ab.py", switch, "--pairs", "1", "--env-steps", "1024"],
@@ -27,3 +27,17 @@ def test_train_ab_rejects_an_unknown_switch():
     res = subprocess.run([sys.executable, "benchmarks/train_ab.py", "warp_drive"], cwd=ROOT, capture_output=True,
                          text=True, timeout=60)
     assert res.returncode == 2 and "warp_drive" in res.stderr and "manual_mlp" in res.stderr
+
+
+def test_update_profile_splits_the_update_by_op_and_function():
+    out = subprocess.run(
+        [sys.executable, "benchmarks/update_profile.py", "--warmup", "1", "--updates", "1", "--top", "3"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300, check=True,
+    ).stdout
+    rows = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+    by = {r["name"]: r for r in rows}
+    assert 0 < by["profile_matmul_ms"]["value"] < by["profile_update_ms"]["value"]
+    assert by["profile_update_ms"]["minibatches"] == 16 * 4  # 4096 rollout samples / 256, 4 epochs
+    assert {r["function"] for r in rows if r["name"] == "profile_fn_ms"} >= {"mlp_backward", "adam_foreach"}
+    ops = [r for r in rows if r["name"] == "profile_op_ms"]
+    assert len(ops) == 3 and ops[0]["op"] in ("aten::mm", "aten::addmm")
