@@ -39,9 +39,9 @@ def main() -> None:
             p.error(f"--{k}={getattr(a, k)} must be an integer >= 1")
     import torch as th
     from torch.profiler import ProfilerActivity, profile
+    from train_throughput import build  # this script's directory is on sys.path
 
     from fv_sb3.runtime import keep_freed_memory
-    from train_throughput import build  # this script's directory is on sys.path
 
     th.set_num_threads(1)
     keep_freed_memory()
