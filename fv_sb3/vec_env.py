@@ -85,6 +85,15 @@ def _slot_info(info: Mapping[str, Any], k: int, team: float) -> dict[str, Any]:
     return d
 
 
+def _own_slot_info(info: dict[str, Any], k: int, team: float) -> dict[str, Any]:
+    """:func:`_slot_info` in place, for an info dict that nothing else holds (FieldVision's fresh ones)."""
+    if "episode" in info:
+        info["kpi"] = info.pop("episode")
+    info["team_reward"] = team
+    info["agent_index"] = k
+    return info
+
+
 class FieldVisionVecEnv(VecEnv):
     """``n_envs`` copies of a PettingZoo ParallelEnv as ``n_envs * N`` SB3 slots (native backend).
 
@@ -122,6 +131,12 @@ class FieldVisionVecEnv(VecEnv):
         self._dones = np.zeros(self.num_envs, dtype=bool)
         n_act = act_space.n if isinstance(act_space, spaces.Discrete) else 1
         self._masks = np.ones((self.num_envs, n_act), dtype=bool)
+        self._stale_masks: dict[int, list[Any]] = {}
+        """copy -> its slots' masks from the last step, not yet written to ``_masks`` (few learners ask)"""
+        from fv_sb3.env.fieldvision import FieldVisionEnv
+
+        self._fresh_infos = all(type(e) is FieldVisionEnv for e in self.envs)
+        """FieldVision returns new info dicts at every step: they become the slots' infos without a copy"""
         self._actions: np.ndarray | None = None
 
     # ---- seeding ----------------------------------------------------------------------------------
@@ -149,6 +164,7 @@ class FieldVisionVecEnv(VecEnv):
 
     def reset(self) -> np.ndarray:
         self._episode_index[:] = self.episode_offset
+        self._stale_masks.clear()
         for j in range(self.n_copies):
             self._reset_copy(j)
         return self._obs.copy()
@@ -164,6 +180,7 @@ class FieldVisionVecEnv(VecEnv):
         agents, n = self.agents, self.n_agents
         infos_out: list[dict[str, Any]] = []
         team_mode = self.reward_mode == "team"
+        slot_info = _own_slot_info if self._fresh_infos else _slot_info
         for j, env in enumerate(self.envs):
             base = j * n
             obs, rews, terms, truncs, infos = env.step(dict(zip(agents, acts[base : base + n])))
@@ -171,17 +188,15 @@ class FieldVisionVecEnv(VecEnv):
             team = float(sum(own))
             done = all(terms[a] or truncs[a] for a in agents)
             self._rews[base : base + n] = team if team_mode else own
-            slots = [_slot_info(infos.get(a, {}), k, team) for k, a in enumerate(agents)]
+            slots = [slot_info(infos.get(a, {}), k, team) for k, a in enumerate(agents)]
             if done:
+                self._stale_masks.pop(j, None)  # the reset below writes the copy's masks
                 for a, d in zip(agents, slots):
                     d["terminal_observation"] = np.asarray(obs[a], dtype=np.float32)
                     d["TimeLimit.truncated"] = bool(truncs[a]) and not bool(terms[a])
             else:
                 self._obs[base : base + n] = [obs[a] for a in agents]
-                for i, d in enumerate(slots, base):
-                    m = d.get("action_mask")
-                    if m is not None:
-                        self._masks[i] = m
+                self._stale_masks[j] = [d.get("action_mask") for d in slots]  # written when asked for
             infos_out += slots
             self._dones[base : base + n] = done
             if done:
@@ -190,8 +205,16 @@ class FieldVisionVecEnv(VecEnv):
 
     # ---- masks, attributes ------------------------------------------------------------------------
 
+    def _write_masks(self) -> None:
+        for j, masks in self._stale_masks.items():
+            for i, m in enumerate(masks, j * self.n_agents):
+                if m is not None:
+                    self._masks[i] = m
+        self._stale_masks.clear()
+
     def action_masks(self) -> np.ndarray:
         """Mask of the current observation of every slot (True: the action may succeed)."""
+        self._write_masks()
         return self._masks.copy()
 
     def close(self) -> None:
@@ -221,6 +244,7 @@ class FieldVisionVecEnv(VecEnv):
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
         idx = self._indices(indices)
         if method_name == "action_masks":
+            self._write_masks()
             return list(self._masks[idx])
         return [getattr(self.envs[i // self.n_agents], method_name)(*method_args, **method_kwargs) for i in idx]
 
@@ -254,6 +278,7 @@ class SuperSuitVecEnv(FieldVisionVecEnv):
         self.episode_offset = 0
         self._episode_index = np.zeros(n_envs, dtype=np.int64)
         self._masks = np.ones((self.num_envs, self.action_space.n), dtype=bool)
+        self._stale_masks = {}  # unused: this backend writes the masks at every step
         self._actions = None
 
     def reset(self) -> np.ndarray:
