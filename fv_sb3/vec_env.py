@@ -76,22 +76,17 @@ def default_env_fn(scenario: str, env_overrides: Mapping[str, Any] | None = None
     return make
 
 
-def _slot_info(info: Mapping[str, Any], k: int, team: float) -> dict[str, Any]:
-    d = dict(info)
+def _slot_info(info: Mapping[str, Any], k: int, team: float, copy: bool = True) -> dict[str, Any]:
+    """A slot's info: the drone's, ``episode`` renamed ``kpi``, with the team reward and the drone's index.
+
+    :param copy: False where nothing else holds ``info`` (FieldVision's fresh dicts): changed in place
+    """
+    d = dict(info) if copy else info
     if "episode" in d:
         d["kpi"] = d.pop("episode")
     d["team_reward"] = team
     d["agent_index"] = k
-    return d
-
-
-def _own_slot_info(info: dict[str, Any], k: int, team: float) -> dict[str, Any]:
-    """:func:`_slot_info` in place, for an info dict that nothing else holds (FieldVision's fresh ones)."""
-    if "episode" in info:
-        info["kpi"] = info.pop("episode")
-    info["team_reward"] = team
-    info["agent_index"] = k
-    return info
+    return d  # type: ignore[return-value]
 
 
 class FieldVisionVecEnv(VecEnv):
@@ -180,7 +175,7 @@ class FieldVisionVecEnv(VecEnv):
         agents, n = self.agents, self.n_agents
         infos_out: list[dict[str, Any]] = []
         team_mode = self.reward_mode == "team"
-        slot_info = _own_slot_info if self._fresh_infos else _slot_info
+        copy = not self._fresh_infos
         for j, env in enumerate(self.envs):
             base = j * n
             obs, rews, terms, truncs, infos = env.step(dict(zip(agents, acts[base : base + n])))
@@ -188,7 +183,7 @@ class FieldVisionVecEnv(VecEnv):
             team = float(sum(own))
             done = all(terms[a] or truncs[a] for a in agents)
             self._rews[base : base + n] = team if team_mode else own
-            slots = [slot_info(infos.get(a, {}), k, team) for k, a in enumerate(agents)]
+            slots = [_slot_info(infos.get(a, {}), k, team, copy) for k, a in enumerate(agents)]
             if done:
                 self._stale_masks.pop(j, None)  # the reset below writes the copy's masks
                 for a, d in zip(agents, slots):
