@@ -460,17 +460,21 @@ def _rollout_checkpoints(run_dir: Path, every_timesteps: int):
             super().__init__()
             self.rollout_start = 0
             self.collecting = False
-            self._next = every_timesteps
+            self._next = 0  # the step count of the next periodic checkpoint (set at the start of learn())
+
+        def _schedule(self) -> None:
+            if every_timesteps:
+                self._next = (self.model.num_timesteps // every_timesteps + 1) * every_timesteps
 
         def _init_callback(self) -> None:
-            self._next = (self.model.num_timesteps // every_timesteps + 1) * every_timesteps if every_timesteps else 0
+            self._schedule()
 
         def _on_rollout_start(self) -> None:
             self.collecting = True
             self.rollout_start = self.model.num_timesteps
             if every_timesteps and self.model.num_timesteps >= self._next:
                 self.save()
-                self._next = (self.model.num_timesteps // every_timesteps + 1) * every_timesteps
+                self._schedule()
 
         def _on_rollout_end(self) -> None:
             self.collecting = False
