@@ -72,20 +72,17 @@ def test_resume_continues_to_the_budget(tmp_path):
     assert res["model"].policy.optimizer.param_groups[1]["lr"] == pytest.approx(5e-4)
 
 
-class _Interrupt:
-    """A callback raising KeyboardInterrupt (Ctrl-C) at its ``at``-th step (of the first learn() it sees)."""
+def _interrupt_at(at: int):
+    """A callback raising KeyboardInterrupt (Ctrl-C) at its ``at``-th step."""
+    from stable_baselines3.common.callbacks import BaseCallback
 
-    @staticmethod
-    def make(at: int):
-        from stable_baselines3.common.callbacks import BaseCallback
+    class Interrupt(BaseCallback):
+        def _on_step(self):
+            if self.n_calls == at:
+                raise KeyboardInterrupt
+            return True
 
-        class Interrupt(BaseCallback):
-            def _on_step(self):
-                if self.n_calls == at:
-                    raise KeyboardInterrupt
-                return True
-
-        return Interrupt()
+    return Interrupt()
 
 
 @pytest.mark.parametrize("checkpoint_freq", [0, 4 * 16])
@@ -94,7 +91,7 @@ def test_ctrl_c_checkpoint_resumes_to_the_uninterrupted_run(tmp_path, checkpoint
     cfg = dict(env_steps=4 * 16 * 5, checkpoint_freq=checkpoint_freq)
     whole = train(tiny(tmp_path, "whole", **cfg))
     # Ctrl-C in the middle of the third rollout
-    res = train(tiny(tmp_path, "cut", **cfg), callbacks=[_Interrupt.make(2 * 16 + 5)])
+    res = train(tiny(tmp_path, "cut", **cfg), callbacks=[_interrupt_at(2 * 16 + 5)])
     assert res["status"] == "interrupted"
     ckpts = sorted((Path(res["run_dir"]) / "checkpoints").glob("model_*_steps.zip"))
     assert ckpts
