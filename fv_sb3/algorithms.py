@@ -389,13 +389,9 @@ class FastOnPolicyMixin:
                 warnings.warn(f"scripted_update off: TorchScript failed ({exc})", RuntimeWarning, stacklevel=2)
                 self.scripted_update = False
         if epoch_fn is not None:
-            mlp_lists = [[m.biases, m._w_t, m.weights, m.w_grads, m.b_grad_rows] for m in manual]
+            mlp_lists = [[m.biases, m.weights_t, m.weights, m.w_grads, m.b_grad_rows] for m in manual]
             kl_limit = float("inf") if self.target_kl is None else 1.5 * self.target_kl  # type: ignore[attr-defined]
-            fgs = flat._groups
-            groups = optimizer.param_groups
-            adam_args = ([fg["param"] for fg in fgs], [fg["exp_avg"] for fg in fgs], [fg["exp_avg_sq"] for fg in fgs],
-                         [fg["step"] for fg in fgs], [float(g["lr"]) for g in groups],
-                         *(float(b) for b in groups[0]["betas"]), float(groups[0]["eps"]))
+            adam_args = flat.foreach_args()
         normalize = self.normalize_advantage  # type: ignore[attr-defined]
         bs = self.batch_size  # type: ignore[attr-defined]
         target_kl = self.target_kl  # type: ignore[attr-defined]
@@ -420,7 +416,7 @@ class FastOnPolicyMixin:
                     stats, continue_training = epoch_fn(
                         actor_ep, critic_ep, actions_ep, adv_ep, old_lp_ep, returns_ep, bs, bool(normalize),
                         not self._normalize_single_minibatch(), mlp_lists[0], mlp_lists[1], float(clip_range),
-                        float(self.ent_coef), float(self.vf_coef), head._zero, grads, flat_grads,  # type: ignore[attr-defined]
+                        float(self.ent_coef), float(self.vf_coef), head._zero, grads,  # type: ignore[attr-defined]
                         float(self.max_grad_norm), kl_limit, *adam_args,  # type: ignore[attr-defined]
                     )
                 scripted_stats.extend(stats)

@@ -140,8 +140,12 @@ class FlatAdam:
             )
 
     def _step_together(self, groups: list[dict]) -> None:
-        fgs = self._groups
-        adam_foreach(
+        adam_foreach(*self.foreach_args())
+
+    def foreach_args(self) -> tuple:
+        """The arguments of :func:`adam_foreach` for both groups' buffers (with :meth:`together`)."""
+        fgs, groups = self._groups, self.optimizer.param_groups
+        return (
             [fg["param"] for fg in fgs], [fg["grad"] for fg in fgs], [fg["exp_avg"] for fg in fgs],
             [fg["exp_avg_sq"] for fg in fgs], [fg["step"] for fg in fgs], [float(g["lr"]) for g in groups],
             *(float(b) for b in groups[0]["betas"]), float(groups[0]["eps"]),

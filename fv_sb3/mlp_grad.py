@@ -48,7 +48,7 @@ class ReluMLP:
         self.weights = [w for w, _ in self.layers]
         self.biases = [b for _, b in self.layers]
         # the views each call would otherwise make again: W.t() (F.linear's), the bias gradient as a row
-        self._w_t = [w.t() for w in self.weights]
+        self.weights_t = [w.t() for w in self.weights]
         self.w_grads = [w.grad for w in self.weights]
         self.b_grad_rows = [b.grad.view(1, -1) for b in self.biases]
 
@@ -71,7 +71,7 @@ class ReluMLP:
 
     def forward(self, x: th.Tensor) -> tuple[th.Tensor, list[th.Tensor]]:
         """Output of the MLP and the inputs of its layers (kept for :meth:`backward`); call under ``no_grad``."""
-        out = mlp_forward(x, self.biases, self._w_t)
+        out = mlp_forward(x, self.biases, self.weights_t)
         return out[0], out[1:]
 
     @th.no_grad()

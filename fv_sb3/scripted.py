@@ -33,8 +33,8 @@ STATS = ("policy_loss", "value_loss", "entropy_loss", "clip_fraction", "approx_k
 def ppo_epoch(actor_ep: th.Tensor, critic_ep: th.Tensor, actions_ep: th.Tensor, adv_ep: th.Tensor,
               old_lp_ep: th.Tensor, returns_ep: th.Tensor, batch_size: int, normalize: bool, normalize_single: bool,
               actor: list[list[th.Tensor]], critic: list[list[th.Tensor]], clip: float, ent_coef: float,
-              vf_coef: float, zero: th.Tensor, grads: list[th.Tensor], flat_grads: list[th.Tensor],
-              max_grad_norm: float, kl_limit: float, params: list[th.Tensor], exp_avgs: list[th.Tensor],
+              vf_coef: float, zero: th.Tensor, grads: list[th.Tensor], max_grad_norm: float, kl_limit: float,
+              params: list[th.Tensor], flat_grads: list[th.Tensor], exp_avgs: list[th.Tensor],
               exp_avg_sqs: list[th.Tensor], steps: list[th.Tensor], lrs: list[float], beta1: float, beta2: float,
               eps: float) -> tuple[list[th.Tensor], bool]:
     """PPO's minibatch updates over one epoch of (permuted) rollout data; FastOnPolicyMixin.train's loop body.
@@ -43,7 +43,10 @@ def ppo_epoch(actor_ep: th.Tensor, critic_ep: th.Tensor, actions_ep: th.Tensor, 
     :param critic: the critic MLP, the same way
     :param normalize: normalise each minibatch's advantages
     :param normalize_single: also a minibatch of one sample (MaskablePPO does, PPO does not)
+    :param grads: every parameter's gradient (views into ``flat_grads``), for the clipping's norms
     :param kl_limit: stop before the update of the first minibatch whose approx. KL exceeds it (``1.5 * target_kl``)
+    :param params: ``params`` ... ``eps`` are :func:`fv_sb3.flat_adam.adam_foreach`'s arguments
+        (:meth:`fv_sb3.flat_adam.FlatAdam.foreach_args`)
     :return: the :data:`STATS` of each minibatch (a tensor each), and False if the KL limit stopped the epoch
     """
     n = actor_ep.shape[0]
