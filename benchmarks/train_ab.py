@@ -49,10 +49,9 @@ def main() -> None:
         p.error(f"--pairs={a.pairs} must be >= 1")
     import torch as th
 
-    from fv_sb3.runtime import keep_freed_memory
+    from fv_sb3.runtime import configure_process
 
-    th.set_num_threads(1)
-    keep_freed_memory()
+    configure_process(torch_threads=1)  # the suite's process settings, as its workers have them
     times: dict[bool, list[tuple[float, float]]] = {True: [], False: []}
     learned = []
     for _ in range(a.pairs):

@@ -86,12 +86,9 @@ def timed_learn(model, env, agent_steps: int) -> tuple[float, float]:
 
 
 def bench_mappo(env_steps: int, variant: str, backend: str) -> float:
-    import torch as th
+    from fv_sb3.runtime import configure_process
 
-    from fv_sb3.runtime import keep_freed_memory
-
-    th.set_num_threads(1)
-    keep_freed_memory()  # the suite's process setting, as experiments/train.py has it
+    configure_process(torch_threads=1)  # the suite's process settings, as its workers have them
     model, env, n_agents = build("mappo", env_steps, backend)
     stock = variant == "stock"
     if variant != "fast":

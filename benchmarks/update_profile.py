@@ -41,10 +41,9 @@ def main() -> None:
     from torch.profiler import ProfilerActivity, profile
     from train_throughput import build  # this script's directory is on sys.path
 
-    from fv_sb3.runtime import keep_freed_memory
+    from fv_sb3.runtime import configure_process
 
-    th.set_num_threads(1)
-    keep_freed_memory()
+    configure_process(torch_threads=1)  # the suite's process settings, as its workers have them
     model, env, n_agents = build("mappo", 1)
     rollout = model.n_steps * env.num_envs
     model.learn(a.warmup * rollout)
