@@ -28,6 +28,16 @@ def tiny(tmp_path, name="run", **kw) -> TrainConfig:
     return TrainConfig(**base)
 
 
+def tiny_model(tmp_path, name: str, env_overrides: dict | None = None, **kw):
+    """The model (not trained) and its resolved config that ``train(tiny(tmp_path, name, **kw))`` would train,
+    on 4 ``easy`` copies seeded 0."""
+    from fv_sb3.train import build_model, resolve
+    from fv_sb3.vec_env import make_vec_env
+
+    cfg, hp = resolve(tiny(tmp_path, name, **kw))
+    return build_model(cfg, hp, make_vec_env("easy", n_envs=4, seed=0, env_overrides=env_overrides)), cfg
+
+
 def _curve(run_dir) -> pd.DataFrame:
     return pd.read_csv(Path(run_dir) / "progress.csv")
 
@@ -167,13 +177,10 @@ def test_short_training_on_easy_beats_random(tmp_path):
 
 
 def _train_tiny(tmp_path, method, fast, seen_cls, seen, logs):
-    from fv_sb3.train import build_model, resolve
-    from fv_sb3.vec_env import make_vec_env
-
     # 4 copies x 16 steps x 8 rollouts = 128 steps per copy; a time limit of 10 steps truncates episodes,
     # so the terminal-observation bootstrapping is compared too
-    cfg, hp = resolve(tiny(tmp_path, f"s{fast}", method=method, env_steps=4 * 16 * 8, fast=fast))
-    m = build_model(cfg, hp, make_vec_env("easy", n_envs=4, seed=0, env_overrides={"max_steps": 10}))
+    m, cfg = tiny_model(tmp_path, f"s{fast}", env_overrides={"max_steps": 10}, method=method, env_steps=4 * 16 * 8,
+                        fast=fast)
     if not fast:
         m.validate_distribution_args = True
         for g in m.policy.optimizer.param_groups:
@@ -333,13 +340,10 @@ def test_scripted_update_is_the_python_loop_bit_for_bit(tmp_path, batch_size, ta
     """The TorchScript epoch (fv_sb3.scripted) learns and logs exactly what the Python loop does, with a
     last minibatch shorter than the others (256 = 2 x 96 + 64) and with early stopping on the KL."""
     from fv_sb3 import scripted
-    from fv_sb3.train import build_model, resolve
-    from fv_sb3.vec_env import make_vec_env
 
     def trained(on: bool):
         hp = dict(TINY, batch_size=batch_size, target_kl=target_kl)
-        cfg, hp = resolve(tiny(tmp_path, f"s{on}", env_steps=4 * 16 * 3, hyperparams=hp))
-        m = build_model(cfg, hp, make_vec_env("easy", n_envs=4, seed=0))
+        m, cfg = tiny_model(tmp_path, f"s{on}", env_steps=4 * 16 * 3, hyperparams=hp)
         m.scripted_update = on
         m.learn(cfg.env_steps * 4)
         assert m.scripted_update is on  # TorchScript did not fail
@@ -371,12 +375,10 @@ def test_scripted_update_falls_back_to_python_when_torchscript_fails(tmp_path, m
 def test_flat_adam_is_torch_adam_bit_for_bit(tmp_path, method):
     """FlatAdam (one flat buffer per parameter group) leaves exactly torch.optim.Adam's parameters and
     optimizer state, and keeps doing so after a save and a load."""
-    from fv_sb3.train import build_model, resolve
     from fv_sb3.vec_env import make_vec_env
 
     def trained(flat: bool, name: str):
-        cfg, hp = resolve(tiny(tmp_path, name, method=method, env_steps=4 * 16 * 4, hyperparams=dict(TINY, n_epochs=2)))
-        m = build_model(cfg, hp, make_vec_env("easy", n_envs=4, seed=0))
+        m, cfg = tiny_model(tmp_path, name, method=method, env_steps=4 * 16 * 4, hyperparams=dict(TINY, n_epochs=2))
         m.flat_adam = flat
         m.learn(cfg.env_steps * 4)
         assert (m.__dict__.get("_flat_adam_driver") is not None) is flat
@@ -407,8 +409,6 @@ def test_learn_flushes_denormals_only_while_it_runs(tmp_path):
     again afterwards; flush_denormal=False keeps denormals inside learn() too."""
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from fv_sb3.train import build_model, resolve
-    from fv_sb3.vec_env import make_vec_env
 
     if not th.set_flush_denormal(True):
         pytest.skip("this CPU cannot flush denormals")
@@ -425,8 +425,7 @@ def test_learn_flushes_denormals_only_while_it_runs(tmp_path):
             return True
 
     for flush in (True, False):
-        cfg, hp = resolve(tiny(tmp_path, f"f{flush}", env_steps=4 * 16))
-        m = build_model(cfg, hp, make_vec_env("easy", n_envs=4, seed=0))
+        m, cfg = tiny_model(tmp_path, f"f{flush}", env_steps=4 * 16)
         m.flush_denormal = flush
         probe = Probe()
         m.learn(cfg.env_steps * 4, callback=probe)
