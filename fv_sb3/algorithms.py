@@ -139,6 +139,9 @@ class FastOnPolicyMixin:
     scripted_update: bool = True
     """with ``manual_loss`` and ``flat_adam``, run each epoch's minibatches in TorchScript (:mod:`fv_sb3.scripted`,
     the same ops, the same floats)"""
+    fused_adam: bool = True
+    """with ``scripted_update``, scale the gradients and step Adam in one pass of a C kernel (:mod:`fv_sb3.fused_adam`),
+    where it is checked to give torch's floats on this machine; else torch's ops"""
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_flat_adam_driver", "_rollout_mlps"]  # type: ignore[misc]
@@ -392,6 +395,11 @@ class FastOnPolicyMixin:
             mlp_lists = [[m.biases, m.weights_t, m.weights, m.w_grads, m.b_grad_rows] for m in manual]
             kl_limit = float("inf") if self.target_kl is None else 1.5 * self.target_kl  # type: ignore[attr-defined]
             adam_args = flat.foreach_args()
+            fused = False
+            if self.fused_adam:
+                from fv_sb3.fused_adam import kernel
+
+                fused = kernel(*adam_args[-3:]) is not None
         normalize = self.normalize_advantage  # type: ignore[attr-defined]
         bs = self.batch_size  # type: ignore[attr-defined]
         target_kl = self.target_kl  # type: ignore[attr-defined]
@@ -417,7 +425,7 @@ class FastOnPolicyMixin:
                         actor_ep, critic_ep, actions_ep, adv_ep, old_lp_ep, returns_ep, bs, bool(normalize),
                         not self._normalize_single_minibatch(), mlp_lists[0], mlp_lists[1], float(clip_range),
                         float(self.ent_coef), float(self.vf_coef), head._zero, grads,  # type: ignore[attr-defined]
-                        float(self.max_grad_norm), kl_limit, *adam_args,  # type: ignore[attr-defined]
+                        float(self.max_grad_norm), kl_limit, *adam_args, fused,  # type: ignore[attr-defined]
                     )
                 scripted_stats.extend(stats)
                 approx_kl_divs = [x[4] for x in stats]

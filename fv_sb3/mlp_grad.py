@@ -122,10 +122,7 @@ def clip_grad_norm_(grads: list[th.Tensor], max_norm: float, flat_grads: list[th
 
 def clip_grad_norm_flat(grads: list[th.Tensor], max_norm: float, flat_grads: list[th.Tensor] | None) -> th.Tensor:
     """:func:`clip_grad_norm_`'s ops (typed for TorchScript)."""
-    norms = th._foreach_norm(grads, 2.0)
-    total_norm = th.linalg.vector_norm(th.stack(norms), 2.0)
-    clip_coef = (total_norm + 1e-6).reciprocal() * max_norm  # max_norm / tensor: Tensor.__rtruediv__'s ops
-    clip_coef_clamped = th.clamp(clip_coef, max=1.0)
+    total_norm, clip_coef_clamped = clip_coefficient(grads, max_norm)
     if flat_grads is None:
         th._foreach_mul_(grads, clip_coef_clamped)
     else:
@@ -134,4 +131,12 @@ def clip_grad_norm_flat(grads: list[th.Tensor], max_norm: float, flat_grads: lis
     return total_norm
 
 
-__all__ = ["ReluMLP", "clip_grad_norm_", "clip_grad_norm_flat", "mlp_backward", "mlp_forward"]
+def clip_coefficient(grads: list[th.Tensor], max_norm: float) -> tuple[th.Tensor, th.Tensor]:
+    """The total norm of ``grads`` and the clamped coefficient ``clip_grad_norm_`` scales them by (typed for TorchScript)."""
+    norms = th._foreach_norm(grads, 2.0)
+    total_norm = th.linalg.vector_norm(th.stack(norms), 2.0)
+    clip_coef = (total_norm + 1e-6).reciprocal() * max_norm  # max_norm / tensor: Tensor.__rtruediv__'s ops
+    return total_norm, th.clamp(clip_coef, max=1.0)
+
+
+__all__ = ["ReluMLP", "clip_coefficient", "clip_grad_norm_", "clip_grad_norm_flat", "mlp_backward", "mlp_forward"]

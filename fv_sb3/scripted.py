@@ -22,8 +22,9 @@ import warnings
 
 import torch as th
 
+from fv_sb3 import fused_adam  # noqa: F401 - registers torch.ops.fv_sb3.clip_adam_, which ppo_epoch calls
 from fv_sb3.flat_adam import adam_foreach
-from fv_sb3.mlp_grad import clip_grad_norm_flat, mlp_backward, mlp_forward
+from fv_sb3.mlp_grad import clip_coefficient, clip_grad_norm_flat, mlp_backward, mlp_forward
 from fv_sb3.ppo_grad import loss_constants, ppo_loss_grad
 
 STATS = ("policy_loss", "value_loss", "entropy_loss", "clip_fraction", "approx_kl", "loss")
@@ -36,7 +37,7 @@ def ppo_epoch(actor_ep: th.Tensor, critic_ep: th.Tensor, actions_ep: th.Tensor, 
               vf_coef: float, zero: th.Tensor, grads: list[th.Tensor], max_grad_norm: float, kl_limit: float,
               params: list[th.Tensor], flat_grads: list[th.Tensor], exp_avgs: list[th.Tensor],
               exp_avg_sqs: list[th.Tensor], steps: list[th.Tensor], lrs: list[float], beta1: float, beta2: float,
-              eps: float) -> tuple[list[th.Tensor], bool]:
+              eps: float, fused: bool) -> tuple[list[th.Tensor], bool]:
     """PPO's minibatch updates over one epoch of (permuted) rollout data; FastOnPolicyMixin.train's loop body.
 
     :param actor: the actor MLP as ``[biases, weights.t(), weights, weight grads, bias grads as (1, n) rows]``
@@ -47,6 +48,8 @@ def ppo_epoch(actor_ep: th.Tensor, critic_ep: th.Tensor, actions_ep: th.Tensor, 
     :param kl_limit: stop before the update of the first minibatch whose approx. KL exceeds it (``1.5 * target_kl``)
     :param params: ``params`` ... ``eps`` are :func:`fv_sb3.flat_adam.adam_foreach`'s arguments
         (:meth:`fv_sb3.flat_adam.FlatAdam.foreach_args`)
+    :param fused: scale the gradients and step Adam in one pass, :func:`fv_sb3.fused_adam.clip_adam_`
+        (where :func:`fv_sb3.fused_adam.kernel` accepted it: the same floats)
     :return: the :data:`STATS` of each minibatch (a tensor each), and False if the KL limit stopped the epoch
     """
     n = actor_ep.shape[0]
@@ -74,8 +77,12 @@ def ppo_epoch(actor_ep: th.Tensor, critic_ep: th.Tensor, actions_ep: th.Tensor, 
             return stats, False
         mlp_backward(out[6], a_out[1:], actor[2], actor[3], actor[4])  # overwrites every .grad: no zero_grad
         mlp_backward(out[7], c_out[1:], critic[2], critic[3], critic[4])
-        clip_grad_norm_flat(grads, max_grad_norm, flat_grads)
-        adam_foreach(params, flat_grads, exp_avgs, exp_avg_sqs, steps, lrs, beta1, beta2, eps)
+        if fused:
+            coef = clip_coefficient(grads, max_grad_norm)[1]
+            th.ops.fv_sb3.clip_adam_(params, flat_grads, exp_avgs, exp_avg_sqs, steps, lrs, beta1, beta2, eps, coef)
+        else:
+            clip_grad_norm_flat(grads, max_grad_norm, flat_grads)
+            adam_foreach(params, flat_grads, exp_avgs, exp_avg_sqs, steps, lrs, beta1, beta2, eps)
     return stats, True
 
 

@@ -194,6 +194,7 @@ def _train_tiny(tmp_path, method, fast, seen_cls, seen, logs):
 
 
 @pytest.mark.parametrize("method", ["mappo", "mappo_masked", "cppo"])
+@pytest.mark.usefixtures("one_torch_thread")  # SB3-STACK.md trap 12: 2 threads make these small updates 10x slower here
 def test_speed_switches_do_not_change_what_is_learned(tmp_path, method):
     """The fast path (FastOnPolicyMixin rollouts and updates, Adam foreach, no distribution checks) learns
     exactly what stock SB3 learns: same actions, rollout buffer, logged losses and parameters."""
@@ -215,13 +216,8 @@ def test_speed_switches_do_not_change_what_is_learned(tmp_path, method):
             self.rollouts += 1
 
     models, seen, logs = [], [], []
-    threads = th.get_num_threads()
-    th.set_num_threads(1)  # SB3-STACK.md trap 12: 2 threads make these small updates 10x slower here
-    try:
-        for fast in (True, False):
-            models.append(_train_tiny(tmp_path, method, fast, Seen, seen, logs))
-    finally:
-        th.set_num_threads(threads)
+    for fast in (True, False):
+        models.append(_train_tiny(tmp_path, method, fast, Seen, seen, logs))
     assert seen[0] == seen[1] and seen[0][2] > 0  # timeout bootstrapping was exercised
     fast_m, stock_m = models
     assert len(fast_m.ep_info_buffer) == len(stock_m.ep_info_buffer) > 0
@@ -336,10 +332,18 @@ def test_ppo_loss_gradient_by_hand_is_autograds_bit_for_bit(n):
 
 @pytest.mark.filterwarnings("ignore:You have specified a mini-batch size")
 @pytest.mark.parametrize("batch_size, target_kl", [(96, None), (64, 1e-7)])
-def test_scripted_update_is_the_python_loop_bit_for_bit(tmp_path, batch_size, target_kl):
-    """The TorchScript epoch (fv_sb3.scripted) learns and logs exactly what the Python loop does, with a
-    last minibatch shorter than the others (256 = 2 x 96 + 64) and with early stopping on the KL."""
-    from fv_sb3 import scripted
+@pytest.mark.usefixtures("one_torch_thread")  # as training runs: the one-pass Adam kernel needs it
+def test_scripted_update_is_the_python_loop_bit_for_bit(tmp_path, monkeypatch, batch_size, target_kl):
+    """The TorchScript epoch (fv_sb3.scripted, with fv_sb3.fused_adam's kernel where it is available)
+    learns and logs exactly what the Python loop does, with a last minibatch shorter than the others
+    (256 = 2 x 96 + 64) and with early stopping on the KL."""
+    from test_fused_adam import HAVE_TOOLS
+
+    from fv_sb3 import fused_adam, scripted
+
+    kernel_calls = []
+    run = fused_adam._run
+    monkeypatch.setattr(fused_adam, "_run", lambda fn, params, *a: kernel_calls.append(params[0].numel()) or run(fn, params, *a))
 
     def trained(on: bool):
         hp = dict(TINY, batch_size=batch_size, target_kl=target_kl)
@@ -351,6 +355,8 @@ def test_scripted_update_is_the_python_loop_bit_for_bit(tmp_path, batch_size, ta
 
     (a, log_a), (b, log_b) = trained(True), trained(False)
     assert "ppo_epoch" in scripted._compiled
+    actor_size = sum(p.numel() for p in a.policy.optimizer.param_groups[0]["params"])
+    assert actor_size in kernel_calls or not HAVE_TOOLS  # the kernel ran on the model's buffers, not only in its check
     for x, y in zip(a.policy.parameters(), b.policy.parameters(), strict=True):
         assert th.equal(x, y)
     keys = [k for k in log_b if k.startswith("train/")]

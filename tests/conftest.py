@@ -1,0 +1,15 @@
+"""Shared fixtures."""
+
+from __future__ import annotations
+
+import pytest
+import torch as th
+
+
+@pytest.fixture
+def one_torch_thread():
+    """One torch thread, as the suite's processes run (``TrainConfig.torch_threads``; SB3-STACK.md trap 12)."""
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(threads)
