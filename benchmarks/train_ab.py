@@ -9,7 +9,7 @@ off, and learns; runs alternate on, off, on, off... so the machine's drift hits 
 update phase (``train()``) and the rest (the rollout) are timed separately.
 Switches (attributes of :class:`fv_sb3.algorithms.FastOnPolicyMixin` / ``GroupLRMixin``):
 ``fast``, ``flat_adam``, ``manual_mlp``, ``manual_loss``, ``scripted_update``, ``fused_adam``, ``defer_values``,
-``flush_denormal``.
+``batched_values``, ``flush_denormal``.
 Figures: per run ``ab_run`` (update and rollout seconds); then ``ab_update_on_vs_off_ratio`` and
 ``ab_rollout_on_vs_off_ratio`` (median on / median off; < 1 means the switch saves time) and
 ``ab_same_parameters`` (1 when every run learned bit for bit the same parameters).
@@ -21,7 +21,8 @@ import argparse
 import json
 import statistics
 
-SWITCHES = ("fast", "flat_adam", "manual_mlp", "manual_loss", "scripted_update", "fused_adam", "defer_values", "flush_denormal")
+SWITCHES = ("fast", "flat_adam", "manual_mlp", "manual_loss", "scripted_update", "fused_adam", "defer_values", "batched_values",
+            "flush_denormal")
 
 
 def emit(name: str, value: float, unit: str, **extra) -> None:

@@ -437,3 +437,25 @@ def test_learn_flushes_denormals_only_while_it_runs(tmp_path):
         m.learn(cfg.env_steps * 4, callback=probe)
         assert probe.seen and all((x == 0.0) is flush for x in probe.seen)
         assert (denormal * 1.0).item() > 0.0
+
+
+def test_batched_values_are_used_only_where_they_give_the_per_step_floats(tmp_path, monkeypatch):
+    """One critic pass over the rollout replaces the per-step passes only if the first rollout of that
+    shape gave the same floats both ways (a BLAS may round a product by its number of rows)."""
+    from fv_sb3.algorithms import FastOnPolicyMixin
+
+    def rollout_values(batched: bool, row_dependent: bool):
+        monkeypatch.setattr(FastOnPolicyMixin, "_batched_exact", {})
+        m, cfg = tiny_model(tmp_path, f"b{batched}{row_dependent}")
+        m.batched_values = batched
+        if row_dependent:  # a critic whose rounding changes with the rows of the product
+            exact = m._rollout_values
+            m._rollout_values = lambda obs: exact(obs) + (1e-3 if obs.shape[0] > m.env.num_envs else 0.0)
+        m.learn(m.n_steps * m.env.num_envs)
+        return m.rollout_buffer.values.copy(), dict(FastOnPolicyMixin._batched_exact)
+
+    per_step, _ = rollout_values(False, False)
+    batched, probes = rollout_values(True, False)
+    assert np.array_equal(batched, per_step) and len(probes) == 1  # batched or not, as this machine's BLAS allows
+    guarded, probes = rollout_values(True, True)
+    assert list(probes.values()) == [False] and np.array_equal(guarded, per_step)
