@@ -3,8 +3,13 @@
 After :mod:`fv_sb3.scripted` took the Python interpreter out of the update, Adam was still ~0.33 ms
 of a 2.5 ms minibatch here: :func:`fv_sb3.flat_adam.adam_foreach` runs nine elementwise ops, each a
 pass over the 105k floats of the four buffers (parameters, gradients, moments), plus the clipping's
-``mul_``. :func:`clip_adam_` does the same arithmetic per element in one pass, a few thousand
-elements at a time so that they stay in the core's cache, in ~2x less time.
+``mul_``. Its ``sqrt`` alone took 0.13 ms: MKL's square root, which ATen calls, is ~4x slower on
+arrays with zeros, and late in a run 11-14% of the second moments are exact zeros (units whose
+gradient is always zero). :func:`clip_adam_` does the same arithmetic per element in one pass, a
+few thousand elements at a time so that they stay in the core's cache, and hands MKL a 1 where a
+moment is +0, whose root it then takes as +0 (what MKL returns for it): on the buffers of a run's
+200th update, 0.11 ms instead of 0.39 ms for torch's ops called from Python, and ~0.22 ms less per
+minibatch inside the scripted epoch.
 
 It gives torch's floats because it does per element exactly what torch's CPU kernels do, in the same
 order and precision (float32, the scalars rounded from doubles as ATen does):
@@ -20,8 +25,11 @@ contractions), nothing is taken on trust: :func:`kernel` compiles the C source w
 compiler (``$CC``, else ``cc``) into a cache (``$FV_SB3_CACHE``, else ``~/.cache/fv_sb3``), then
 checks it against torch's ops on random buffers (odd sizes, zeros, denormals, with and without
 denormal flushing, for the optimizer's own betas and eps) and is used only if every float of every
-buffer is equal. Without a compiler, MKL's ``vmsSqrt`` or an exact match, it returns None and the
-update runs torch's ops (:class:`fv_sb3.algorithms.FastOnPolicyMixin`, ``fused_adam``).
+buffer is equal. Without a compiler, MKL's ``vmsSqrt`` or an exact match, or with more than one
+torch thread (see :func:`kernel`), it returns None and the update runs torch's ops
+(:class:`fv_sb3.algorithms.FastOnPolicyMixin`, ``fused_adam``). ``tests/test_fused_adam.py`` checks
+the kernel on other buffers, and ``tests/test_train.py`` checks training runs that use it against
+the Python loop and against stock SB3.
 
 :func:`clip_adam_` is also the torch operator ``torch.ops.fv_sb3.clip_adam_``, so that TorchScript
 (:func:`fv_sb3.scripted.ppo_epoch`) can call it.

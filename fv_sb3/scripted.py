@@ -3,7 +3,9 @@
 With ``manual_mlp``, ``manual_loss`` and the flat Adam, an update of the CTDE policy is a fixed
 sequence of ~100 torch ops per minibatch (:func:`fv_sb3.mlp_grad.mlp_forward`,
 :func:`fv_sb3.ppo_grad.ppo_loss_grad`, :func:`fv_sb3.mlp_grad.mlp_backward`,
-:func:`fv_sb3.mlp_grad.clip_grad_norm_flat`, :func:`fv_sb3.flat_adam.adam_foreach`), most of
+:func:`fv_sb3.mlp_grad.clip_grad_norm_flat`, :func:`fv_sb3.flat_adam.adam_foreach`; the last two
+become :func:`fv_sb3.mlp_grad.clip_coefficient` and the one-pass kernel
+``torch.ops.fv_sb3.clip_adam_`` where :mod:`fv_sb3.fused_adam` has it), most of
 them on a few hundred floats, so that the Python interpreter and torch's Python bindings take
 longer than the arithmetic. :func:`ppo_epoch` runs one epoch's minibatches through those same
 functions compiled by TorchScript, whose interpreter calls the same aten kernels with the same

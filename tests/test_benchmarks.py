@@ -38,6 +38,7 @@ def test_update_profile_splits_the_update_by_op_and_function():
     by = {r["name"]: r for r in rows}
     assert 0 < by["profile_matmul_ms"]["value"] < by["profile_update_ms"]["value"]
     assert by["profile_update_ms"]["minibatches"] == 16 * 4  # 4096 rollout samples / 256, 4 epochs
-    assert {r["function"] for r in rows if r["name"] == "profile_fn_ms"} >= {"mlp_backward", "adam_foreach"}
+    functions = {r["function"] for r in rows if r["name"] == "profile_fn_ms"}
+    assert "mlp_backward" in functions and functions & {"adam_foreach", "fv_sb3::clip_adam_"}
     ops = [r for r in rows if r["name"] == "profile_op_ms"]
     assert len(ops) == 3 and ops[0]["op"] in ("aten::mm", "aten::addmm")
