@@ -12,14 +12,19 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("switch", ["manual_loss", "defer_values", "scripted_update"])
-def test_train_ab_prints_ratios_and_learns_the_same_parameters(switch):
+@pytest.mark.parametrize("switch, mode", [("manual_loss", []), ("defer_values", []), ("scripted_update", []),
+                                          ("fused_adam", ["--per-iteration"]), ("batched_values", [])])
+def test_train_ab_prints_ratios_and_learns_the_same_parameters(switch, mode):
     out = subprocess.run(
-        [sys.executable, "benchmarks/train_ab.py", switch, "--pairs", "1", "--env-steps", "1024"],
+        [sys.executable, "benchmarks/train_ab.py", switch, "--pairs", "1", "--env-steps", "5120" if mode else "1024", *mode],
         cwd=ROOT, capture_output=True, text=True, timeout=300, check=True,
     ).stdout
     rows = {r["name"]: r for r in map(json.loads, out.splitlines()) if r.get("name", "").startswith("ab_")}
-    assert rows["ab_update_on_vs_off_ratio"]["value"] > 0 and rows["ab_rollout_on_vs_off_ratio"]["value"] > 0
+    assert rows["ab_update_on_vs_off_ratio"]["value"] > 0
+    if mode:  # one run of 5 PPO iterations, the switch toggled per iteration after the first: 2 each way
+        assert rows["ab_update_on_vs_off_ratio"]["iterations"] == 2 and "ab_rollout_on_vs_off_ratio" not in rows
+    else:
+        assert rows["ab_rollout_on_vs_off_ratio"]["value"] > 0
     assert rows["ab_same_parameters"]["value"] == 1.0  # the switch changes the speed, not what is learned
 
 
