@@ -269,7 +269,20 @@ def clip_adam_(params: list[th.Tensor], grads: list[th.Tensor], exp_avgs: list[t
     fn = kernel(beta1, beta2, eps)
     if fn is None:
         return _torch_ops(params, grads, exp_avgs, exp_avg_sqs, steps, lrs, beta1, beta2, eps, coef)
+    _check_buffers(params, grads, exp_avgs, exp_avg_sqs, steps, lrs)  # the kernel trusts the pointers it gets
     _run(fn, params, grads, exp_avgs, exp_avg_sqs, steps, lrs, beta1, beta2, eps, float(coef))
+
+
+def _check_buffers(params, grads, exp_avgs, exp_avg_sqs, steps, lrs) -> None:
+    if not len(params) == len(grads) == len(exp_avgs) == len(exp_avg_sqs) == len(steps) == len(lrs):
+        raise ValueError("clip_adam_: params, grads, exp_avgs, exp_avg_sqs, steps and lrs need one entry per buffer")
+    for group in zip(params, grads, exp_avgs, exp_avg_sqs, steps):
+        for t in group:
+            if t.dtype != th.float32 or t.device.type != "cpu" or not t.is_contiguous():
+                raise ValueError(f"clip_adam_: buffers must be contiguous float32 CPU tensors, got {t.dtype} on "
+                                 f"{t.device} (contiguous: {t.is_contiguous()}); use torch.optim.Adam for others")
+        if len({t.numel() for t in group[:4]}) != 1 or group[4].numel() != 1:
+            raise ValueError("clip_adam_: a parameter, its gradient and its moments need the same size, its step one element")
 
 
 _LIB = th.library.Library("fv_sb3", "DEF")  # noqa: TOR901 - an op of our own, for TorchScript's sake

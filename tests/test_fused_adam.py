@@ -126,3 +126,17 @@ def test_the_op_is_callable_from_torchscript():
     assert float(sa[0]) == 1.0
     for x, y in zip([t for col in a for t in col] + sa, [t for col in b for t in col] + sb, strict=True):
         assert th.equal(x, y)
+
+
+@pytest.mark.skipif(not HAVE_TOOLS, reason="needs a C compiler and a torch with MKL's vmsSqrt")
+@pytest.mark.parametrize("spoil", ["float64", "strided", "short_moment"])
+def test_the_kernel_refuses_buffers_it_would_misread(spoil):
+    p, g, m, v = (col[0] for col in buffers(10, sizes=(64,)))
+    if spoil == "float64":
+        g = g.double()
+    elif spoil == "strided":
+        m = th.zeros(128)[::2]
+    else:
+        v = v[:63]
+    with pytest.raises(ValueError, match="clip_adam_"):
+        fa.clip_adam_([p], [g], [m], [v], [th.tensor(0.0)], [1e-3], 0.9, 0.999, 1e-8, th.tensor(1.0))
