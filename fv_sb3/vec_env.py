@@ -172,6 +172,8 @@ class FieldVisionVecEnv(VecEnv):
     def step_wait(self):
         assert self._actions is not None, "step_async must be called before step_wait"
         acts = self._actions.tolist()
+        if self._fresh_infos:
+            return self._step_wait_lists(acts)
         agents, n = self.agents, self.n_agents
         infos_out: list[dict[str, Any]] = []
         team_mode = self.reward_mode == "team"
@@ -195,6 +197,37 @@ class FieldVisionVecEnv(VecEnv):
             infos_out += slots
             self._dones[base : base + n] = done
             if done:
+                self._reset_copy(j)
+        return self._obs.copy(), self._rews.copy(), self._dones.copy(), infos_out
+
+    def _step_wait_lists(self, acts: list[Any]):
+        """:meth:`step_wait` for FieldVision copies, through ``step_lists``: the same arrays and infos
+        without the ParallelEnv API's dicts (every drone of a copy ends its episode together)."""
+        n = self.n_agents
+        infos_out: list[dict[str, Any]] = []
+        team_mode = self.reward_mode == "team"
+        for j, env in enumerate(self.envs):
+            base = j * n
+            rows, own, terminated, truncated, slots = env.step_lists(acts[base : base + n])
+            team = float(sum(own))
+            self._rews[base : base + n] = team if team_mode else own
+            for k, d in enumerate(slots):  # _slot_info, in place
+                if "episode" in d:
+                    d["kpi"] = d.pop("episode")
+                d["team_reward"] = team
+                d["agent_index"] = k
+            if terminated or truncated:
+                self._stale_masks.pop(j, None)  # the reset below writes the copy's masks
+                time_limit = truncated and not terminated
+                for d, row in zip(slots, rows):
+                    d["terminal_observation"] = row
+                    d["TimeLimit.truncated"] = time_limit
+            else:
+                self._obs[base : base + n] = rows
+                self._stale_masks[j] = [d["action_mask"] for d in slots]  # written when asked for
+            infos_out += slots
+            self._dones[base : base + n] = terminated or truncated
+            if terminated or truncated:
                 self._reset_copy(j)
         return self._obs.copy(), self._rews.copy(), self._dones.copy(), infos_out
 

@@ -280,6 +280,26 @@ def test_bad_options_are_rejected_with_their_name(kwargs, words):
         assert w in str(e.value), str(e.value)
 
 
+@pytest.mark.parametrize("scenario", ["network_aware", "paper_network_aware"])
+@pytest.mark.parametrize("layout", ["local", "ctde"])
+def test_step_lists_is_step_without_the_dicts(scenario, layout):
+    """The list API that fv_sb3.vec_env uses plays the same episodes: observations, rewards, flags, infos."""
+    a, b = (parallel_env(scenario, obs_layout=layout) for _ in range(2))
+    for seed in (0, 1):
+        obs, _ = a.reset(seed=seed)
+        b.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        while a.agents:
+            acts = [int(x) for x in rng.integers(3, size=len(a.agents))]
+            agents = list(a.agents)
+            obs, rew, term, trunc, infos = a.step(dict(zip(agents, acts)))
+            rows, rew_l, terminated, truncated, infos_l = b.step_lists(acts)
+            assert np.array_equal(np.stack([obs[x] for x in agents]), rows)
+            assert [rew[x] for x in agents] == rew_l and [infos[x] for x in agents] == infos_l
+            assert set(term.values()) == {terminated} and set(trunc.values()) == {truncated}
+        assert not b.agents and "episode" in infos_l[0]
+
+
 @pytest.mark.parametrize("bad", [3, -1, 1.5, "edge", None])
 def test_bad_action_is_rejected(bad):
     env = parallel_env("network_aware")
@@ -288,6 +308,15 @@ def test_bad_action_is_rejected(bad):
     actions["LPD_1"] = bad
     with pytest.raises(ValueError, match=r"invalid action .* for agent 'LPD_1': allowed 0 \(local\), 1 \(edge\), 2 \(cloud\)"):
         env.step(actions)
+
+
+@pytest.mark.parametrize("bad, match", [([0, 0, 3, 0], r"invalid action 3 for agent 'LPD_0'"),
+                                        ([0, 0, 0], r"one action per drone \(4\), got 3")])
+def test_step_lists_rejects_bad_actions_as_step_does(bad, match):
+    env = parallel_env("network_aware")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=match):
+        env.step_lists(bad)
 
 
 def test_numpy_actions_are_accepted_and_missing_action_is_named():

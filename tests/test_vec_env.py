@@ -89,6 +89,28 @@ def test_first_episode_identical_in_both_backends():
         assert np.allclose(x[0], y[0]) and np.allclose(x[1], y[1])
 
 
+def test_fieldvision_list_path_equals_the_parallel_env_path():
+    """The native VecEnv's path through FieldVision's step_lists gives what the generic ParallelEnv path
+    gives: observations, rewards, dones and every slot's info, episode ends and resets included."""
+    fast = make_vec_env("network_aware", n_envs=3, seed=5, backend="native")
+    generic = make_vec_env("network_aware", n_envs=3, seed=5, backend="native")
+    generic.venv._fresh_infos = False  # the dict API, with copied infos
+    a, b = _roll(fast, 150), _roll(generic, 150)
+    ends = 0
+    for (oa, ra, da, ia), (ob, rb, db, ib) in zip(a, b, strict=True):
+        assert np.array_equal(oa, ob) and np.array_equal(ra, rb) and np.array_equal(da, db)
+        assert len(ia) == len(ib)
+        for x, y in zip(ia, ib, strict=True):
+            assert list(x) == list(y)  # the same keys, in the same order
+            for k in x:
+                if k == "episode":  # VecMonitor's: return, length and the wall time since start ("t")
+                    assert (x[k]["r"], x[k]["l"]) == (y[k]["r"], y[k]["l"])
+                else:
+                    assert np.array_equal(x[k], y[k]) if isinstance(x[k], np.ndarray) else x[k] == y[k], k
+        ends += int(da.any())
+    assert ends > 0
+
+
 def test_action_masks_follow_the_env_infos():
     venv = make_vec_env("network_aware", n_envs=2, seed=0)
     venv.reset()

@@ -268,8 +268,29 @@ class FieldVisionEnv(ParallelEnv):
     def step(self, actions: dict[str, Any]):
         if not self.agents:
             raise RuntimeError("step() called before reset() or after the episode ended: call reset() first")
+        agents = self.agents
+        rows, rew, terminated, truncated, infos = self._play(self._parse_actions(actions))
+        return (dict(zip(agents, rows)), dict(zip(agents, rew)), dict.fromkeys(agents, terminated),
+                dict.fromkeys(agents, truncated), dict(zip(agents, infos)))
+
+    def step_lists(self, acts: list[int]) -> tuple[np.ndarray, list[float], bool, bool, list[dict[str, Any]]]:
+        """:meth:`step` without the dicts: the drones' actions in agent order (checked as :meth:`step`
+        checks them); returns the observations as the rows of one array, the rewards, terminated,
+        truncated and the infos, in agent order. For vectorised wrappers (``fv_sb3.vec_env``), which
+        would otherwise build and unpack five dicts per step."""
+        if not self.agents:
+            raise RuntimeError("step() called before reset() or after the episode ended: call reset() first")
+        if len(acts) != self.n_drones:
+            raise ValueError(f"step_lists() needs one action per drone ({self.n_drones}), got {len(acts)}")
+        try:
+            valid = [_ACTION_INDEX[a] for a in acts]
+        except (KeyError, TypeError):  # which one, and why, in the dict API's words
+            valid = self._parse_actions(dict(zip(self.agents, acts)))
+        return self._play(valid)
+
+    def _play(self, acts: list[int]) -> tuple[np.ndarray, list[float], bool, bool, list[dict[str, Any]]]:
+        """One step of the simulation from valid actions (:meth:`step_lists`' result)."""
         cfg, n = self.config, self.n_drones
-        acts = self._parse_actions(actions)
         t = self.t = self.t + 1
         conn = self._link_state(t)
         compute_mode, wallclock = self._compute_mode, self._wallclock
@@ -374,32 +395,28 @@ class FieldVisionEnv(ParallelEnv):
             terminated = all(nd.load <= 0.0 for nd in drones) and edge.load <= 0.0 and cloud.load <= 0.0
         truncated = (not terminated) and t >= cfg.max_steps
 
-        agents = self.agents
         self._step_rewards.append(rew)
-        obs = self._observe()
-        rewards = dict(zip(agents, rew))
-        terms = dict.fromkeys(agents, terminated)
-        truncs = dict.fromkeys(agents, truncated)
-        infos = {
-            a: {"reward": r, "completed": len(d), "latencies": d, "failed_transfers": f, "action_mask": m}
-            for a, r, d, f, m in zip(agents, rew, done_now, failed, self._last_masks)
-        }
+        rows = self._observe_rows()
+        infos = [
+            {"reward": r, "completed": len(d), "latencies": d, "failed_transfers": f, "action_mask": m}
+            for r, d, f, m in zip(rew, done_now, failed, self._last_masks)
+        ]
         if terminated or truncated:
             episode = self._episode_kpis()
             drone_reward = [0.0] * n
             for r in self._step_rewards:
                 for i in range(n):
                     drone_reward[i] += r[i]
-            for i, a in enumerate(agents):
-                infos[a]["episode"] = episode
-                infos[a]["drone"] = {
+            for i, info in enumerate(infos):
+                info["episode"] = episode
+                info["drone"] = {
                     "reward": drone_reward[i],
                     "completed": self._drone_done[i],
                     "lost": self._drone_lost[i],
                     "battery": battery[i],
                 }
             self.agents = []
-        return obs, rewards, terms, truncs, infos
+        return rows, rew, terminated, truncated, infos
 
     def state(self) -> np.ndarray:
         if not hasattr(self, "_state_flat"):
@@ -592,6 +609,10 @@ class FieldVisionEnv(ParallelEnv):
     # ---- observations ---------------------------------------------------------------------------
     def _observe(self) -> dict[str, np.ndarray]:
         """Observations after the step just played; also sets the global state and the action masks."""
+        return dict(zip(self.possible_agents, self._observe_rows()))
+
+    def _observe_rows(self) -> np.ndarray:
+        """:meth:`_observe` as one array, a row per drone."""
         cfg, t, n = self.config, self.t, self.n_drones
         conn, links = self._conn, self._links
         edge, cloud = self._edge, self._cloud
@@ -632,7 +653,7 @@ class FieldVisionEnv(ParallelEnv):
             rows[:, :LOCAL_OBS_DIM] = state[: LOCAL_OBS_DIM * n].reshape(n, LOCAL_OBS_DIM)
             rows[:, LOCAL_OBS_DIM : LOCAL_OBS_DIM + n] = self._onehot
             rows[:, LOCAL_OBS_DIM + n :] = state
-        return dict(zip(self.possible_agents, rows))
+        return rows
 
     # ---- KPIs -----------------------------------------------------------------------------------
     def _episode_kpis(self) -> dict[str, Any]:
