@@ -7,7 +7,9 @@
   the two, measured in the same run (these machines are noisy: compare ratios, not absolute times).
 - ``vec_env_agent_steps_per_s``: SuperSuit VecEnv of 8 copies (SB3 adapter, VecMonitor), random
   actions; one agent-step is one slot-step, as SB3 counts; ``native_vec_env_agent_steps_per_s``: the
-  project's thin VecEnv over the same 8 copies.
+  project's thin VecEnv over the same 8 copies; ``native_dict_api_vec_env_agent_steps_per_s``: the same
+  VecEnv stepping its copies through the ParallelEnv API's dicts instead of ``step_lists``
+  (``use_step_lists=False``), and ``native_step_lists_vs_dict_api_ratio`` the ratio of the two.
 
 Usage: ``python benchmarks/env_throughput.py [--seconds 2] [--repeats 3] [--scenario network_aware ...]``
 Each figure is the best of ``--repeats`` timed windows of ``--seconds``.
@@ -81,10 +83,13 @@ def parallel_steps_per_s(make, seconds: float, repeats: int) -> float:
     return best
 
 
-def vec_agent_steps_per_s(scenario: str, backend: str, seconds: float, repeats: int, n_envs: int = 8) -> float:
+def vec_agent_steps_per_s(scenario: str, backend: str, seconds: float, repeats: int, n_envs: int = 8,
+                          step_lists: bool = True) -> float:
     from fv_sb3.vec_env import make_vec_env
 
     venv = make_vec_env(scenario, n_envs=n_envs, seed=0, backend=backend)
+    if backend == "native":
+        venv.venv.use_step_lists = step_lists  # under VecMonitor
     try:
         venv.reset()
         acts = np.random.default_rng(0).integers(0, 3, size=(1000, venv.num_envs))
@@ -126,6 +131,9 @@ def main() -> None:
         nat = vec_agent_steps_per_s(scenario, "native", args.seconds, args.repeats)
         emit("native_vec_env_agent_steps_per_s", scenario, nat, "agent_steps/s")
         emit("native_vs_supersuit_vec_env_ratio", scenario, nat / ss, "ratio")
+        dicts = vec_agent_steps_per_s(scenario, "native", args.seconds, args.repeats, step_lists=False)
+        emit("native_dict_api_vec_env_agent_steps_per_s", scenario, dicts, "agent_steps/s")
+        emit("native_step_lists_vs_dict_api_ratio", scenario, nat / dicts, "ratio")
 
 
 if __name__ == "__main__":

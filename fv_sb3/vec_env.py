@@ -130,6 +130,9 @@ class FieldVisionVecEnv(VecEnv):
         """copy -> its slots' masks from the last step, not yet written to ``_masks`` (few learners ask)"""
         from fv_sb3.env.fieldvision import FieldVisionEnv
 
+        self.use_step_lists = True
+        """step FieldVision copies through ``FieldVisionEnv.step_lists`` (the same arrays and infos without the
+        ParallelEnv API's dicts; False: through ``step``, for comparison)"""
         self._fresh_infos = all(type(e) is FieldVisionEnv for e in self.envs)
         """FieldVision returns new info dicts at every step: they become the slots' infos without a copy"""
         self._actions: np.ndarray | None = None
@@ -172,7 +175,7 @@ class FieldVisionVecEnv(VecEnv):
     def step_wait(self):
         assert self._actions is not None, "step_async must be called before step_wait"
         acts = self._actions.tolist()
-        if self._fresh_infos:
+        if self._fresh_infos and self.use_step_lists:
             return self._step_wait_lists(acts)
         agents, n = self.agents, self.n_agents
         infos_out: list[dict[str, Any]] = []

@@ -94,7 +94,7 @@ def test_fieldvision_list_path_equals_the_parallel_env_path():
     gives: observations, rewards, dones and every slot's info, episode ends and resets included."""
     fast = make_vec_env("network_aware", n_envs=3, seed=5, backend="native")
     generic = make_vec_env("network_aware", n_envs=3, seed=5, backend="native")
-    generic.venv._fresh_infos = False  # the dict API, with copied infos
+    generic.venv.use_step_lists = False  # the ParallelEnv API's dicts
     a, b = _roll(fast, 150), _roll(generic, 150)
     ends = 0
     for (oa, ra, da, ia), (ob, rb, db, ib) in zip(a, b, strict=True):
