@@ -147,6 +147,8 @@ class FieldVisionEnv(ParallelEnv):
     a preset from :func:`~fv_sb3.env.list_presets`, with any :class:`~fv_sb3.env.EnvConfig` option
     overridden by keyword, e.g. ``parallel_env("network_aware", n_drones=8, edge_busy_prob=0.3)``.
     Or ``FieldVisionEnv(config=EnvConfig(...))``.
+    ``step_lists(actions)`` is ``step`` without the dicts, for vectorised wrappers: the actions as a
+    list in agent order, the observations returned as one array's rows, the rewards and infos as lists.
 
     ## Randomness
     Only from the env's own generator, created by ``reset(seed=...)`` (fresh OS entropy when no seed
