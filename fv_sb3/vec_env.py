@@ -175,27 +175,24 @@ class FieldVisionVecEnv(VecEnv):
     def step_wait(self):
         assert self._actions is not None, "step_async must be called before step_wait"
         acts = self._actions.tolist()
-        if self._fresh_infos and self.use_step_lists:
-            return self._step_wait_lists(acts)
-        agents, n = self.agents, self.n_agents
+        n = self.n_agents
         infos_out: list[dict[str, Any]] = []
         team_mode = self.reward_mode == "team"
-        copy = not self._fresh_infos
+        step_copy = self._step_copy_lists if self._fresh_infos and self.use_step_lists else self._step_copy
         for j, env in enumerate(self.envs):
             base = j * n
-            obs, rews, terms, truncs, infos = env.step(dict(zip(agents, acts[base : base + n])))
-            own = [float(rews[a]) for a in agents]
+            rows, own, done, time_limits, slots = step_copy(env, acts[base : base + n])
             team = float(sum(own))
-            done = all(terms[a] or truncs[a] for a in agents)
             self._rews[base : base + n] = team if team_mode else own
-            slots = [_slot_info(infos.get(a, {}), k, team, copy) for k, a in enumerate(agents)]
+            for k, d in enumerate(slots):
+                _slot_info(d, k, team, copy=False)
             if done:
                 self._stale_masks.pop(j, None)  # the reset below writes the copy's masks
-                for a, d in zip(agents, slots):
-                    d["terminal_observation"] = np.asarray(obs[a], dtype=np.float32)
-                    d["TimeLimit.truncated"] = bool(truncs[a]) and not bool(terms[a])
+                for d, row, limit in zip(slots, rows, time_limits):
+                    d["terminal_observation"] = np.asarray(row, dtype=np.float32)
+                    d["TimeLimit.truncated"] = limit
             else:
-                self._obs[base : base + n] = [obs[a] for a in agents]
+                self._obs[base : base + n] = rows
                 self._stale_masks[j] = [d.get("action_mask") for d in slots]  # written when asked for
             infos_out += slots
             self._dones[base : base + n] = done
@@ -203,36 +200,22 @@ class FieldVisionVecEnv(VecEnv):
                 self._reset_copy(j)
         return self._obs.copy(), self._rews.copy(), self._dones.copy(), infos_out
 
-    def _step_wait_lists(self, acts: list[Any]):
-        """:meth:`step_wait` for FieldVision copies, through ``step_lists``: the same arrays and infos
-        without the ParallelEnv API's dicts (every drone of a copy ends its episode together)."""
-        n = self.n_agents
-        infos_out: list[dict[str, Any]] = []
-        team_mode = self.reward_mode == "team"
-        for j, env in enumerate(self.envs):
-            base = j * n
-            rows, own, terminated, truncated, slots = env.step_lists(acts[base : base + n])
-            team = float(sum(own))
-            self._rews[base : base + n] = team if team_mode else own
-            for k, d in enumerate(slots):  # _slot_info, in place
-                if "episode" in d:
-                    d["kpi"] = d.pop("episode")
-                d["team_reward"] = team
-                d["agent_index"] = k
-            if terminated or truncated:
-                self._stale_masks.pop(j, None)  # the reset below writes the copy's masks
-                time_limit = truncated and not terminated
-                for d, row in zip(slots, rows):
-                    d["terminal_observation"] = row
-                    d["TimeLimit.truncated"] = time_limit
-            else:
-                self._obs[base : base + n] = rows
-                self._stale_masks[j] = [d["action_mask"] for d in slots]  # written when asked for
-            infos_out += slots
-            self._dones[base : base + n] = terminated or truncated
-            if terminated or truncated:
-                self._reset_copy(j)
-        return self._obs.copy(), self._rews.copy(), self._dones.copy(), infos_out
+    def _step_copy(self, env, acts: list[Any]):
+        """One copy's step through the ParallelEnv API: its observations, rewards, whether it ended, each
+        slot's time-limit flag and its infos (copies unless FieldVision's fresh ones), in agent order."""
+        agents = self.agents
+        obs, rews, terms, truncs, infos = env.step(dict(zip(agents, acts)))
+        copy = not self._fresh_infos
+        slots = [dict(infos.get(a, {})) if copy else infos.get(a, {}) for a in agents]
+        time_limits = [bool(truncs[a]) and not bool(terms[a]) for a in agents]
+        return [obs[a] for a in agents], [float(rews[a]) for a in agents], all(terms[a] or truncs[a] for a in agents), \
+            time_limits, slots
+
+    def _step_copy_lists(self, env, acts: list[Any]):
+        """:meth:`_step_copy` through ``FieldVisionEnv.step_lists``: the same, without the dicts (all of a
+        copy's drones end their episode together)."""
+        rows, own, terminated, truncated, slots = env.step_lists(acts)
+        return rows, own, terminated or truncated, [truncated and not terminated] * len(own), slots
 
     # ---- masks, attributes ------------------------------------------------------------------------
 
