@@ -136,7 +136,7 @@ class FastOnPolicyMixin:
     """with ``manual_mlp``, compute the rollout's values after its last step (the same calls, the same floats)"""
     batched_values: bool = True
     """with ``defer_values``, in one critic pass over the whole rollout, where that gives the per-step passes'
-    floats (checked once per process and shape: :meth:`_batched_values_exact`)"""
+    floats (checked once per process and shape: :meth:`_batched_values`)"""
     manual_loss: bool = True
     """with ``manual_mlp``, also PPO's loss gradient by hand (:class:`fv_sb3.ppo_grad.PPOLossGrad`, the same floats)"""
     scripted_update: bool = True
@@ -240,18 +240,20 @@ class FastOnPolicyMixin:
     _batched_exact: dict[tuple[int, ...], bool] = {}
     """(steps, slots, critic layer sizes) -> whether one pass over all steps gave the per-step floats"""
 
-    def _batched_values_exact(self, observations: th.Tensor) -> bool:
-        """Whether the critic's values of ``observations`` (steps x slots x features) come out the same in one
-        pass as step by step. A matrix product's rounding may depend on its number of rows (BLAS kernels
-        for small and large products can sum in other orders); on the first rollout of each shape both are
-        computed and compared."""
+    def _batched_values(self, observations: th.Tensor) -> th.Tensor | None:
+        """The critic's values of ``observations`` (steps x slots x features) in one pass, or None where that
+        would not give the per-step passes' floats. A matrix product's rounding may depend on its number of
+        rows (BLAS kernels for small and large products can sum in other orders); on the first rollout of
+        each shape both are computed and compared."""
         critic = self._rollout_mlps[1]
         key = (*observations.shape[:2], *(w.shape[1] for w in critic.weights))
+        if not self._batched_exact.get(key, True):
+            return None
+        batched = self._rollout_values(observations.reshape(-1, observations.shape[-1]))
         if key not in self._batched_exact:
             per_step = th.cat([self._rollout_values(obs) for obs in observations])
-            batched = self._rollout_values(observations.reshape(-1, observations.shape[-1]))
             FastOnPolicyMixin._batched_exact[key] = bool(th.equal(per_step, batched))
-        return self._batched_exact[key]
+        return batched if self._batched_exact[key] else None
 
     # ---- rollouts ----------------------------------------------------------------------------------
 
@@ -322,9 +324,9 @@ class FastOnPolicyMixin:
         with th.no_grad():
             if defer_values:
                 observations = th.as_tensor(buf.observations)
-                if self.batched_values and self._batched_values_exact(observations[:n_steps]):
-                    flat = observations[:n_steps].reshape(n_steps * n_envs, -1)
-                    buf.values[:n_steps] = self._rollout_values(flat).numpy().reshape(n_steps, n_envs)
+                batched = self._batched_values(observations[:n_steps]) if self.batched_values else None
+                if batched is not None:
+                    buf.values[:n_steps] = batched.numpy().reshape(n_steps, n_envs)
                 else:
                     for pos in range(n_steps):
                         buf.values[pos] = self._rollout_values(observations[pos]).numpy().reshape(-1)
