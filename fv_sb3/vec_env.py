@@ -178,14 +178,14 @@ class FieldVisionVecEnv(VecEnv):
         n = self.n_agents
         infos_out: list[dict[str, Any]] = []
         team_mode = self.reward_mode == "team"
+        copy = not self._fresh_infos
         step_copy = self._step_copy_lists if self._fresh_infos and self.use_step_lists else self._step_copy
         for j, env in enumerate(self.envs):
             base = j * n
             rows, own, done, time_limits, slots = step_copy(env, acts[base : base + n])
             team = float(sum(own))
             self._rews[base : base + n] = team if team_mode else own
-            for k, d in enumerate(slots):
-                _slot_info(d, k, team, copy=False)
+            slots = [_slot_info(d, k, team, copy) for k, d in enumerate(slots)]
             if done:
                 self._stale_masks.pop(j, None)  # the reset below writes the copy's masks
                 for d, row, limit in zip(slots, rows, time_limits):
@@ -202,11 +202,10 @@ class FieldVisionVecEnv(VecEnv):
 
     def _step_copy(self, env, acts: list[Any]):
         """One copy's step through the ParallelEnv API: its observations, rewards, whether it ended, each
-        slot's time-limit flag and its infos (copies unless FieldVision's fresh ones), in agent order."""
+        slot's time-limit flag and its infos (the env's own dicts), in agent order."""
         agents = self.agents
         obs, rews, terms, truncs, infos = env.step(dict(zip(agents, acts)))
-        copy = not self._fresh_infos
-        slots = [dict(infos.get(a, {})) if copy else infos.get(a, {}) for a in agents]
+        slots = [infos.get(a, {}) for a in agents]
         time_limits = [bool(truncs[a]) and not bool(terms[a]) for a in agents]
         return [obs[a] for a in agents], [float(rews[a]) for a in agents], all(terms[a] or truncs[a] for a in agents), \
             time_limits, slots
