@@ -7,6 +7,10 @@ there, and adds the script's own fields; :func:`settings_from` turns the parsed 
 the settings. Script-specific behaviour stays in the script: ``aliases`` adds flag spellings
 (rl-baselines3-zoo's ``--n-trials``), ``rename`` gives a field another flag, ``exclude`` keeps
 fields off the command line, ``append`` marks list fields given once per value.
+
+:class:`ShortUsageParser` answers a mistyped option with one error line and a short usage, and
+:func:`explicit_dests` tells which options the command line gave, so that an explicit option always
+beats a preset such as ``--quick``.
 """
 
 from __future__ import annotations
@@ -15,9 +19,10 @@ import argparse
 import ast
 import dataclasses
 import inspect
+import sys
 import textwrap
-from collections.abc import Iterable, Mapping
-from typing import Any, TypeVar
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any, NoReturn, TypeVar
 
 T = TypeVar("T")
 
@@ -94,3 +99,31 @@ def dataclass_from_namespace(cls: type[T], ns: argparse.Namespace) -> T:
 def settings_from(cls: type[T], args: Any, **changes: Any) -> T:
     """The ``cls`` (a base of ``args``'s class) holding ``args``'s values of its fields, then ``changes``."""
     return cls(**{**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)}, **changes})
+
+
+class ShortUsageParser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors print ``usage: PROG [options]``, the message and a pointer to
+    ``--help`` (three lines, not the whole usage), then exit with status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"usage: {self.prog} [options]\n{self.prog}: error: {message}\nrun {self.prog} --help for every option\n")
+
+
+def explicit_dests(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None) -> set[str]:
+    """The ``dest`` of every option given on the command line ``argv`` (default ``sys.argv[1:]``), whatever
+    its value: a preset (``--quick``) may change only the others."""
+    probe = argparse.ArgumentParser(add_help=False, allow_abbrev=parser.allow_abbrev)
+    for action in parser._actions:
+        if isinstance(action, argparse._HelpAction) or not action.option_strings:
+            continue
+        kwargs: dict[str, Any] = {"dest": action.dest, "default": argparse.SUPPRESS}
+        if action.nargs == 0:
+            kwargs["action"] = "store_const"
+            kwargs["const"] = True
+        else:
+            kwargs["nargs"] = action.nargs
+            if isinstance(action, argparse._AppendAction):
+                kwargs["action"] = "append"
+        probe.add_argument(*action.option_strings, **kwargs)
+    ns, _ = probe.parse_known_args(list(sys.argv[1:] if argv is None else argv))
+    return set(vars(ns))
