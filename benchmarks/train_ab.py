@@ -1,106 +1,144 @@
-"""A/B of one speed switch of the training fast path, in one process, as JSON lines.
+"""A/B of one piece of the training fast path, in one process, as JSON lines.
 
-    python benchmarks/train_ab.py manual_mlp                  # 2 pairs of 30k-env-step MAPPO runs
-    python benchmarks/train_ab.py manual_loss --pairs 3
-    python benchmarks/train_ab.py defer_values --env-steps 20000 --method cppo
+    python benchmarks/train_ab.py manual_loss                        # 2 pairs of 30k-env-step MAPPO runs
+    python benchmarks/train_ab.py scripted_update --per-iteration --env-steps 200000   # one paper-budget run
+    python benchmarks/train_ab.py defer_values --pairs 3 --method cppo
 
-Each run builds the same model (paper defaults, seed 0, one torch thread), sets the switch on or
-off, and learns; runs alternate on, off, on, off... so the machine's drift hits both alike. The
-update phase (``train()``) and the rest (the rollout) are timed separately.
-Switches (attributes of :class:`fv_sb3.algorithms.FastOnPolicyMixin` / ``GroupLRMixin``):
-``fast``, ``flat_adam``, ``manual_mlp``, ``manual_loss``, ``scripted_update``, ``fused_adam``, ``defer_values``,
-``batched_values``, ``flush_denormal``.
-Figures: per run ``ab_run`` (update and rollout seconds); then ``ab_update_on_vs_off_ratio`` and
-``ab_rollout_on_vs_off_ratio`` (median on / median off; < 1 means the switch saves time) and
+Pieces (attributes of :class:`fv_sb3.fast.FastOnPolicyMixin`, toggled on the model): ``flat_adam``,
+``manual_mlp`` (off also turns off ``manual_loss``, ``defer_values`` and ``scripted_update``, which need it),
+``manual_loss``, ``defer_values``, ``scripted_update``, ``flush_denormal``; and ``fast`` (the whole path).
+``allocator`` is not a piece of the suite: it measures what asking glibc to keep freed memory in its heap
+(``mallopt``: ``M_MMAP_THRESHOLD`` 32 MiB, ``M_TRIM_THRESHOLD`` 1 GiB, against glibc's 128 KiB defaults)
+would save.
+
+Default mode: each run builds the same model (paper defaults, seed 0, one torch thread), sets the piece on
+or off and learns; runs alternate on, off, on, off... so the machine's drift hits both alike. Figures:
+``ab_run`` per run (update and rollout seconds), ``ab_update_on_vs_off_ratio`` and
+``ab_rollout_on_vs_off_ratio`` (median on / median off; < 1: the piece saves time) and
 ``ab_same_parameters`` (1 when every run learned bit for bit the same parameters).
 
-``--per-iteration`` instead trains one run of ``--env-steps`` and toggles the switch before each
-PPO iteration's update (the first one not timed, then on, off, on, ...): both arms then see the same phase of the machine and of
-the training (a switch of the update whose effect grows late in a run, such as ``fused_adam``,
-whose kernel saves most where many of Adam's moments are zero). It prints
-``ab_update_on_vs_off_ratio`` (median update time on / off, ``iterations`` per arm) and
-``ab_same_parameters`` (the run against one with the switch always on).
+``--per-iteration``: one run of ``--env-steps``; the piece is set before each PPO iteration (rollout then
+update), off and on alternating after the first iteration (not timed: TorchScript compiles there). Both arms
+see the same phase of the machine and of the training (some pieces save most late in a run). Figures:
+``ab_iteration_off_vs_on_ratio`` (median iteration seconds off / on), ``ab_off_cost_share`` (what switching
+the piece off adds to the run's wall-clock: mean iteration off / mean on - 1; the suite keeps a piece only
+where this is at least 0.03 at the paper budget), the same for the rollout and the update alone, and
+``ab_same_parameters`` (the toggled run against one with the piece always on).
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import statistics
+import time
 
-SWITCHES = ("fast", "flat_adam", "manual_mlp", "manual_loss", "scripted_update", "fused_adam", "defer_values", "batched_values",
-            "flush_denormal")
+import torch as th
+from train_throughput import build, timed_learn  # this script's directory is on sys.path
+
+from fv_sb3.runtime import configure_process
+
+PIECES = ("fast", "flat_adam", "manual_mlp", "manual_loss", "defer_values", "scripted_update", "flush_denormal")
+SWITCHES = (*PIECES, "allocator")
+
+_GLIBC_DEFAULT_BYTES = 128 * 1024
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # <malloc.h>
 
 
 def emit(name: str, value: float, unit: str, **extra) -> None:
     print(json.dumps({"name": name, "scenario": "network_aware", "value": round(float(value), 4), "unit": unit, **extra}), flush=True)
 
 
+def set_allocator(keep_freed: bool) -> None:
+    """glibc's thresholds: freed memory kept in the heap (on) or glibc's defaults (off)."""
+    mallopt = ctypes.CDLL("libc.so.6").mallopt
+    mallopt(_M_MMAP_THRESHOLD, 32 << 20 if keep_freed else _GLIBC_DEFAULT_BYTES)
+    mallopt(_M_TRIM_THRESHOLD, 1 << 30 if keep_freed else _GLIBC_DEFAULT_BYTES)
+
+
+def set_switch(model, switch: str, on: bool) -> None:
+    if switch == "allocator":
+        set_allocator(on)
+    elif switch == "flush_denormal":  # learn() sets the mode once: set it here for each iteration
+        model.flush_denormal = on
+        th.set_flush_denormal(on)
+    else:
+        setattr(model, switch, on)
+
+
 def run(method: str, env_steps: int, switch: str, on: bool):
     """Rollout seconds, update seconds and the learned parameters of one run with ``switch`` set to ``on``."""
-    from train_throughput import build, timed_learn  # this script's directory is on sys.path
-
     model, env, n_agents = build(method, env_steps)
-    setattr(model, switch, on)
+    if switch == "allocator":
+        set_allocator(on)
+    else:
+        setattr(model, switch, on)
     wall, update_s = timed_learn(model, env, env_steps * n_agents)
     return wall - update_s, update_s, [p.detach().clone() for p in model.policy.parameters()]
 
 
-def per_iteration(method: str, env_steps: int, switch: str) -> tuple[list[float], list[float], list]:
-    """Update seconds with ``switch`` on and off, alternating per PPO iteration in one run; its parameters."""
-    import time
-
-    from train_throughput import build, timed_learn
-
+def per_iteration(method: str, env_steps: int, switch: str) -> tuple[dict[bool, list[tuple[float, float]]], list]:
+    """(rollout s, update s) of each iteration with ``switch`` on and off, alternating in one run; its parameters."""
     model, env, n_agents = build(method, env_steps)
-    original, times, calls = model.train, {True: [], False: []}, [0]
+    collect, update = model.collect_rollouts, model.train
+    times: dict[bool, list[tuple[float, float]]] = {True: [], False: []}
+    state = {"iteration": 0, "t0": 0.0, "rollout": 0.0}
 
-    def train() -> None:  # the first update (TorchScript's compilation, the kernel's check) is not counted
-        on = calls[0] % 2 == 1
-        setattr(model, switch, on)
+    def timed_collect(*args, **kwargs):
+        on = state["iteration"] % 2 == 0  # iteration 0 (untimed) on, then off, on, off...
+        set_switch(model, switch, on)
+        state["t0"] = time.perf_counter()
+        out = collect(*args, **kwargs)
+        state["rollout"] = time.perf_counter() - state["t0"]
+        return out
+
+    def timed_train() -> None:
         t = time.perf_counter()
-        original()
-        if calls[0]:
-            times[on].append(time.perf_counter() - t)
-        calls[0] += 1
+        update()
+        if state["iteration"]:
+            times[state["iteration"] % 2 == 0].append((state["rollout"], time.perf_counter() - t))
+        state["iteration"] += 1
 
-    model.train = train
+    model.collect_rollouts, model.train = timed_collect, timed_train
     timed_learn(model, env, env_steps * n_agents)
-    return times[True], times[False], [p.detach().clone() for p in model.policy.parameters()]
+    set_switch(model, switch, True)
+    return times, [p.detach().clone() for p in model.policy.parameters()]
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("switch", choices=SWITCHES, help="the attribute toggled between runs")
+    p.add_argument("switch", choices=SWITCHES, help="the piece toggled")
     p.add_argument("--pairs", type=int, default=2, help="pairs of runs (on, off)")
     p.add_argument("--env-steps", type=int, default=30_000, help="simulator steps of each run")
     p.add_argument("--method", default="mappo", choices=("mappo", "ippo", "cppo", "mappo_masked"), help="method trained")
-    p.add_argument("--per-iteration", action="store_true", help="one run, the switch toggled before each update")
+    p.add_argument("--per-iteration", action="store_true", help="one run, the piece toggled before each PPO iteration")
     a = p.parse_args()
     if a.pairs < 1:
         p.error(f"--pairs={a.pairs} must be >= 1")
-    import torch as th
-
-    from fv_sb3.runtime import configure_process
-
-    configure_process(torch_threads=1)  # the suite's process settings, as its workers have them
+    configure_process(torch_threads=1)  # the suite's worker settings
     if a.per_iteration:
-        on_s, off_s, params = per_iteration(a.method, a.env_steps, a.switch)
+        times, params = per_iteration(a.method, a.env_steps, a.switch)
         reference = run(a.method, a.env_steps, a.switch, True)[2]
-        tag = dict(switch=a.switch, method=a.method, env_steps=a.env_steps, iterations=len(off_s))
-        emit("ab_update_on_vs_off_ratio", statistics.median(on_s) / statistics.median(off_s), "ratio", **tag)
+        tag = dict(switch=a.switch, method=a.method, env_steps=a.env_steps, iterations=len(times[False]))
+        total = {on: [r + u for r, u in times[on]] for on in (True, False)}
+        emit("ab_iteration_off_vs_on_ratio", statistics.median(total[False]) / statistics.median(total[True]), "ratio", **tag)
+        emit("ab_off_cost_share", statistics.mean(total[False]) / statistics.mean(total[True]) - 1, "share", **tag)
+        for i, phase in enumerate(("rollout", "update")):
+            off, on = (statistics.mean(x[i] for x in times[k]) for k in (False, True))
+            emit(f"ab_{phase}_off_vs_on_ratio", off / on, "ratio", **tag)
         emit("ab_same_parameters", float(all(th.equal(x, y) for x, y in zip(params, reference, strict=True))), "bool", **tag)
         return
-    times: dict[bool, list[tuple[float, float]]] = {True: [], False: []}
+    runs: dict[bool, list[tuple[float, float]]] = {True: [], False: []}
     learned = []
     for _ in range(a.pairs):
         for on in (True, False):
             rollout_s, update_s, params = run(a.method, a.env_steps, a.switch, on)
-            times[on].append((rollout_s, update_s))
+            runs[on].append((rollout_s, update_s))
             learned.append(params)
             emit("ab_run", update_s, "s", switch=a.switch, on=on, rollout_s=round(rollout_s, 3), method=a.method,
                  env_steps=a.env_steps)
-    med = {on: [statistics.median(x[i] for x in times[on]) for i in (0, 1)] for on in (True, False)}
+    med = {on: [statistics.median(x[i] for x in runs[on]) for i in (0, 1)] for on in (True, False)}
     tag = dict(switch=a.switch, pairs=a.pairs, method=a.method, env_steps=a.env_steps)
     emit("ab_update_on_vs_off_ratio", med[True][1] / med[False][1], "ratio", **tag)
     emit("ab_rollout_on_vs_off_ratio", med[True][0] / med[False][0], "ratio", **tag)

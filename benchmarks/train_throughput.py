@@ -7,13 +7,9 @@
 Variants, both run in the same process one after the other (the machine is shared and noisy: compare
 them by the ratio of one run):
 
-- ``fast`` (the default of fv_sb3.train): :class:`fv_sb3.algorithms.FastOnPolicyMixin` rollouts and
-  updates, no distribution argument checks, Adam on one flat buffer per parameter group (FlatAdam),
-  denormal floats flushed to zero;
-- ``stock``: SB3 as shipped: its own ``collect_rollouts`` / ``train``, distribution checks on, Adam for-loop,
-  denormals kept;
-- ``switches`` (only with ``--only switches`` or ``--all``): SB3's own methods with the two earlier speed
-  switches (Adam foreach, no distribution checks) and denormals flushed, the default before the fast path.
+- ``fast`` (the default of fv_sb3.train): :class:`fv_sb3.fast.FastCTDEPPO`;
+- ``stock``: ``TrainConfig(fast=False)``, i.e. :class:`fv_sb3.algorithms.CTDEPPO`: SB3's own
+  ``collect_rollouts`` / ``train`` and process settings (the same parameters come out).
 
 One agent-step is one VecEnv slot-step (one drone acting once), as SB3 counts. Metrics:
 
@@ -57,12 +53,12 @@ def bench_vecenv(backend: str, seconds: float = 3.0) -> None:
         venv.close()
 
 
-def build(method: str, env_steps: int, backend: str = "native"):
+def build(method: str, env_steps: int, backend: str = "native", fast: bool = True):
     """The model a run of ``method`` at the paper defaults trains (seed 0), its VecEnv and its number of drones."""
     from fv_sb3.train import TrainConfig, build_model, resolve
     from fv_sb3.vec_env import make_vec_env
 
-    cfg, hp = resolve(TrainConfig(method=method, env_steps=env_steps, run_dir="/tmp/unused", backend=backend))
+    cfg, hp = resolve(TrainConfig(method=method, env_steps=env_steps, run_dir="/tmp/unused", backend=backend, fast=fast))
     env = make_vec_env(cfg.scenario, n_envs=cfg.n_envs, seed=0, reward_mode=cfg.reward_mode, backend=backend)
     return build_model(cfg, hp, env), env, env.num_envs // cfg.n_envs
 
@@ -89,15 +85,7 @@ def bench_mappo(env_steps: int, variant: str, backend: str) -> float:
     from fv_sb3.runtime import configure_process
 
     configure_process(torch_threads=1)  # the suite's process settings, as its workers have them
-    model, env, n_agents = build("mappo", env_steps, backend)
-    stock = variant == "stock"
-    if variant != "fast":
-        model.fast = False
-    if stock:
-        model.validate_distribution_args = True
-        model.flush_denormal = False
-        for g in model.policy.optimizer.param_groups:
-            g["foreach"] = None
+    model, env, n_agents = build("mappo", env_steps, backend, fast=variant == "fast")
     wall, update_s = timed_learn(model, env, env_steps * n_agents)
     steps = model.num_timesteps
     rollout_s = wall - update_s
@@ -118,8 +106,7 @@ def bench_mappo(env_steps: int, variant: str, backend: str) -> float:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env-steps", type=int, default=200_000, help="simulator steps of the MAPPO run (paper: 200000)")
-    p.add_argument("--only", choices=("fast", "stock", "switches"), help="run one variant (default: fast, then stock SB3)")
-    p.add_argument("--all", action="store_true", help="also run the 'switches' variant (SB3's methods, earlier speed switches)")
+    p.add_argument("--only", choices=("fast", "stock"), help="run one variant (default: fast, then stock SB3)")
     p.add_argument("--backend", default="native", choices=("native", "supersuit"), help="VecEnv backend of the MAPPO run")
     p.add_argument("--skip-vecenv", action="store_true", help="skip the VecEnv-only measurements")
     a = p.parse_args()
@@ -127,13 +114,11 @@ def main() -> None:
         for backend in ("native", "supersuit"):
             bench_vecenv(backend)
     walls = {}
-    variants = [a.only] if a.only else ["fast", "stock"] + (["switches"] if a.all else [])
+    variants = [a.only] if a.only else ["fast", "stock"]
     for variant in variants:
         walls[variant] = bench_mappo(a.env_steps, variant, a.backend)
     if "fast" in walls and "stock" in walls:
         emit("mappo_fast_vs_stock_ratio", walls["fast"] / walls["stock"], "ratio", env_steps=a.env_steps, backend=a.backend)
-    if "fast" in walls and "switches" in walls:
-        emit("mappo_fast_vs_switches_ratio", walls["fast"] / walls["switches"], "ratio", env_steps=a.env_steps, backend=a.backend)
 
 
 if __name__ == "__main__":

@@ -10,9 +10,8 @@ flushed as ``learn()`` does. Figures, each in ms per minibatch of the update:
 ``profile_update_ms`` (the profiled total, inflated by the profiler's own cost per op);
 ``profile_matmul_ms`` (``aten::mm`` and ``aten::addmm``, self time) and its share
 ``profile_matmul_share``; ``profile_fn_ms`` for the fast path's functions (``mlp_forward``,
-``mlp_backward``, ``ppo_loss_grad``, then ``clip_coefficient`` and the one-pass kernel
-``fv_sb3::clip_adam_``, or ``clip_grad_norm_flat`` and ``adam_foreach`` where it is not used: their
-total, children included); ``profile_op_ms`` for the costliest aten ops (self time). For scale, the same
+``mlp_backward``, ``ppo_loss_grad``, ``clip_grad_norm_flat`` and ``adam_foreach``: their total,
+children included); ``profile_op_ms`` for the costliest aten ops (self time). For scale, the same
 work in a tight loop: ``tight_gemm_256_gflops`` (one 256 x 256 x 256 product) and
 ``tight_adam_sqrt_ms`` (Adam's ``_foreach_sqrt`` over both groups' buffers).
 """
@@ -22,9 +21,8 @@ from __future__ import annotations
 import argparse
 import json
 
-FUNCTIONS = ("mlp_forward", "mlp_backward", "ppo_loss_grad", "clip_coefficient", "fv_sb3::clip_adam_", "clip_grad_norm_flat",
-             "adam_foreach")
-"""The fast path's functions (``fv_sb3::clip_adam_``: the one-pass kernel, where it replaces the last two)."""
+FUNCTIONS = ("mlp_forward", "mlp_backward", "ppo_loss_grad", "clip_grad_norm_flat", "adam_foreach")
+"""The fast path's functions (:mod:`fv_sb3.fast.scripted`)."""
 
 
 def emit(name: str, value: float, unit: str, **extra) -> None:

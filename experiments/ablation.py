@@ -199,9 +199,6 @@ def validate(args: Args) -> tuple[list[str], list[int], dict[str, list[str]]]:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
 
-    from fv_sb3.runtime import keep_freed_memory
-
-    keep_freed_memory()  # this process is the suite's: see fv_sb3.runtime
     try:
         methods, seeds, transfers = validate(args)
     except OptionError as exc:

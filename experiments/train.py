@@ -61,10 +61,6 @@ def main(argv: list[str] | None = None) -> int:
     ns = parser.parse_args(argv)
     args = dataclass_from_namespace(Args, ns)
 
-    from fv_sb3.runtime import keep_freed_memory
-
-    keep_freed_memory()  # this process is the suite's: see fv_sb3.runtime
-
     from fv_sb3.env.config import ConfigError, env_overrides_from_args
     from fv_sb3.train import resume, train, validate_config
 

@@ -7,8 +7,11 @@ from typing import Any
 __all__ = ["load_model"]
 
 
-def load_model(path: Any, env: Any = None, device: str = "cpu") -> Any:
-    """Load any model saved by :func:`fv_sb3.train.train` (MAPPO, IPPO, CPPO, masked, LSTM); imports SB3 lazily."""
+def load_model(path: Any, env: Any = None, device: str = "cpu", fast: bool = False) -> Any:
+    """Load any model saved by :func:`fv_sb3.train.train` (MAPPO, IPPO, CPPO, masked, LSTM); imports SB3 lazily.
+
+    :param fast: load it into the fast path's class (to go on training), else SB3's plain one
+    """
     from fv_sb3.train import load_model as _load
 
-    return _load(path, env=env, device=device)
+    return _load(path, env=env, device=device, fast=fast)

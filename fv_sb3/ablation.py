@@ -274,8 +274,8 @@ def run_job(job: Job, settings: AblationSettings | None = None) -> dict[str, Any
 
 
 def _worker_init() -> None:
-    """One torch thread per worker process (SB3-STACK trap 12: steady timings on 2 cores), and the
-    suite's allocator setting (:func:`fv_sb3.runtime.keep_freed_memory`)."""
+    """One torch thread per worker process: small networks gain nothing from more, and two workers on
+    two cores stay steady."""
     from fv_sb3.runtime import configure_process
 
     configure_process(torch_threads=1)

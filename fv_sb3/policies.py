@@ -4,7 +4,7 @@ The observation of one VecEnv slot (one drone) is laid out, once and for all, as
 
     local (16) | agent one-hot (N) | global state (16 N + 7)
 
-(see :func:`fv_sb3.vec_env.make_vec_env`). Each configuration lets the actor and the critic read only
+(:mod:`fv_sb3.env.layout`, built by :func:`fv_sb3.vec_env.make_vec_env`). Each configuration lets the actor and the critic read only
 the slices they are allowed to:
 
 ========  ==============================  ==============================
@@ -47,10 +47,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-LOCAL_OBS_DIM = 16
-"""Local features of one drone (SPEC section 6)."""
-GLOBAL_EXTRA_DIM = 7
-"""Features of the global state beyond the N local observations (SPEC section 6)."""
+from fv_sb3.env.layout import GLOBAL_EXTRA_DIM, LOCAL_OBS_DIM, n_agents_from_obs_dim, obs_slices
 
 CTDE_MODES = ("mappo", "ippo", "cppo")
 """Which slices the actor and the critic read; see the module docstring."""
@@ -59,29 +56,8 @@ ACTOR_NET = (128, 128)
 CRITIC_NET = (256, 256)
 
 
-# ---- the observation layout, written once ---------------------------------------------------------
-
-
-def n_agents_from_obs_dim(obs_dim: int) -> int:
-    """Number of drones N from the CTDE observation size ``16 + N + 16 N + 7 = 17 N + 23``."""
-    n, rest = divmod(obs_dim - LOCAL_OBS_DIM - GLOBAL_EXTRA_DIM, LOCAL_OBS_DIM + 1)
-    if n < 1 or rest != 0:
-        raise ValueError(
-            f"observation size {obs_dim} is not a CTDE layout 16 + N + (16N + 7) = 17N + 23 for any N >= 1; "
-            "build the env with obs_layout='ctde' (fv_sb3.vec_env.make_vec_env does)"
-        )
-    return n
-
-
-def obs_slices(n_agents: int) -> dict[str, slice]:
-    """Slices of the CTDE observation: ``local``, ``onehot``, ``global``."""
-    a = LOCAL_OBS_DIM
-    b = a + n_agents
-    return {"local": slice(0, a), "onehot": slice(a, b), "global": slice(b, b + LOCAL_OBS_DIM * n_agents + GLOBAL_EXTRA_DIM)}
-
-
 def reads(mode: str) -> dict[str, tuple[str, ...]]:
-    """Which slices (in order) the actor and the critic read in ``mode``."""
+    """Which slices (in order) of :func:`fv_sb3.env.layout.obs_slices` the actor and the critic read in ``mode``."""
     if mode not in CTDE_MODES:
         raise ValueError(f"ctde_mode={mode!r} is not allowed; allowed values: {', '.join(CTDE_MODES)}")
     central = ("global", "onehot")
@@ -254,8 +230,6 @@ class CTDEMixin:
         action head, actor LSTM) is in the actor group.
         """
         kwargs = dict(self.optimizer_kwargs)  # type: ignore[attr-defined]
-        if self.optimizer_class is th.optim.Adam:  # type: ignore[attr-defined]
-            kwargs.setdefault("foreach", True)  # same update, one fused kernel per step on CPU
         critic_ids = {id(p) for m in self._critic_modules() for p in m.parameters()}
         params = list(self.parameters())  # type: ignore[attr-defined]
         actor = [p for p in params if id(p) not in critic_ids]

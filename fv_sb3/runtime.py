@@ -1,46 +1,61 @@
-"""Settings of the suite's own processes: the CLI scripts and the ablation and tuning workers.
+"""Process settings the suite changes, each set and restored in one place, to its previous value.
 
-Library calls such as :func:`fv_sb3.train.train` leave the caller's process as they found it; only the
-entry points this suite owns call :func:`configure_process`.
+- :func:`torch_threads`: torch's intra-op thread count for a block (training runs use one thread: small
+  networks gain nothing from more, and the timings stay steady).
+- :func:`flush_denormal`: the CPU flushes denormal floats to zero for a block (the fast path's
+  ``learn``; see :class:`fv_sb3.fast.FastOnPolicyMixin`).
+- :func:`configure_process`: what a worker process that the suite starts itself (the ablation's and the
+  tuning's pools) sets once, for its whole life.
+
+Library calls such as :func:`fv_sb3.train.train` leave the caller's process as they found it.
 """
 
 from __future__ import annotations
 
-_MMAP_THRESHOLD_BYTES = 32 << 20  # glibc's documented maximum on 64-bit
-_TRIM_THRESHOLD_BYTES = 1 << 30
+import contextlib
+import os
+from collections.abc import Iterator
+
+import torch as th
 
 
-def keep_freed_memory() -> bool:
-    """Ask glibc's allocator to reuse freed memory instead of handing it back to the OS.
+def denormals_flushed() -> bool:
+    """Whether this thread's CPU flushes denormal results to zero (torch has no getter: a probe)."""
+    return bool((th.tensor([1e-30]) * th.tensor([1e-10])).item() == 0.0)
 
-    A PPO update frees and re-allocates the same few 100-300 KB tensors thousands of times a second.
-    By default glibc serves blocks above 128 KB with fresh ``mmap`` pages, so each of those
-    allocations starts with page faults. Served from the heap instead, an update takes ~4% less time
-    here (an A/B in one process, toggling the setting between updates); no result changes. The cost
-    is that up to 1 GiB of freed memory may stay resident.
 
-    :return: False where the C library is not glibc (nothing is changed)
+@contextlib.contextmanager
+def flush_denormal(enabled: bool = True) -> Iterator[bool]:
+    """Flush denormal floats (magnitude < 1.2e-38) to zero inside the block, then restore the previous mode.
+
+    :return: (as the ``with`` target) whether flushing is on inside the block (False where the CPU cannot)
     """
-    import ctypes
-
+    previous = denormals_flushed()
+    active = bool(th.set_flush_denormal(True)) if enabled else (th.set_flush_denormal(False) and False)
     try:
-        mallopt = ctypes.CDLL("libc.so.6").mallopt
-    except (OSError, AttributeError):
-        return False
-    m_trim_threshold, m_mmap_threshold = -1, -3  # <malloc.h>
-    return bool(mallopt(m_mmap_threshold, _MMAP_THRESHOLD_BYTES)) and bool(mallopt(m_trim_threshold, _TRIM_THRESHOLD_BYTES))
+        yield active
+    finally:
+        th.set_flush_denormal(previous)
+
+
+@contextlib.contextmanager
+def torch_threads(n: int | None) -> Iterator[None]:
+    """Run the block with ``n`` torch intra-op threads (None: leave it), then restore the previous count."""
+    previous = th.get_num_threads()
+    if n is not None:
+        th.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if n is not None:
+            th.set_num_threads(previous)
 
 
 def configure_process(torch_threads: int | None = None) -> None:
-    """What the suite's entry points and workers set once at start: the allocator, and torch's threads if given."""
-    keep_freed_memory()
+    """What the suite's own worker processes set once at start: torch's threads, if given."""
     if torch_threads is not None:
-        import os
-
         os.environ.setdefault("OMP_NUM_THREADS", str(torch_threads))
-        import torch as th
-
         th.set_num_threads(torch_threads)
 
 
-__all__ = ["configure_process", "keep_freed_memory"]
+__all__ = ["configure_process", "denormals_flushed", "flush_denormal", "torch_threads"]

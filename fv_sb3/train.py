@@ -41,6 +41,8 @@ from typing import Any
 
 import yaml
 
+from fv_sb3.runtime import torch_threads
+
 METHODS = ("mappo", "ippo", "cppo", "mappo_masked", "mappo_lstm")
 REWARD_MODES = ("team", "own")
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
@@ -228,8 +230,8 @@ class TrainConfig:
     torch_threads: int = 1
     """torch threads of this process (1: steady timings on small nets, SB3-STACK.md trap 12)"""
     fast: bool = True
-    """PPO / MaskablePPO rollouts and updates through fv_sb3.algorithms.FastOnPolicyMixin (the same math
-    and random draws as SB3, less Python overhead); False: SB3's own collect_rollouts / train"""
+    """train with the fast path (fv_sb3.fast: the same math, random draws and floats as SB3, in about half the
+    time); False: SB3's own rollout and update loops, and no process setting changed"""
     progress_bar: bool = True
     """show SB3's progress bar"""
     tensorboard: bool = True
@@ -296,19 +298,22 @@ def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
 # ---- building the model ------------------------------------------------------------------------
 
 
-def _classes(method: str):
+def _classes(method: str, fast: bool = True):
     from fv_sb3 import algorithms, policies
+    from fv_sb3 import fast as fast_path
 
     if method == "mappo_masked":
-        return algorithms.CTDEMaskablePPO, policies.CTDEMaskablePolicy, "mappo"
+        algo = fast_path.FastCTDEMaskablePPO if fast else algorithms.CTDEMaskablePPO
+        return algo, policies.CTDEMaskablePolicy, "mappo"
     if method == "mappo_lstm":
-        return algorithms.CTDERecurrentPPO, policies.CTDERecurrentPolicy, "mappo"
-    return algorithms.CTDEPPO, policies.CTDEActorCriticPolicy, method
+        algo = fast_path.FastCTDERecurrentPPO if fast else algorithms.CTDERecurrentPPO
+        return algo, policies.CTDERecurrentPolicy, "mappo"
+    return (fast_path.FastCTDEPPO if fast else algorithms.CTDEPPO), policies.CTDEActorCriticPolicy, method
 
 
 def build_model(cfg: TrainConfig, hp: Hyperparams, env, tensorboard_log: str | None = None):
     """The SB3 algorithm for ``cfg.method`` on ``env`` with ``hp``."""
-    algo_cls, policy_cls, mode = _classes(cfg.method)
+    algo_cls, policy_cls, mode = _classes(cfg.method, cfg.fast)
     lr: Any = hp.actor_lr
     if hp.lr_schedule == "linear":
         from stable_baselines3.common.utils import LinearSchedule
@@ -345,15 +350,17 @@ def build_model(cfg: TrainConfig, hp: Hyperparams, env, tensorboard_log: str | N
         device=cfg.device,
         verbose=cfg.verbose,
     )
-    model.fast = bool(cfg.fast)
     model.fv_method = cfg.method
     model.fv_scenario = cfg.scenario
     model.fv_env_overrides = dict(cfg.env_overrides)
     return model
 
 
-def load_model(path: str | Path, env=None, device: str = "cpu"):
-    """Load any model saved by :func:`train` (``.zip``), whatever its method."""
+def load_model(path: str | Path, env=None, device: str = "cpu", fast: bool = False):
+    """Load any model saved by :func:`train` (``.zip``), whatever its method.
+
+    :param fast: load it into the fast path's class (to train on), else SB3's plain one
+    """
     import zipfile
 
     path = Path(path)
@@ -365,7 +372,7 @@ def load_model(path: str | Path, env=None, device: str = "cpu"):
     if method not in METHODS:
         doc = str(data.get("policy_class", {}).get("__doc__", ""))
         method = "mappo_masked" if "MaskablePPO" in doc else "mappo_lstm" if "RecurrentPPO" in doc else "mappo"
-    algo_cls, _, _ = _classes(method)
+    algo_cls, _, _ = _classes(method, fast)
     return algo_cls.load(path, env=env, device=device)
 
 
@@ -511,14 +518,18 @@ def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Seq
         (Ctrl-C: a checkpoint is saved first).
     """
     cfg, hp = resolve(cfg)
-    import torch as th
+    with torch_threads(cfg.torch_threads):  # restored on return
+        return _train(cfg, hp, callbacks, command, _resume_from)
+
+
+def _train(cfg: TrainConfig, hp: Hyperparams, callbacks: Sequence[Any] | None, command: Sequence[str] | None,
+           _resume_from: Path | None) -> dict[str, Any]:
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.logger import configure
 
     from fv_sb3.callbacks import HeldOutEvalCallback, KPICallback
     from fv_sb3.vec_env import make_vec_env
 
-    th.set_num_threads(cfg.torch_threads)
     run_dir = Path(cfg.run_dir)
     _write_run_files(run_dir, cfg, hp, command)
 
@@ -530,8 +541,7 @@ def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Seq
         n_agents = env.num_envs // cfg.n_envs
         total = cfg.env_steps * n_agents
         if _resume_from is not None:
-            model = load_model(_resume_from, env=env, device=cfg.device)
-            model.fast = bool(cfg.fast)
+            model = load_model(_resume_from, env=env, device=cfg.device, fast=cfg.fast)
             # fresh training episodes after a resume: skip every env seed the first part could have used
             env.venv.episode_offset = model.num_timesteps // env.num_envs + 1
             reset = False

@@ -148,10 +148,6 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     import yaml
 
-    from fv_sb3.runtime import keep_freed_memory
-
-    keep_freed_memory()  # this process and its workers are the suite's: see fv_sb3.runtime
-
     study_dir = Path(a.study_dir)
     best = Path(a.best or study_dir / "best.yaml")
     if not best.exists():
@@ -183,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         import multiprocessing as mp
 
-        with mp.get_context("spawn").Pool(a.n_jobs, maxtasksperchild=1, initializer=keep_freed_memory) as pool:
+        with mp.get_context("spawn").Pool(a.n_jobs, maxtasksperchild=1) as pool:
             rows = pool.map(_job, jobs, chunksize=1)
     res = compare(rows)
     info = {"seeds": a.seeds, "env_steps": a.env_steps, "episodes": a.episodes, "best": str(best), "trial": trial,

@@ -143,9 +143,6 @@ def main(argv: list[str] | None = None) -> int:
     ns = parser.parse_args(argv)
     args = dataclass_from_namespace(Args, ns)
 
-    from fv_sb3.runtime import keep_freed_memory
-
-    keep_freed_memory()  # this process is the suite's: see fv_sb3.runtime
     errors = validate(args)
     if errors:
         parser.error("; ".join(errors))

@@ -12,20 +12,37 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("switch, mode", [("manual_loss", []), ("defer_values", []), ("scripted_update", []),
-                                          ("fused_adam", ["--per-iteration"]), ("batched_values", [])])
-def test_train_ab_prints_ratios_and_learns_the_same_parameters(switch, mode):
-    out = subprocess.run(
-        [sys.executable, "benchmarks/train_ab.py", switch, "--pairs", "1", "--env-steps", "5120" if mode else "1024", *mode],
-        cwd=ROOT, capture_output=True, text=True, timeout=300, check=True,
-    ).stdout
-    rows = {r["name"]: r for r in map(json.loads, out.splitlines()) if r.get("name", "").startswith("ab_")}
-    assert rows["ab_update_on_vs_off_ratio"]["value"] > 0
-    if mode:  # one run of 5 PPO iterations, the switch toggled per iteration after the first: 2 each way
-        assert rows["ab_update_on_vs_off_ratio"]["iterations"] == 2 and "ab_rollout_on_vs_off_ratio" not in rows
-    else:
-        assert rows["ab_rollout_on_vs_off_ratio"]["value"] > 0
-    assert rows["ab_same_parameters"]["value"] == 1.0  # the switch changes the speed, not what is learned
+def _ab_lines(*args: str) -> list[dict]:
+    out = subprocess.run([sys.executable, "benchmarks/train_ab.py", *args], cwd=ROOT, capture_output=True, text=True,
+                         timeout=300, check=True).stdout
+    return [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+
+
+def _ab_rows(*args: str) -> dict[str, dict]:
+    return {r["name"]: r for r in _ab_lines(*args)}
+
+
+@pytest.mark.parametrize("switch", ["manual_loss", "defer_values"])
+def test_train_ab_runs_alternate_and_learn_the_same_parameters(switch):
+    lines = _ab_lines(switch, "--pairs", "1", "--env-steps", "1024")
+    runs = [r for r in lines if r["name"] == "ab_run"]
+    assert [r["on"] for r in runs] == [True, False]
+    rows = {r["name"]: r for r in lines}
+    on, off = runs  # one pair: the medians are the runs themselves
+    assert rows["ab_update_on_vs_off_ratio"]["value"] == pytest.approx(on["value"] / off["value"], rel=1e-2, abs=2e-3)
+    assert rows["ab_rollout_on_vs_off_ratio"]["value"] == pytest.approx(on["rollout_s"] / off["rollout_s"], rel=1e-2, abs=2e-3)
+    assert rows["ab_same_parameters"]["value"] == 1.0  # the piece changes the speed, not what is learned
+
+
+@pytest.mark.parametrize("switch", ["scripted_update", "flush_denormal", "allocator"])
+def test_train_ab_per_iteration_toggles_each_iteration_and_learns_the_same_parameters(switch):
+    # 5120 env steps = 5 PPO iterations of 8 x 128: the first untimed, then off, on, off, on
+    rows = _ab_rows(switch, "--per-iteration", "--env-steps", "5120")
+    assert rows["ab_off_cost_share"]["iterations"] == 2
+    # with two iterations per arm, the median and the mean of each arm coincide
+    assert rows["ab_off_cost_share"]["value"] == pytest.approx(rows["ab_iteration_off_vs_on_ratio"]["value"] - 1, abs=2e-3)
+    assert {"ab_rollout_off_vs_on_ratio", "ab_update_off_vs_on_ratio"} <= rows.keys()
+    assert rows["ab_same_parameters"]["value"] == 1.0
 
 
 def test_train_ab_rejects_an_unknown_switch():
@@ -44,6 +61,6 @@ def test_update_profile_splits_the_update_by_op_and_function():
     assert 0 < by["profile_matmul_ms"]["value"] < by["profile_update_ms"]["value"]
     assert by["profile_update_ms"]["minibatches"] == 16 * 4  # 4096 rollout samples / 256, 4 epochs
     functions = {r["function"] for r in rows if r["name"] == "profile_fn_ms"}
-    assert "mlp_backward" in functions and functions & {"adam_foreach", "fv_sb3::clip_adam_"}
+    assert {"mlp_backward", "adam_foreach"} <= functions
     ops = [r for r in rows if r["name"] == "profile_op_ms"]
     assert len(ops) == 3 and ops[0]["op"] in ("aten::mm", "aten::addmm")

@@ -15,12 +15,16 @@ from fv_sb3.ablation import AblationSettings, build_grid, run_grid
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMITTED = ROOT / "reports" / "network_aware" / "runs"
-RELEASE_REWARD, RELEASE_COMPLETION = 133.5, 68.5  # the authors' released trainer, issue 3
+RELEASE_REWARD, RELEASE_COMPLETION = 133.5, 68.5  # the authors' released trainer's reference run
 SEEDS = [0, 1, 2, 3, 4]
 
 
 @pytest.mark.slow
 def test_mappo_at_the_paper_budget_reaches_the_release_and_reproduces_the_committed_runs(tmp_path):
+    """Five MAPPO seeds at the paper budget reach the release's reward and completion, and each seed's held-out
+    learning curve (``eval.csv``) is byte for byte the committed one. The byte-for-byte part holds on one machine
+    type and torch build (an x86-64 CPU with the torch of ``constraints.txt``): another BLAS, CPU or torch version
+    may round a matrix product differently, and the curves then drift apart while the quality bounds still hold."""
     jobs = build_grid(tmp_path, ["network_aware"], ["mappo"], SEEDS)
     rep = run_grid(jobs, AblationSettings(), n_jobs=2, progress=False)
     assert not rep.failed and len(rep.finished) == len(SEEDS)

@@ -1,21 +1,18 @@
 """The fast path's loops in TorchScript: the same ops, without Python between them.
 
 With ``manual_mlp``, ``manual_loss`` and the flat Adam, an update of the CTDE policy is a fixed
-sequence of ~100 torch ops per minibatch (:func:`fv_sb3.mlp_grad.mlp_forward`,
-:func:`fv_sb3.ppo_grad.ppo_loss_grad`, :func:`fv_sb3.mlp_grad.mlp_backward`,
-:func:`fv_sb3.mlp_grad.clip_grad_norm_flat`, :func:`fv_sb3.flat_adam.adam_foreach`; the last two
-become :func:`fv_sb3.mlp_grad.clip_coefficient` and the one-pass kernel
-``torch.ops.fv_sb3.clip_adam_`` where :mod:`fv_sb3.fused_adam` has it), most of
+sequence of ~100 torch ops per minibatch (:func:`~fv_sb3.fast.mlp_grad.mlp_forward`,
+:func:`~fv_sb3.fast.ppo_grad.ppo_loss_grad`, :func:`~fv_sb3.fast.mlp_grad.mlp_backward`,
+:func:`~fv_sb3.fast.mlp_grad.clip_grad_norm_flat`, :func:`~fv_sb3.fast.flat_adam.adam_foreach`), most of
 them on a few hundred floats, so that the Python interpreter and torch's Python bindings take
 longer than the arithmetic. :func:`ppo_epoch` runs one epoch's minibatches through those same
 functions compiled by TorchScript, whose interpreter calls the same aten kernels with the same
 arguments for less. Graph optimisations are turned off (``torch.jit.optimized_execution(False)``):
 nothing is fused or rewritten, so every op gives the same floats as in Python, and
-``tests/test_train.py`` checks a training run against stock SB3 with ``torch.equal``.
+``tests/test_fast.py`` checks a training run against stock SB3 with ``torch.equal``.
 
-The rollout is left in Python: its per-step torch calls are few and large enough that TorchScript's
-interpreter saved nothing there when this was built (an actor pass and draw took as long scripted,
-and a rollout was no faster in an A/B within one process).
+The rollout stays in Python: its per-step torch calls are few and large, so TorchScript's interpreter
+saves nothing there.
 """
 
 from __future__ import annotations
@@ -24,10 +21,9 @@ import warnings
 
 import torch as th
 
-from fv_sb3 import fused_adam  # noqa: F401 - registers torch.ops.fv_sb3.clip_adam_, which ppo_epoch calls
-from fv_sb3.flat_adam import adam_foreach
-from fv_sb3.mlp_grad import clip_coefficient, clip_grad_norm_flat, mlp_backward, mlp_forward
-from fv_sb3.ppo_grad import loss_constants, ppo_loss_grad
+from fv_sb3.fast.flat_adam import adam_foreach
+from fv_sb3.fast.mlp_grad import clip_grad_norm_flat, mlp_backward, mlp_forward
+from fv_sb3.fast.ppo_grad import loss_constants, ppo_loss_grad
 
 STATS = ("policy_loss", "value_loss", "entropy_loss", "clip_fraction", "approx_kl", "loss")
 """The figures :func:`ppo_epoch` returns per minibatch, in order."""
@@ -39,7 +35,7 @@ def ppo_epoch(actor_ep: th.Tensor, critic_ep: th.Tensor, actions_ep: th.Tensor, 
               vf_coef: float, zero: th.Tensor, grads: list[th.Tensor], max_grad_norm: float, kl_limit: float,
               params: list[th.Tensor], flat_grads: list[th.Tensor], exp_avgs: list[th.Tensor],
               exp_avg_sqs: list[th.Tensor], steps: list[th.Tensor], lrs: list[float], beta1: float, beta2: float,
-              eps: float, fused: bool) -> tuple[list[th.Tensor], bool]:
+              eps: float) -> tuple[list[th.Tensor], bool]:
     """PPO's minibatch updates over one epoch of (permuted) rollout data; FastOnPolicyMixin.train's loop body.
 
     :param actor: the actor MLP as ``[biases, weights.t(), weights, weight grads, bias grads as (1, n) rows]``
@@ -48,10 +44,8 @@ def ppo_epoch(actor_ep: th.Tensor, critic_ep: th.Tensor, actions_ep: th.Tensor, 
     :param normalize_single: also a minibatch of one sample (MaskablePPO does, PPO does not)
     :param grads: every parameter's gradient (views into ``flat_grads``), for the clipping's norms
     :param kl_limit: stop before the update of the first minibatch whose approx. KL exceeds it (``1.5 * target_kl``)
-    :param params: ``params`` ... ``eps`` are :func:`fv_sb3.flat_adam.adam_foreach`'s arguments
-        (:meth:`fv_sb3.flat_adam.FlatAdam.foreach_args`)
-    :param fused: scale the gradients and step Adam in one pass, :func:`fv_sb3.fused_adam.clip_adam_`
-        (where :func:`fv_sb3.fused_adam.kernel` accepted it: the same floats)
+    :param params: ``params`` ... ``eps`` are :func:`~fv_sb3.fast.flat_adam.adam_foreach`'s arguments
+        (:meth:`~fv_sb3.fast.flat_adam.FlatAdam.foreach_args`)
     :return: the :data:`STATS` of each minibatch (a tensor each), and False if the KL limit stopped the epoch
     """
     n = actor_ep.shape[0]
@@ -79,12 +73,8 @@ def ppo_epoch(actor_ep: th.Tensor, critic_ep: th.Tensor, actions_ep: th.Tensor, 
             return stats, False
         mlp_backward(out[6], a_out[1:], actor[2], actor[3], actor[4])  # overwrites every .grad: no zero_grad
         mlp_backward(out[7], c_out[1:], critic[2], critic[3], critic[4])
-        if fused:
-            coef = clip_coefficient(grads, max_grad_norm)[1]
-            th.ops.fv_sb3.clip_adam_(params, flat_grads, exp_avgs, exp_avg_sqs, steps, lrs, beta1, beta2, eps, coef)
-        else:
-            clip_grad_norm_flat(grads, max_grad_norm, flat_grads)
-            adam_foreach(params, flat_grads, exp_avgs, exp_avg_sqs, steps, lrs, beta1, beta2, eps)
+        clip_grad_norm_flat(grads, max_grad_norm, flat_grads)
+        adam_foreach(params, flat_grads, exp_avgs, exp_avg_sqs, steps, lrs, beta1, beta2, eps)
     return stats, True
 
 
@@ -97,7 +87,7 @@ def compiled(name: str):
 
     torch 2.10+ marks ``torch.jit.script`` deprecated in favour of ``torch.compile``, which would fuse
     the ops (other floats, a C++ compiler, seconds of compilation per process); the warning is
-    silenced here. Where scripting fails, :class:`fv_sb3.algorithms.FastOnPolicyMixin` runs the
+    silenced here. Where scripting fails, :class:`fv_sb3.fast.FastOnPolicyMixin` runs the
     same functions in Python (as ``scripted_update = False`` does).
     """
     if name not in _compiled:

@@ -13,10 +13,9 @@ and d loss / d values, computed with the backward formulas of torch's ``derivati
 ``FunctionsManual.cpp`` (``minimum``, ``clamp``, ``exp``, ``gather``, ``softmax``, ``logsumexp``,
 ``mse_loss``, ``mean``), and summing the three gradients that reach the normalised logits in the
 order the autograd engine sums them. The gradients are the same floats as
-``torch.autograd.grad(loss, (raw, values))``: ``tests/test_train.py`` checks it on many minibatches,
-and a whole training run against stock SB3. On a minibatch of 256 it takes ~230 us where autograd's
-forward and backward of the same loss take ~390 us (``python benchmarks/train_ab.py manual_loss``:
-0.91x update time). :class:`PPOLossGrad` is its Python front end; :mod:`fv_sb3.scripted` runs the
+``torch.autograd.grad(loss, (raw, values))``: ``tests/test_fast.py`` checks it on many minibatches,
+and a whole training run against stock SB3. It saves autograd's graph bookkeeping, about a third of
+the loss's cost on small minibatches (``python benchmarks/train_ab.py manual_loss``). :class:`PPOLossGrad` is its Python front end; :mod:`fv_sb3.fast.scripted` runs the
 same function in TorchScript.
 """
 

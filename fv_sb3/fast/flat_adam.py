@@ -6,8 +6,8 @@ per-tensor dispatch: about ten elementwise ops for each of the policy's dozen pa
 one contiguous buffer per group and calls torch's own foreach Adam (``torch.optim.adam.adam``) on
 those buffers (both groups together through :func:`adam_foreach`, the same ops with one learning
 rate per buffer). Elementwise ops give the same result per element however the tensor is cut, so the
-parameters after each step equal ``torch.optim.Adam``'s exactly (``tests/test_train.py`` checks it
-after a training run); a step takes about 2.5x less time here.
+parameters after each step equal ``torch.optim.Adam``'s exactly (``tests/test_fast.py`` checks it
+after a training run), in a fraction of the per-tensor dispatch.
 
 The optimizer itself is untouched: its ``state_dict`` still holds one ``step`` / ``exp_avg`` /
 ``exp_avg_sq`` per parameter (views into the buffers), so saving, loading and resuming work as
@@ -167,7 +167,7 @@ def adam_foreach(params: list[th.Tensor], grads: list[th.Tensor], exp_avgs: list
                  eps: float) -> None:
     """``torch.optim.adam._multi_tensor_adam`` (capturable=False, on CPU) line by line, one learning rate per tensor.
 
-    Typed for TorchScript (:mod:`fv_sb3.scripted`); Python floats and TorchScript's are both doubles
+    Typed for TorchScript (:mod:`fv_sb3.fast.scripted`); Python floats and TorchScript's are both doubles
     with the C library's ``pow``, so the scalars come out the same.
     """
     th._foreach_add_(steps, th.tensor(1.0, device="cpu"), alpha=1.0)

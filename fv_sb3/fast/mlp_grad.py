@@ -8,15 +8,15 @@ for each layer ``h = addmm(b, x, W.t())`` autograd computes ``grad_W = grad.t().
 :class:`ReluMLP` calls exactly those ops (the same kernels on the same memory layouts as
 ``AddmmBackward0`` and ``ReluBackward0`` in torch's ``FunctionsManual.cpp``) and writes each
 gradient straight into the parameter's ``.grad``. The gradients are the same floats as
-``loss.backward()`` gives: ``tests/test_train.py`` checks a training run against the autograd path
+``loss.backward()`` gives: ``tests/test_fast.py`` checks a training run against the autograd path
 with ``torch.equal``.
 
 :func:`clip_grad_norm_` is ``torch.nn.utils.clip_grad_norm_``'s computation (per-tensor norms, the
 norm of their stack, the clamped coefficient) with the scaling done on flat gradient buffers where
-there are some (:class:`fv_sb3.flat_adam.FlatAdam`).
+there are some (:class:`fv_sb3.fast.flat_adam.FlatAdam`).
 
 The ops themselves are the typed functions :func:`mlp_forward`, :func:`mlp_backward` and
-:func:`clip_grad_norm_flat`, which :mod:`fv_sb3.scripted` also compiles with TorchScript.
+:func:`clip_grad_norm_flat`, which :mod:`fv_sb3.fast.scripted` also compiles with TorchScript.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ class ReluMLP:
 
     It keeps views of the parameters and their gradients, which follow in-place updates (Adam's,
     ``load_state_dict``'s) but not a replaced tensor: build it again after anything replaced a
-    ``.data`` or a ``.grad`` (:meth:`fv_sb3.flat_adam.FlatAdam.ensure` does;
+    ``.data`` or a ``.grad`` (:meth:`fv_sb3.fast.flat_adam.FlatAdam.ensure` does;
     :class:`fv_sb3.algorithms.FastOnPolicyMixin` builds one per rollout and per update). Building it
     gives every parameter without a ``.grad`` a zero one, which :meth:`backward` then overwrites.
 
@@ -80,7 +80,7 @@ class ReluMLP:
         mlp_backward(grad_out, inputs, self.weights, self.w_grads, self.b_grad_rows)
 
 
-# ---- the ops, as functions TorchScript compiles too (fv_sb3.scripted); typed for it ----------------
+# ---- the ops, as functions TorchScript compiles too (fv_sb3.fast.scripted); typed for it ----------------
 
 
 def mlp_forward(x: th.Tensor, biases: list[th.Tensor], weights_t: list[th.Tensor]) -> list[th.Tensor]:
