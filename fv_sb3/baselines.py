@@ -1,4 +1,4 @@
-"""Heuristic baselines of SPEC section 8, behind one small policy interface.
+"""Heuristic baselines (``docs/simulator.md#calibration``), behind one small policy interface.
 
 Every policy evaluated by :func:`fv_sb3.evaluation.evaluate` (heuristics here, saved models through
 ``fv_sb3.deploy.policy_from_model``) follows the same protocol:
@@ -13,8 +13,8 @@ Every policy evaluated by :func:`fv_sb3.evaluation.evaluate` (heuristics here, s
   0 local, 1 edge, 2 cloud.
 
 Each heuristic acts per drone from that drone's own observation only, and reads only its first 16
-entries (the local features, SPEC 6), so it works with either layout. The feature indices are
-written once, below.
+entries (the local features, ``docs/simulator.md#observations``), so it works with either layout.
+The feature indices and scales come from :mod:`fv_sb3.env.layout`.
 
 Names (``HEURISTICS``, in table order): ``random``, ``onboard``, ``edge``, ``cloud``,
 ``round_robin``, ``latency_greedy``, ``mmde`` (balanced weights), ``mmde_bw``, ``mmde_urgent``.
@@ -28,6 +28,33 @@ from collections.abc import Mapping
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+
+from fv_sb3.env.layout import (
+    ACTIONS,
+    BANDWIDTH_SCALE_MBPS,
+    CLOUD,
+    EDGE,
+    F_AVAILABLE,
+    F_BANDWIDTH,
+    F_BATTERY,
+    F_BUSY,
+    F_CLOUD_BUSY,
+    F_CONNECTED,
+    F_DEADLINE,
+    F_DRAIN,
+    F_EDGE_BUSY,
+    F_LATENCY,
+    F_LOAD,
+    F_LOSS,
+    F_PENDING,
+    F_PRIORITY,
+    F_QUEUE,
+    F_SPEED,
+    LATENCY_SCALE_MS,
+    LOCAL,
+    LOCAL_OBS_DIM,
+    SPEED_SCALE_MB,
+)
 
 __all__ = [
     "HEURISTICS",
@@ -44,37 +71,22 @@ __all__ = [
     "MMDEPolicy",
     "MMDE_WEIGHTS",
     "make_policy",
+    # the layout names a heuristic reads, re-exported from fv_sb3.env.layout
+    "BANDWIDTH_SCALE", "LATENCY_SCALE_MS", "N_LOCAL_FEATURES", "SPEED_SCALE", "F_QUEUE", "F_DEADLINE", "F_PRIORITY",
+    "F_PENDING", "F_BATTERY", "F_LOAD", "F_BUSY", "F_AVAILABLE", "F_SPEED", "F_DRAIN", "F_BANDWIDTH", "F_LATENCY",
+    "F_CONNECTED", "F_LOSS", "F_EDGE_BUSY", "F_CLOUD_BUSY",
 ]
 
-# Actions.
-LOCAL, EDGE, CLOUD = 0, 1, 2
-ACTION_NAMES = ("local", "edge", "cloud")
+ACTION_NAMES = ACTIONS
+"""Action names by index (:data:`fv_sb3.env.layout.ACTIONS`)."""
+N_LOCAL_FEATURES = LOCAL_OBS_DIM
+"""The local features a heuristic reads: the first entries of either layout."""
+SPEED_SCALE = SPEED_SCALE_MB
+"""MB per step: the speed feature times this is the drone's compute speed."""
+BANDWIDTH_SCALE = BANDWIDTH_SCALE_MBPS
+"""Mbit/s: the bandwidth feature times this is the link's bandwidth."""
 
-# Local observation features (SPEC 6), the only slice a heuristic reads.
-F_QUEUE = 0  # queue length / 10
-F_DEADLINE = 1  # head chunk's deadline_remaining / initial_deadline (0 if none)
-F_PRIORITY = 2  # head chunk's priority (0 if none)
-F_PENDING = 3  # pending stream / 10
-F_BATTERY = 4  # battery, 0..1
-F_LOAD = 5  # load / max load
-F_BUSY = 6  # busy slots / slots
-F_AVAILABLE = 7  # 1.0
-F_SPEED = 8  # speed (MB per step) / 20
-F_DRAIN = 9  # battery drain per MB * 100
-F_BANDWIDTH = 10  # drone-to-ground bandwidth (Mbit/s) / 15
-F_LATENCY = 11  # link latency (ms) / 200
-F_CONNECTED = 12  # 1.0 when the link is connected
-F_LOSS = 13  # loss rate
-F_EDGE_BUSY = 14  # edge busy slots / 4
-F_CLOUD_BUSY = 15  # cloud busy slots / 8
-N_LOCAL_FEATURES = 16
-
-# Scales used to undo the feature normalisation (SPEC 6).
-SPEED_SCALE = 20.0  # MB per step
-BANDWIDTH_SCALE = 15.0  # Mbit/s
-LATENCY_SCALE_MS = 200.0  # ms
-
-# Fallback node parameters (Table I) when an env config does not carry them.
+# Fallback node parameters (the paper's Table I) when an env config does not carry them.
 DEFAULT_CHUNK_SIZE_MB = 14.0
 DEFAULT_EDGE_SPEED_MB = 40.0  # MB per step
 DEFAULT_CLOUD_SPEED_MB = 100.0  # MB per step
@@ -206,7 +218,7 @@ class RoundRobinPolicy(HeuristicPolicy):
 
 
 class LatencyGreedyPolicy(HeuristicPolicy):
-    """Pick the option with the smallest estimated finish time, in seconds (SPEC 8).
+    """Pick the option with the smallest estimated finish time, in seconds (``docs/simulator.md#calibration``).
 
     From the drone's own observation and the scenario's chunk size ``S``:
 
@@ -265,7 +277,7 @@ MMDE_MIN_HISTORY = 3  # fewer readings than this: stability 0.5
 
 
 class MMDEPolicy(HeuristicPolicy):
-    """Multi-metric decision engine (SPEC 8), per drone, from its own observation.
+    """Multi-metric decision engine (``docs/simulator.md#calibration``), per drone, from its own observation.
 
     With ``s`` = speed feature, ``u`` = 1 - deadline ratio (1 with an empty queue),
     ``q`` = bandwidth feature * connected * (1 - loss), ``st`` = 1 - min(1, 5 * std) of the drone's

@@ -1,4 +1,4 @@
-"""The evaluation protocol (SPEC 7): roll a policy for N seeded episodes and aggregate the KPIs.
+"""The evaluation protocol (``docs/simulator.md#metrics``): roll a policy for N seeded episodes and aggregate the KPIs.
 
 Episode ``i`` runs on env seed ``seed + i`` (reference protocol: 30 episodes from seed 42). Only the
 env's infos are read: the ``episode`` dict every agent's info carries on the final step. The result
@@ -30,8 +30,11 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
-from fv_sb3.baselines import ACTION_NAMES, make_policy
+from fv_sb3.baselines import make_policy
+from fv_sb3.env import parallel_env
+from fv_sb3.env.layout import ACTIONS
 
 __all__ = ["evaluate", "KPI_KEYS", "summarize"]
 
@@ -48,7 +51,7 @@ KPI_KEYS: tuple[str, ...] = (
     "actions",
     "decision_actions",
 )
-"""The KPI keys of SPEC 7 that every evaluation result carries (and the CLI's JSON)."""
+"""The KPI keys of ``docs/simulator.md#metrics`` that every evaluation result carries (and the CLI's JSON)."""
 
 _CHUNK_KEYS = ("chunks_total", "chunks_processed", "chunks_lost", "chunks_unfinished")
 _MEAN_KEYS = ("completion_rate", "on_time_rate", "deadline_violation", "battery_usage", "mean_latency")
@@ -68,7 +71,7 @@ def _std(values: list[float]) -> float:
 
 def _shares(counts: Mapping[str, float]) -> dict[str, float]:
     total = sum(counts.values())
-    return {a: (100.0 * counts[a] / total if total else 0.0) for a in ACTION_NAMES}
+    return {a: (100.0 * counts[a] / total if total else 0.0) for a in ACTIONS}
 
 
 def run_episode(env: Any, policy: Any, seed: int, pass_seed: bool) -> dict[str, Any]:
@@ -87,7 +90,7 @@ def run_episode(env: Any, policy: Any, seed: int, pass_seed: bool) -> dict[str, 
             return info["episode"]
     raise RuntimeError(
         "the env ended an episode without an 'episode' entry in its final infos; "
-        "fv_sb3.env must report the episode KPIs there (SPEC 7)"
+        "fv_sb3.env must report the episode KPIs there (docs/simulator.md#metrics)"
     )
 
 
@@ -112,7 +115,7 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     out["episode_length_mean"] = float(np.mean(lengths))
     out["episode_length_std"] = _std(lengths)
     for kind in ("action_counts", "decision_action_counts"):
-        counts = {a: int(sum(e[kind][a] for e in episodes)) for a in ACTION_NAMES}
+        counts = {a: int(sum(e[kind][a] for e in episodes)) for a in ACTIONS}
         out[kind] = counts
         out[kind.replace("_counts", "s")] = _shares(counts)  # actions, decision_actions
     for key in _CHUNK_KEYS:
@@ -140,8 +143,6 @@ def evaluate(
     :param progress: show a progress bar over episodes.
     :return: the KPI dict described in this module's docstring.
     """
-    from fv_sb3.env import parallel_env
-
     if isinstance(policy, str):
         policy = make_policy(policy, seed=seed)
     if episodes < 1:
@@ -152,8 +153,6 @@ def evaluate(
     pass_seed = _accepts_seed(policy)
     seeds = range(seed, seed + episodes)
     if progress:
-        from tqdm import tqdm
-
         seeds = tqdm(seeds, desc=f"{getattr(policy, 'name', type(policy).__name__)}", leave=False)
     per_episode = []
     try:

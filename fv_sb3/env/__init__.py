@@ -2,6 +2,9 @@
 
 >>> from fv_sb3.env import parallel_env
 >>> env = parallel_env(scenario="network_aware", n_drones=8, edge_busy_prob=0.3)
+
+The model is described in ``docs/simulator.md``; the observation layout, action names and seed
+bases in :mod:`fv_sb3.env.layout`.
 """
 
 from fv_sb3.env.config import (
@@ -11,19 +14,14 @@ from fv_sb3.env.config import (
     env_overrides_from_args,
     load_yaml,
 )
-from fv_sb3.env.fieldvision import (
-    ACTIONS,
-    GLOBAL_EXTRA_DIM,
-    LOCAL_OBS_DIM,
-    FieldVisionEnv,
-    parallel_env,
-)
+from fv_sb3.env.fieldvision import FieldVisionEnv, UnknownAgentError, parallel_env
+from fv_sb3.env.layout import ACTIONS, GLOBAL_EXTRA_DIM, LOCAL_OBS_DIM, OBS_LAYOUTS
 from fv_sb3.env.network import NETWORK_MODELS, NetworkModel, NetworkTrace, SinusoidNetwork
 from fv_sb3.env.presets import PAPER_REPAIRS, PRESETS, REFERENCE_PRESETS, list_presets, make_config
 
 __all__ = [
-    "ACTIONS", "GLOBAL_EXTRA_DIM", "LOCAL_OBS_DIM", "NETWORK_MODELS", "PAPER_REPAIRS", "PRESETS",
+    "ACTIONS", "GLOBAL_EXTRA_DIM", "LOCAL_OBS_DIM", "NETWORK_MODELS", "OBS_LAYOUTS", "PAPER_REPAIRS", "PRESETS",
     "REFERENCE_PRESETS", "ConfigError", "EnvConfig", "FieldVisionEnv", "NetworkModel", "NetworkTrace",
-    "SinusoidNetwork", "add_env_args", "env_overrides_from_args", "list_presets", "load_yaml",
-    "make_config", "parallel_env",
+    "SinusoidNetwork", "UnknownAgentError", "add_env_args", "env_overrides_from_args", "list_presets",
+    "load_yaml", "make_config", "parallel_env",
 ]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import heapq
 import statistics
 from collections import deque
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -12,23 +13,50 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from fv_sb3.env.config import EnvConfig
+from fv_sb3.env.layout import (
+    ACTIONS,
+    BANDWIDTH_SCALE_MBPS,
+    CLOUD,
+    DRAIN_SCALE,
+    EDGE,
+    GLOBAL_EXTRA_DIM,
+    LATENCY_SCALE_MS,
+    LOCAL,
+    LOCAL_OBS_DIM,
+    N_ACTIONS,
+    OBS_LAYOUTS,
+    QUEUE_SCALE,
+    SPEED_SCALE_MB,
+    UPLOADS_SCALE,
+    ctde_obs_dim,
+    state_dim,
+)
 from fv_sb3.env.network import NetworkTrace, make_network
 from fv_sb3.env.presets import make_config
 from fv_sb3.env.tasks import Chunk, schedule
 
-LOCAL_OBS_DIM = 16
-"""Features of a drone's local observation."""
-GLOBAL_EXTRA_DIM = 7
-"""Global features appended to the concatenated local observations in the state."""
-ACTIONS = ("local", "edge", "cloud")
-"""Action names, by index."""
-OBS_LAYOUTS = ("local", "ctde")
+__all__ = [
+    "ACTIONS", "CLOUD", "EDGE", "GLOBAL_EXTRA_DIM", "LOCAL", "LOCAL_OBS_DIM", "OBS_LAYOUTS", "FieldVisionEnv",
+    "UnknownAgentError", "link_block", "parallel_env",
+]
 
-LOCAL, EDGE, CLOUD = 0, 1, 2
+# the count features are multiplied by these reciprocals, which equal the literals 0.1 exactly
+_PER_QUEUED_CHUNK = 1.0 / QUEUE_SCALE
+_PER_UPLOAD = 1.0 / UPLOADS_SCALE
 _EPS_MB = 1e-9  # MB: tolerance of "progress reaches size" and "load reaches 0"
 _TRACE_BLOCK = 64  # steps of link states drawn at a time
 _NEVER = 1 << 60  # a step that never comes
 _ACTION_INDEX = {0: 0, 1: 1, 2: 2}  # values equal to a valid action (ints, numpy ints, 1.0 ...), as int
+
+
+class UnknownAgentError(KeyError, ValueError):
+    """An agent name that is not one of the env's ``possible_agents``.
+
+    A ``KeyError``, as a lookup of a missing name, and a ``ValueError``, as a bad argument, so either
+    ``except`` clause catches it; its message is printed as is (no quotes around it)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
 
 
 def link_block(trace: NetworkTrace, link_overheads: bool) -> np.ndarray:
@@ -38,12 +66,13 @@ def link_block(trace: NetworkTrace, link_overheads: bool) -> np.ndarray:
     ``[..., 6 + g]`` what an upload moves on its first step.
 
     The edge link is the drone's; the cloud path is the narrower of the drone's link and the
-    ground-to-cloud link. With ``link_overheads`` (repair 3) the loss rate thins the goodput and the
-    first step loses the round-trip time (drone latency, plus the cloud latency for the cloud)."""
+    ground-to-cloud link. With ``link_overheads`` (repair 5, ``docs/simulator.md#repairs``) the loss
+    rate thins the goodput and the first step loses the round-trip time (drone latency, plus the cloud
+    latency for the cloud)."""
     bw = trace.bandwidth
     out = np.empty(bw.shape + (8,))
-    out[..., 0] = bw / 15.0
-    out[..., 1] = trace.latency / 200.0
+    out[..., 0] = bw / BANDWIDTH_SCALE_MBPS
+    out[..., 1] = trace.latency / LATENCY_SCALE_MS
     out[..., 2] = trace.connected
     out[..., 3] = trace.loss
     edge = bw / 8.0
@@ -94,9 +123,10 @@ class FieldVisionEnv(ParallelEnv):
     A swarm of drones flies fixed paths over a field. Each drone cuts its video into chunks that
     arrive in its queue; every step, each drone decides where the head of its queue runs: onboard,
     on the shared edge server (GPU at the ground station) or in the cloud, over its own noisy,
-    time-varying wireless link (a sinusoid of bandwidth plus Gaussian noise). This is the simulator
-    of ``../shared/SPEC.md``: the reference presets reproduce the authors' released simulator, the
-    ``paper_*`` presets repair its flaws (section 9). One step is one second.
+    time-varying wireless link (a sinusoid of bandwidth plus Gaussian noise). The model is described
+    in ``docs/simulator.md``: the reference presets reproduce the authors' released simulator, the
+    ``paper_*`` presets repair its flaws (``docs/simulator.md#repairs``). One step is one second
+    (``docs/simulator.md#one-step``).
 
     ## Agents
     ``MPD_0, MPD_1, LPD_0, LPD_1`` by default (``n_drones`` and ``drone_classes`` change it):
@@ -106,10 +136,13 @@ class FieldVisionEnv(ParallelEnv):
     ## Action Space
     ``Discrete(3)`` per drone, applied to the head of its queue: ``0`` local, ``1`` edge, ``2`` cloud.
     An empty queue makes the action a no-op. Refused actions (busy drone, empty battery, target full,
-    link down) cost ``penalty_invalid``. Any other value raises ``ValueError``.
+    link down) cost ``penalty_invalid``. Any other value raises ``ValueError``. ``step`` takes a dict
+    ``{agent: action}`` with exactly the live agents as keys (a list raises ``TypeError``, a missing
+    or unknown agent ``ValueError``); :meth:`step_lists` takes a list in agent order.
 
     ## Observation Space
-    ``obs_layout="local"``: a ``Box(16,)`` float32 per drone, SPEC section 6: queue length / 10,
+    ``obs_layout="local"``: a ``Box(16,)`` float32 per drone (``docs/simulator.md#observations``;
+    names, indices and scales in :mod:`fv_sb3.env.layout`): queue length / 10,
     head deadline ratio, head priority, pending stream / 10, battery, load / max load, busy slots /
     slots, available, speed / 20, drain x 100, bandwidth / 15, latency / 200 ms, connected, loss rate,
     edge busy slots / slots, cloud busy slots / slots. The link features show the state drawn at the
@@ -120,7 +153,7 @@ class FieldVisionEnv(ParallelEnv):
     to the cloud / 10 (71 features for N = 4).
 
     ## Rewards
-    Table II, per drone, for its own actions and uploads (SPEC section 5); mission bonuses and
+    Table II, per drone, for its own actions and uploads (``docs/simulator.md#reward``); mission bonuses and
     deadline misses are split evenly over all drones. ``rewards`` holds each drone's own reward; the
     team reward is their sum. Every coefficient is an option; ``w_latency``/``w_energy`` (eq. 3)
     scale the latency terms by ``2 w_L`` and the energy terms by ``2 w_E``.
@@ -138,8 +171,9 @@ class FieldVisionEnv(ParallelEnv):
     ## Infos
     Per step and drone: ``reward`` (own), ``completed`` and ``latencies`` (its chunks completed this
     step), ``failed_transfers``, ``action_mask`` (int8 of 3: actions that can succeed given the drone's
-    own observation; exactly ``[1, 0, 0]`` on an empty queue). Final step: ``episode`` (SPEC section 7
-    KPIs and the chunk accounting ``chunks_total = chunks_processed + chunks_lost + chunks_unfinished``)
+    own observation; exactly ``[1, 0, 0]`` on an empty queue). Final step: ``episode`` (the KPIs of
+    ``docs/simulator.md#metrics`` and the chunk accounting
+    ``chunks_total = chunks_processed + chunks_lost + chunks_unfinished``)
     and ``drone`` (that drone's own totals).
 
     ## Arguments
@@ -152,8 +186,15 @@ class FieldVisionEnv(ParallelEnv):
 
     ## Randomness
     Only from the env's own generator, created by ``reset(seed=...)`` (fresh OS entropy when no seed
-    was ever given; a copy made by pickling never shares its original's stream). The whole episode's
-    link states and arrivals are drawn at reset, so the same seed gives the same episode bit for bit.
+    was ever given; a copy made by pickling never shares its original's stream). A seed is ``None``
+    or an integer >= 0 (Python or NumPy); anything else raises ``ValueError``. The same seed gives
+    the same episode bit for bit.
+
+    ## Lifecycle
+    ``step`` before the first ``reset``, after the episode ended (``agents`` is empty) or after
+    ``close`` raises ``RuntimeError`` saying which. ``close()`` ends the episode; as in Gymnasium
+    and PettingZoo, ``reset`` reopens a closed env for a new episode (the env holds no outside
+    resource), while ``step``, ``state`` and ``render`` need that ``reset`` first.
 
     ## Version History
     * v0: initial release; reproduces the authors' released simulator in the reference presets.
@@ -174,10 +215,10 @@ class FieldVisionEnv(ParallelEnv):
         self.possible_agents = list(cfg.agent_names)
         self.agents: list[str] = []
         n = self.n_drones = cfg.n_drones
-        self.state_dim = LOCAL_OBS_DIM * n + GLOBAL_EXTRA_DIM
-        obs_dim = LOCAL_OBS_DIM if obs_layout == "local" else LOCAL_OBS_DIM + n + self.state_dim
+        self.state_dim = state_dim(n)
+        obs_dim = LOCAL_OBS_DIM if obs_layout == "local" else ctde_obs_dim(n)
         self._obs_space = spaces.Box(0.0, np.inf, shape=(obs_dim,), dtype=np.float32)
-        self._act_space = spaces.Discrete(3)
+        self._act_space = spaces.Discrete(N_ACTIONS)
         self.observation_spaces = {a: self._obs_space for a in self.possible_agents}
         self.action_spaces = {a: self._act_space for a in self.possible_agents}
         self.state_space = spaces.Box(0.0, np.inf, shape=(self.state_dim,), dtype=np.float32)
@@ -189,7 +230,7 @@ class FieldVisionEnv(ParallelEnv):
         }
         self._drone_specs = [specs[c] for c in cfg.classes]
         # static local features: available, speed / 20, drain x 100
-        self._static = [(1.0, s / 20.0, d * 100.0) for s, _, _, d in self._drone_specs]
+        self._static = [(1.0, s / SPEED_SCALE_MB, d * DRAIN_SCALE) for s, _, _, d in self._drone_specs]
         lat_w, en_w = 2.0 * cfg.w_latency, 2.0 * cfg.w_energy
         self._w = {
             "delay_cap": cfg.delay_cap * lat_w,
@@ -203,13 +244,25 @@ class FieldVisionEnv(ParallelEnv):
         self._compute_mode = cfg.completion_mode == "compute"
         self._wallclock = cfg.deadline_mode == "wallclock"
         self._rng: np.random.Generator | None = None
+        self._closed = False
 
     # ---- PettingZoo API -------------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:
-        return self.observation_spaces[agent]
+        try:
+            return self.observation_spaces[agent]
+        except (KeyError, TypeError):
+            raise self._unknown_agent("observation_space", agent) from None
 
     def action_space(self, agent: str) -> spaces.Discrete:
-        return self.action_spaces[agent]
+        try:
+            return self.action_spaces[agent]
+        except (KeyError, TypeError):
+            raise self._unknown_agent("action_space", agent) from None
+
+    def _unknown_agent(self, method: str, agent: Any) -> UnknownAgentError:
+        return UnknownAgentError(
+            f"{method}(agent={agent!r}): no such agent; possible agents are {self.possible_agents}"
+        )
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
@@ -217,10 +270,18 @@ class FieldVisionEnv(ParallelEnv):
         return state
 
     def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start an episode; ``seed`` (``None`` or an integer >= 0) reseeds the env's generator.
+        ``options`` is accepted for the PettingZoo API and unused. Reopens a closed env."""
         if seed is not None:
+            if not (seed.__class__ is int or isinstance(seed, np.integer)) or seed < 0:
+                raise ValueError(
+                    f"reset(seed={seed!r}): invalid seed of type {type(seed).__name__}; allowed None or an "
+                    "integer >= 0 (a Python int or a NumPy integer)"
+                )
             self._rng = np.random.default_rng(seed)
         elif self._rng is None:
             self._rng = np.random.default_rng()
+        self._closed = False
         cfg, rng, n = self.config, self._rng, self.n_drones
         self.agents = list(self.possible_agents)
         self.t = 0
@@ -269,7 +330,7 @@ class FieldVisionEnv(ParallelEnv):
 
     def step(self, actions: dict[str, Any]):
         if not self.agents:
-            raise RuntimeError("step() called before reset() or after the episode ended: call reset() first")
+            raise self._not_running("step")
         agents = self.agents
         rows, rew, terminated, truncated, infos = self._play(self._parse_actions(actions))
         return (dict(zip(agents, rows)), dict(zip(agents, rew)), dict.fromkeys(agents, terminated),
@@ -281,7 +342,7 @@ class FieldVisionEnv(ParallelEnv):
         truncated and the infos, in agent order. For vectorised wrappers (``fv_sb3.vec_env``), which
         would otherwise build and unpack five dicts per step."""
         if not self.agents:
-            raise RuntimeError("step() called before reset() or after the episode ended: call reset() first")
+            raise self._not_running("step_lists")
         if len(acts) != self.n_drones:
             raise ValueError(f"step_lists() needs one action per drone ({self.n_drones}), got {len(acts)}")
         try:
@@ -420,14 +481,27 @@ class FieldVisionEnv(ParallelEnv):
             self.agents = []
         return rows, rew, terminated, truncated, infos
 
+    def _not_running(self, method: str) -> RuntimeError:
+        """The error of a call that needs a running episode: before reset, after the end, after close."""
+        if self._closed:
+            return RuntimeError(f"{method}() called on a closed env: call reset(seed=...) to reopen it for a new episode")
+        if not hasattr(self, "t"):
+            return RuntimeError(f"{method}() called before reset(): call reset(seed=...) first")
+        return RuntimeError(
+            f"{method}() called after the episode ended (every agent terminated or truncated at t={self.t}): "
+            "call reset() to start a new episode"
+        )
+
     def state(self) -> np.ndarray:
-        if not hasattr(self, "_state_flat"):
-            raise RuntimeError("state() called before reset(): call reset(seed=...) first")
+        if self._closed or not hasattr(self, "_state_flat"):
+            raise self._not_running("state")
         return np.array(self._state_flat, dtype=np.float32)
 
     def render(self) -> str | None:
         if self.render_mode != "ansi":
             return None
+        if self._closed or not hasattr(self, "t"):
+            raise self._not_running("render")
         rows = [f"t={self.t}"]
         trace, j = self._traces[self.t // _TRACE_BLOCK], self.t % _TRACE_BLOCK
         for i, a in enumerate(self.possible_agents):
@@ -439,7 +513,9 @@ class FieldVisionEnv(ParallelEnv):
         return "\n".join(rows)
 
     def close(self) -> None:
-        pass
+        """End the episode; ``step`` then raises until ``reset`` reopens the env. Idempotent."""
+        self._closed = True
+        self.agents = []
 
     # ---- dynamics -------------------------------------------------------------------------------
     def _link_state(self, t: int) -> list[bool]:
@@ -456,16 +532,34 @@ class FieldVisionEnv(ParallelEnv):
         return conn
 
     def _parse_actions(self, actions: dict[str, Any]) -> list[int]:
+        """The actions of a ``step`` call as valid ints in agent order; a clear error otherwise."""
         try:
-            return [_ACTION_INDEX[actions[a]] for a in self.agents]
-        except (KeyError, TypeError):
-            pass  # a missing agent or an invalid value: find which, below
-        try:
-            raw = [actions[a] for a in self.agents]
-        except KeyError as e:
+            acts = [_ACTION_INDEX[actions[a]] for a in self.agents]
+            if len(actions) == len(acts):
+                return acts
+        except (LookupError, TypeError):
+            pass  # not a dict, a missing or extra agent, or an invalid value: find which, below
+        agents = self.agents
+        if not isinstance(actions, Mapping):
+            hint = " (or step_lists(actions) for a list in agent order)" if isinstance(actions, (list, tuple, np.ndarray)) else ""
+            raise TypeError(
+                f"actions must be a dict {{agent: action}} with one entry per live agent {agents}, "
+                f"got a {type(actions).__name__}{hint}"
+            )
+        live = set(agents)
+        extra = [k for k in actions if k not in live]
+        missing = [a for a in agents if a not in actions]
+        if extra:
+            also = f" and none for {missing}" if missing else ""
             raise ValueError(
-                f"missing action for agent {e.args[0]!r}: step() needs one action per live agent {self.agents}"
-            ) from None
+                f"actions for unknown agents {extra}{also}: step() takes one action per live agent {agents}"
+            )
+        if missing:
+            more = f" (and {missing[1:]})" if len(missing) > 1 else ""
+            raise ValueError(
+                f"missing action for agent {missing[0]!r}{more}: step() needs one action per live agent {agents}"
+            )
+        raw = [actions[a] for a in agents]
         for k, v in enumerate(raw):
             if v.__class__ is int and 0 <= v <= 2:
                 continue
@@ -621,6 +715,7 @@ class FieldVisionEnv(ParallelEnv):
         edge_busy = max(edge.busy / edge.slots, 1.0 if self._edge_busy[t] else 0.0)
         cloud_busy = cloud.busy / cloud.slots
         wallclock, bmin = self._wallclock, cfg.battery_min
+        per_chunk = _PER_QUEUED_CHUNK
         flat: list[float] = []
         masks: list[np.ndarray] = []
         for q, p, node, b, st, li, up in zip(
@@ -637,13 +732,13 @@ class FieldVisionEnv(ParallelEnv):
                 ratio = prio = 0.0
                 masks.append(_MASK_EMPTY)
             flat += (
-                len(q) * 0.1, ratio, prio, len(p) * 0.1, b, node.load / node.max_load,
+                len(q) * per_chunk, ratio, prio, len(p) * per_chunk, b, node.load / node.max_load,
                 node.busy / node.slots, st[0], st[1], st[2], li[0], li[1], li[2], li[3], edge_busy, cloud_busy,
             )
         n_edge, n_cloud = self._n_uploads
         flat += (
             t / cfg.max_steps, edge.load / edge.max_load, edge_busy, cloud.load / cloud.max_load, cloud_busy,
-            n_edge * 0.1, n_cloud * 0.1,
+            n_edge * _PER_UPLOAD, n_cloud * _PER_UPLOAD,
         )
         self._last_masks = masks
         self._state_flat = flat  # state() builds its own array from it

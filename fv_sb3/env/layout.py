@@ -9,7 +9,7 @@ drone is ``local (16) | agent one-hot (N) | global state (16 N + 7)`` (:func:`ob
 Episode seeds keep training and evaluation apart: training episodes use seeds at or above
 :data:`TRAIN_SEED_START` (:func:`train_episode_seed`); held-out evaluation of learned methods uses
 ``EVAL_SEED_BASE + i``, the heuristics' reference protocol ``HEURISTIC_SEED_BASE + i``, the tuning
-objective ``TUNING_SEED_BASE + i``.
+objective ``TUNING_SEED_BASE + i``. The features are described in ``docs/simulator.md#observations``.
 """
 
 from __future__ import annotations
@@ -19,6 +19,12 @@ from __future__ import annotations
 LOCAL, EDGE, CLOUD = 0, 1, 2
 ACTIONS = ("local", "edge", "cloud")
 """Action names, by index."""
+N_ACTIONS = len(ACTIONS)
+
+# ---- observation layouts ---------------------------------------------------------------------------
+
+OBS_LAYOUTS = ("local", "ctde")
+"""``local``: a drone's 16 local features; ``ctde``: ``local | agent one-hot | global state``."""
 
 # ---- the local observation -------------------------------------------------------------------------
 
@@ -137,8 +143,10 @@ def train_episode_seed(run_seed: int, copy: int, episode: int) -> int:
 
 
 __all__ = [
-    "ACTIONS", "CLOUD", "EDGE", "EVAL_SEED_BASE", "GLOBAL_EXTRA_DIM", "GLOBAL_FEATURES", "HEURISTIC_SEED_BASE",
+    "ACTIONS", "CLOUD", "EDGE", "EVAL_SEED_BASE", "N_ACTIONS", "OBS_LAYOUTS", "GLOBAL_EXTRA_DIM", "GLOBAL_FEATURES", "HEURISTIC_SEED_BASE",
     "LOCAL", "LOCAL_FEATURES", "LOCAL_OBS_DIM", "TRAIN_SEED_START", "TUNING_SEED_BASE", "ctde_feature_names",
     "ctde_obs_dim", "n_agents_from_obs_dim", "obs_slices", "state_dim", "train_episode_seed",
     "BANDWIDTH_SCALE_MBPS", "LATENCY_SCALE_MS", "SPEED_SCALE_MB", "QUEUE_SCALE", "DRAIN_SCALE", "UPLOADS_SCALE",
+    "F_QUEUE", "F_DEADLINE", "F_PRIORITY", "F_PENDING", "F_BATTERY", "F_LOAD", "F_BUSY", "F_AVAILABLE", "F_SPEED",
+    "F_DRAIN", "F_BANDWIDTH", "F_LATENCY", "F_CONNECTED", "F_LOSS", "F_EDGE_BUSY", "F_CLOUD_BUSY",
 ]
