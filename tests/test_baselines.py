@@ -1,4 +1,4 @@
-"""Heuristic baselines (SPEC 8): calibration against the released simulator, and their semantics."""
+"""Heuristic baselines (docs/simulator.md#calibration): calibration against the released simulator, and their semantics."""
 
 from __future__ import annotations
 
@@ -18,11 +18,11 @@ EPISODES, SEED = 30, 42  # the reference protocol
 
 @functools.cache
 def reference(name: str) -> dict:
-    """The reference-protocol KPIs of a heuristic on network_aware (computed once per session)."""
+    """The reference-protocol KPIs of a heuristic on network_aware (computed once per test run)."""
     return evaluate(name, scenario="network_aware", episodes=EPISODES, seed=SEED)
 
 
-def test_heuristic_names_are_the_issue_list():
+def test_heuristic_names_in_table_order():
     assert HEURISTICS == (
         "random", "onboard", "edge", "cloud", "round_robin", "latency_greedy", "mmde", "mmde_bw", "mmde_urgent",
     )
@@ -45,8 +45,9 @@ def test_onboard_only_matches_release_exactly():
     assert r["actions"] == {"local": 100.0, "edge": 0.0, "cloud": 0.0}
 
 
-# Released values on network_aware with SPEC 8's standard errors of a 30-episode mean; bound = 3 SE.
-# Where SPEC 8 gives no SE, the bound is 3 SE estimated from our own episodes (None below).
+# Released values on network_aware with the standard errors of a 30-episode mean given in
+# docs/simulator.md#calibration; bound = 3 SE. Where none is given, the bound is 3 SE estimated from
+# our own episodes (None below).
 STOCHASTIC_ROWS = [
     ("edge", "completion_rate", 21.7, 2.4),
     ("edge", "episode_reward_mean", -235.4, 18.0),
@@ -112,7 +113,7 @@ def test_latency_greedy_stays_local_in_reference_presets(scenario):
     assert r["decision_actions"]["local"] >= 99.0
 
 
-def test_latency_greedy_estimates_follow_spec():
+def test_latency_greedy_estimates_follow_the_documented_formula():
     policy = make_policy("latency_greedy")
     policy.reset(parallel_env(scenario="network_aware"))
     f = np.zeros(16, dtype=np.float32)

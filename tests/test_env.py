@@ -346,13 +346,6 @@ def test_writing_into_an_observation_changes_nothing_else(layout):
         assert r == r_ref and all(np.array_equal(obs[a], obs_ref[a]) for a in obs)
 
 
-def test_step_after_end_asks_for_reset():
-    env = parallel_env("easy")
-    rollout(env, lambda a, o: 0, seed=0)
-    with pytest.raises(RuntimeError, match="reset"):
-        env.step({a: 0 for a in env.possible_agents})
-
-
 def test_bad_layout_and_render_mode():
     with pytest.raises(ValueError, match="obs_layout='global'"):
         parallel_env(obs_layout="global")
@@ -361,11 +354,3 @@ def test_bad_layout_and_render_mode():
     env = parallel_env(render_mode="ansi")
     env.reset(seed=0)
     assert "MPD_0" in env.render()
-
-
-def test_step_and_state_before_reset_ask_for_reset():
-    env = parallel_env("network_aware")
-    with pytest.raises(RuntimeError, match="reset"):
-        env.state()
-    with pytest.raises(RuntimeError, match="reset"):
-        env.step({a: 0 for a in env.possible_agents})

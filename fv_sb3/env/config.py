@@ -6,18 +6,22 @@ command-line flags of every script are derived from these fields.
 
 Options have globally unique, flat names (``n_drones``, ``edge_busy_prob``, ``reward_offload``...)
 grouped in sections (``fleet``, ``network``, ``tasks``, ``episode``, ``repairs``, ``reward``) for
-``--help`` and YAML readability. A YAML file may be flat or nested by section.
+``--help`` and YAML readability. A YAML file may be flat or nested by section. The model behind the
+options is described in ``docs/simulator.md``.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import difflib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import yaml
 
 DRONE_CLASSES = ("MPD", "LPD")
 """Known drone classes: high-capability (MPD) and low-capability (LPD), Table I."""
@@ -26,7 +30,7 @@ SECTIONS = ("fleet", "network", "tasks", "episode", "repairs", "reward")
 
 
 class ConfigError(ValueError):
-    """An option has an invalid value or does not exist."""
+    """An option has an invalid value or does not exist, or an env config file cannot be used."""
 
 
 def _opt(default: Any, help: str, section: str, check: str | None = None, choices: tuple | None = None):
@@ -39,12 +43,12 @@ def _opt(default: Any, help: str, section: str, check: str | None = None, choice
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """All options of the FieldVision simulator (see ``../shared/SPEC.md``).
+    """All options of the FieldVision simulator (described in ``docs/simulator.md``).
 
     Defaults are the ``network_aware`` reference preset, the scenario of the paper's Table III.
     """
 
-    # ---- fleet (Table I) ---------------------------------------------------------------------
+    # ---- fleet (the paper's Table I; docs/simulator.md#entities) ----------------------------
     n_drones: int = _opt(4, "number of drones (agents)", "fleet", "int_pos")
     drone_classes: tuple[str, ...] = _opt(
         (), "class of each drone in agent order (MPD or LPD); empty: first half MPD, rest LPD", "fleet"
@@ -65,7 +69,7 @@ class EnvConfig:
     cloud_slots: int = _opt(8, "cloud slots", "fleet", "int_pos")
     battery_min: float = _opt(0.01, "battery at or below which a drone cannot compute and pays the empty penalty", "fleet", "prob")
 
-    # ---- network (eq. 1, 5, 6) ---------------------------------------------------------------
+    # ---- network (the paper's eq. 1, 5, 6; docs/simulator.md#network) -----------------------
     network_model: str = _opt("sinusoid", "drone-to-ground link model", "network", choices=("sinusoid",))
     baseline_mbps: float = _opt(5.0, "baseline bandwidth of a drone link, Mbit/s", "network", "nonneg")
     amplitude_mbps: float = _opt(4.0, "amplitude of the bandwidth sinusoid, Mbit/s", "network", "nonneg")
@@ -88,7 +92,7 @@ class EnvConfig:
     cloud_latency_min_ms: float = _opt(50.0, "ground-to-cloud latency lower clip, ms", "network", "nonneg")
     cloud_latency_max_ms: float = _opt(150.0, "ground-to-cloud latency upper clip, ms", "network", "nonneg")
 
-    # ---- tasks ---------------------------------------------------------------------------------
+    # ---- tasks (docs/simulator.md#tasks) -------------------------------------------------------
     task_model: str = _opt(
         "mosaic",
         "mosaic: one mission of equal chunks per drone (release); paper: tasks of 15-25 MB chunks with "
@@ -124,7 +128,7 @@ class EnvConfig:
     # ---- episode -----------------------------------------------------------------------------
     max_steps: int = _opt(300, "truncation limit, steps", "episode", "int_pos")
 
-    # ---- repairs of the released simulator (SPEC section 9) ----------------------------------
+    # ---- repairs of the released simulator (docs/simulator.md#repairs) -----------------------
     deadline_mode: str = _opt(
         "queue",
         "queue: deadlines count down only while a chunk waits in its drone's queue (release); "
@@ -152,7 +156,7 @@ class EnvConfig:
         choices=("fixed", "feasible"),
     )
 
-    # ---- reward (Table II; every coefficient is tunable) -------------------------------------
+    # ---- reward (the paper's Table II, docs/simulator.md#reward; every coefficient is tunable) -
     reward_local: float = _opt(10.0, "scale of the local-processing reward", "reward")
     reward_local_floor: float = _opt(0.3, "fraction of reward_local kept however slow the compute", "reward", "prob")
     reward_local_time_ref_s: float = _opt(2.0, "compute time at which the local reward reaches its floor, s", "reward", "positive")
@@ -222,20 +226,30 @@ def _fail(name: str, value: Any, allowed: str) -> None:
     raise ConfigError(f"invalid option {name}={value!r}: allowed {allowed}")
 
 
-def validate(cfg: EnvConfig) -> None:
-    """Check every option; raise :class:`ConfigError` naming the option, the value and what is allowed."""
-    for name, f in FIELDS.items():
-        v = getattr(cfg, name)
-        check, choices = f.metadata["check"], f.metadata["choices"]
-        if choices is not None and v not in choices:
-            _fail(name, v, "one of " + ", ".join(map(str, choices)))
-        if check is None:
-            if isinstance(v, float) and not math.isfinite(v):
-                _fail(name, v, "a finite number")
-            continue
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def check_option(name: str, v: Any) -> None:
+    """Check one option's value on its own (type, range, choices); raise :class:`ConfigError` naming
+    the option, the value and what is allowed. :func:`validate` adds the checks across options."""
+    f = FIELDS[name]
+    check, choices = f.metadata["check"], f.metadata["choices"]
+    proto = _prototype(name)
+    if choices is not None and v not in choices:
+        _fail(name, v, "one of " + ", ".join(map(str, choices)))
+    if isinstance(proto, bool):
+        if not isinstance(v, bool):
+            _fail(name, v, "true or false")
+    elif isinstance(proto, tuple):
+        if not isinstance(v, (tuple, list)):
+            _fail(name, v, "a list")
+    elif isinstance(proto, (int, float)) and check is None and not (_is_number(v) and math.isfinite(v)):
+        _fail(name, v, "a finite number")
+    if check is not None:
         if check.startswith("int") and (isinstance(v, bool) or not isinstance(v, int)):
             _fail(name, v, "an integer")
-        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+        if not _is_number(v) or not math.isfinite(v):
             _fail(name, v, "a finite number")
         if check in ("positive", "int_pos") and not v > 0:
             _fail(name, v, "a value > 0")
@@ -243,16 +257,24 @@ def validate(cfg: EnvConfig) -> None:
             _fail(name, v, "a value >= 0")
         if check == "prob" and not 0.0 <= v <= 1.0:
             _fail(name, v, "a probability in [0, 1]")
-    if cfg.drone_classes:
-        bad = [c for c in cfg.drone_classes if c not in DRONE_CLASSES]
-        if bad:
-            _fail("drone_classes", list(cfg.drone_classes), f"entries from {DRONE_CLASSES}")
-        if len(cfg.drone_classes) != cfg.n_drones:
-            _fail(
-                "drone_classes",
-                list(cfg.drone_classes),
-                f"one class per drone: n_drones={cfg.n_drones} (set one of the two, or both consistently)",
-            )
+    if name == "drone_classes" and any(c not in DRONE_CLASSES for c in v):
+        _fail("drone_classes", list(v), f"entries from {DRONE_CLASSES}")
+    if name in ("priority_values", "deadline_scales") and (len(v) != 3 or not all(_is_number(x) and x > 0 for x in v)):
+        _fail(name, list(v), "three positive numbers (high, medium, low)")
+    if name == "arrival_rate_spread" and v >= 2.0:
+        _fail(name, v, "a value in [0, 2)")
+
+
+def validate(cfg: EnvConfig) -> None:
+    """Check every option; raise :class:`ConfigError` naming the option, the value and what is allowed."""
+    for name in FIELDS:
+        check_option(name, getattr(cfg, name))
+    if cfg.drone_classes and len(cfg.drone_classes) != cfg.n_drones:
+        _fail(
+            "drone_classes",
+            list(cfg.drone_classes),
+            f"one class per drone: n_drones={cfg.n_drones} (set one of the two, or both consistently)",
+        )
     if abs(cfg.w_latency + cfg.w_energy - 1.0) > 1e-6:
         _fail("w_latency + w_energy", cfg.w_latency + cfg.w_energy, "exactly 1 (eq. 3)")
     if cfg.chunks_per_task_min > cfg.chunks_per_task_max:
@@ -261,22 +283,21 @@ def validate(cfg: EnvConfig) -> None:
         _fail("chunk_size_min_mb", cfg.chunk_size_min_mb, f"<= chunk_size_max_mb={cfg.chunk_size_max_mb}")
     if cfg.cloud_bw_min_mbps > cfg.cloud_bw_max_mbps:
         _fail("cloud_bw_min_mbps", cfg.cloud_bw_min_mbps, f"<= cloud_bw_max_mbps={cfg.cloud_bw_max_mbps}")
-    for name in ("priority_values", "deadline_scales"):
-        v = getattr(cfg, name)
-        if len(v) != 3 or not all(isinstance(x, (int, float)) and x > 0 for x in v):
-            _fail(name, list(v), "three positive numbers (high, medium, low)")
-    if cfg.arrival_rate_spread >= 2.0:
-        _fail("arrival_rate_spread", cfg.arrival_rate_spread, "a value in [0, 2)")
 
 
 # ---- building configs from presets, keywords, YAML and the command line ----------------------
 
 
+def _prototype(name: str) -> Any:
+    """The default value of an option, whose type is the option's type."""
+    f = FIELDS[name]
+    return f.default if f.default is not dataclasses.MISSING else f.default_factory()
+
+
 def _coerce(name: str, value: Any) -> Any:
     """Convert a value (possibly a string from the CLI or YAML) to the option's type."""
     f = FIELDS[name]
-    default = EnvConfig.__dataclass_fields__[name]
-    proto = default.default if default.default is not dataclasses.MISSING else default.default_factory()
+    proto = _prototype(name)
     try:
         if isinstance(proto, bool):
             if isinstance(value, str):
@@ -309,12 +330,14 @@ def _coerce(name: str, value: Any) -> Any:
             return tuple(float(x) for x in items)
         return value
     except (TypeError, ValueError):
-        raise ConfigError(f"invalid option {name}={value!r}: expected {type(proto).__name__} ({f.metadata['help']})") from None
+        allowed = _TYPE_WORDS.get(type(proto), type(proto).__name__)
+        raise ConfigError(f"invalid option {name}={value!r}: allowed {allowed} ({f.metadata['help']})") from None
+
+
+_TYPE_WORDS = {bool: "true or false", int: "an integer", float: "a number", tuple: "a list (or comma-separated values)"}
 
 
 def unknown_option_error(name: str) -> ConfigError:
-    import difflib
-
     close = difflib.get_close_matches(name, FIELDS, n=3)
     hint = f" Did you mean {', '.join(close)}?" if close else ""
     return ConfigError(f"unknown option {name!r}.{hint} Options are listed by `python experiments/evaluate.py --help`.")
@@ -346,16 +369,119 @@ def flatten(mapping: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def load_yaml(path: str | Path) -> dict[str, Any]:
-    """Read env options from a YAML file (flat or nested by section; an optional ``scenario`` key)."""
-    import yaml
+    """Read env options from a YAML file: a mapping of ``option: value``, flat or nested by section
+    (``network: {baseline_mbps: 6.5}``), with an optional ``scenario`` key. Returns the flat options.
 
+    Every name and every value's type and range is checked here, so a mistake is reported with the
+    file and, where it has one, the line: :class:`ConfigError` for a missing or unreadable file, text
+    that is not UTF-8, malformed YAML, a document that is not a mapping, an unknown or repeated
+    option, or a bad value. Checks across options (``w_latency + w_energy = 1`` ...) run when the
+    config is built, as for every other source of options."""
     p = Path(path)
+    where = f"env config file {str(p)!r}"
     if not p.is_file():
-        raise ConfigError(f"env config file {str(p)!r} does not exist")
-    data = yaml.safe_load(p.read_text()) or {}
+        raise ConfigError(f"{where} {'is not a file' if p.exists() else 'does not exist'}: give a YAML file of env options")
+    try:
+        raw = p.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"{where} cannot be read: {e.strerror or e}") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = raw.count(b"\n", 0, e.start) + 1
+        raise ConfigError(
+            f"{where}, line {line}: not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start}); save it as UTF-8"
+        ) from None
+    loader = yaml.SafeLoader(text)
+    try:
+        root = loader.get_single_node()
+        data = loader.construct_document(root) if root is not None else None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{where}{_yaml_problem(e)}") from None
+    finally:
+        loader.dispose()
+    if data is None:  # empty, or comments only
+        return {}
     if not isinstance(data, Mapping):
-        raise ConfigError(f"env config file {str(p)!r} must hold a mapping of option: value")
-    return flatten(data)
+        raise ConfigError(
+            f"{where}: holds {_kind(data)}, expected a mapping of option: value "
+            "(flat, e.g. 'edge_busy_prob: 0.3', or nested by section, e.g. 'repairs: {edge_busy_prob: 0.3}')"
+        )
+    lines = _key_lines(root, where)
+
+    def at(key: Any) -> str:
+        line = lines.get(str(key))
+        return f"{where}, line {line}" if line else where
+
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if key in SECTIONS:
+            if value is None:
+                continue
+            if not isinstance(value, Mapping):
+                raise ConfigError(f"{at(key)}: section {key!r} holds {_kind(value)}, expected a mapping of option: value")
+            items = list(value.items())
+        else:
+            items = [(key, value)]
+        for name, v in items:
+            if name == "scenario" and key == "scenario":
+                if not isinstance(v, str):
+                    raise ConfigError(f"{at(name)}: scenario={v!r} must be a preset name (a string)")
+                out[name] = v
+                continue
+            if not isinstance(name, str) or name not in FIELDS:
+                raise ConfigError(f"{at(name)}: {unknown_option_error(str(name))}")
+            try:
+                check_option(name, _coerce(name, v))
+            except ConfigError as e:
+                raise ConfigError(f"{at(name)}: {e}") from None
+            out[name] = v
+    return out
+
+
+def _key_lines(root: Any, where: str) -> dict[str, int]:
+    """Line (1-based) of each option of a YAML document, top level and inside sections; raise
+    :class:`ConfigError` for an option given twice."""
+    lines: dict[str, int] = {}
+    sections: dict[str, int] = {}
+
+    def visit(node: Any, in_section: bool) -> None:
+        for key_node, value_node in node.value:
+            if not isinstance(key_node, yaml.ScalarNode):
+                continue
+            key, line = key_node.value, key_node.start_mark.line + 1
+            seen, what = (sections, "section") if not in_section and key in SECTIONS else (lines, "option")
+            if key in seen:
+                raise ConfigError(f"{where}, line {line}: {what} {key!r} given twice (lines {seen[key]} and {line}); keep one")
+            seen[key] = line
+            if seen is sections and isinstance(value_node, yaml.MappingNode):
+                visit(value_node, True)
+
+    if isinstance(root, yaml.MappingNode):
+        visit(root, False)
+    return {**sections, **lines}
+
+
+def _yaml_problem(e: yaml.YAMLError) -> str:
+    """``, line L, column C: malformed YAML: what`` from a PyYAML error (its marks are 0-based)."""
+    mark, context, context_mark = (getattr(e, k, None) for k in ("problem_mark", "context", "context_mark"))
+    at = f", line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    what = getattr(e, "problem", None) or str(e)
+    if context:
+        started = f" at line {context_mark.line + 1}, column {context_mark.column + 1}" if context_mark is not None else ""
+        what = f"{context}{started}, {what}" if what.startswith("but ") else f"{context}{started}: {what}"
+    return f"{at}: malformed YAML: {what}"
+
+
+def _kind(value: Any) -> str:
+    """How a YAML value reads in a message: ``a list``, ``a string``, ``a number`` ..."""
+    if isinstance(value, bool):
+        return f"the boolean {value}"
+    if isinstance(value, (int, float)):
+        return f"the number {value!r}"
+    if isinstance(value, str):
+        return f"the string {value!r}"
+    return {list: "a list", dict: "a mapping"}.get(type(value), f"a {type(value).__name__}")
 
 
 def add_env_args(parser: argparse.ArgumentParser) -> None:

@@ -3,8 +3,9 @@
 A model draws link states in blocks of steps, from the env's own generator, as a
 :class:`NetworkTrace` for steps ``start..stop-1`` (the state at ``t = 0`` is the one the first
 observation shows). The env asks for the blocks in order, so the episode is a pure function of the
-seed; the env turns each block into Python lists once, so ``step`` only indexes lists. New models (Markov regimes, recorded traces) implement the same
-:class:`NetworkModel` interface and register in :data:`NETWORK_MODELS`.
+seed; the env turns each block into Python lists once, so ``step`` only indexes lists. New models
+(Markov regimes, recorded traces) implement the same :class:`NetworkModel` interface and register in
+:data:`NETWORK_MODELS`.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ class NetworkModel(Protocol):
 
 
 class SinusoidNetwork:
-    """The paper's noisy sinusoid (eq. 1, 5), as in the released simulator (SPEC section 2).
+    """The paper's noisy sinusoid (eq. 1, 5), as in the released simulator (``docs/simulator.md#network``).
 
     ``b_i(t) = max(0, baseline + amplitude sin(2 pi t / wavelength + phase_i) + N(0, noise_std))``,
     phases spread evenly over the drones; connected when ``b > threshold``; latency and loss fall

@@ -1,12 +1,13 @@
 """Scenario presets: named sets of :class:`~fv_sb3.env.config.EnvConfig` option values.
 
-Reference presets reproduce the authors' released simulator (SPEC section 8). ``paper_*`` presets
-switch on every repair of SPEC section 9 (the values the paper does not give are chosen here and
-documented in :data:`PAPER_REPAIRS`).
+Reference presets reproduce the authors' released simulator (``docs/simulator.md#presets``).
+``paper_*`` presets switch on every repair of ``docs/simulator.md#repairs`` (the values the paper
+does not give are chosen here and documented in :data:`PAPER_REPAIRS`).
 """
 
 from __future__ import annotations
 
+import difflib
 from typing import Any
 
 from fv_sb3.env.config import ConfigError, EnvConfig, build_config
@@ -73,8 +74,6 @@ def list_presets() -> list[str]:
 def make_config(scenario: str = "network_aware", **overrides: Any) -> EnvConfig:
     """Build the config of a preset with any option overridden by keyword (validated)."""
     if scenario not in PRESETS:
-        import difflib
-
         close = difflib.get_close_matches(str(scenario), PRESETS, n=1)
         hint = f" Did you mean {close[0]!r}?" if close else ""
         raise ConfigError(f"unknown scenario {scenario!r}: allowed {', '.join(PRESETS)}.{hint}")

@@ -1,4 +1,5 @@
-"""Chunks, tasks and the arrival schedule of an episode (SPEC section 3; repair 4 for ``paper``)."""
+"""Chunks, tasks and the arrival schedule of an episode (``docs/simulator.md#tasks``; repair 4 of
+``docs/simulator.md#repairs`` for ``task_model="paper"``)."""
 
 from __future__ import annotations
 
