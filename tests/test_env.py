@@ -269,6 +269,9 @@ def test_yaml_and_cli_options(tmp_path):
         ({"drone_classes": ["MPD", "XPD"]}, ["drone_classes", "MPD", "LPD"]),
         ({"n_drones": "many"}, ["n_drones='many'", "int"]),
         ({"noise_std_mbps": float("nan")}, ["noise_std_mbps=nan", "finite"]),
+        ({"reward_local": [1, 2]}, ["reward_local=[1, 2]", "a finite number"]),
+        ({"streaming": "maybe"}, ["streaming='maybe'", "true or false"]),
+        ({"priority_values": [1.0, 0.0, 0.4]}, ["priority_values=[1.0, 0.0, 0.4]", "three positive numbers"]),
     ],
 )
 def test_bad_options_are_rejected_with_their_name(kwargs, words):

@@ -131,7 +131,8 @@ class FieldVisionEnv(ParallelEnv):
     ## Agents
     ``MPD_0, MPD_1, LPD_0, LPD_1`` by default (``n_drones`` and ``drone_classes`` change it):
     high-capability drones (MPD: 20 MB/s, drain 0.005 per MB) and low-capability drones (LPD: 5 MB/s,
-    drain 0.010 per MB). ``possible_agents`` is fixed at construction; all agents end together.
+    drain 0.010 per MB), beside the shared edge server and cloud (``docs/simulator.md#entities``).
+    ``possible_agents`` is fixed at construction; all agents end together.
 
     ## Action Space
     ``Discrete(3)`` per drone, applied to the head of its queue: ``0`` local, ``1`` edge, ``2`` cloud.
@@ -178,7 +179,7 @@ class FieldVisionEnv(ParallelEnv):
 
     ## Arguments
     ``parallel_env(scenario="network_aware", obs_layout="local", render_mode=None, **options)``:
-    a preset from :func:`~fv_sb3.env.list_presets`, with any :class:`~fv_sb3.env.EnvConfig` option
+    a preset from :func:`~fv_sb3.env.list_presets` (``docs/simulator.md#presets``), with any :class:`~fv_sb3.env.EnvConfig` option
     overridden by keyword, e.g. ``parallel_env("network_aware", n_drones=8, edge_busy_prob=0.3)``.
     Or ``FieldVisionEnv(config=EnvConfig(...))``.
     ``step_lists(actions)`` is ``step`` without the dicts, for vectorised wrappers: the actions as a
