@@ -14,37 +14,44 @@ The speed-ups are a separate layer, :mod:`fv_sb3.fast`.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from sb3_contrib import MaskablePPO, RecurrentPPO
 from stable_baselines3 import PPO
 
+if TYPE_CHECKING:  # the type checker reads the mixin as the SB3 algorithm it extends
+    from stable_baselines3 import PPO as _AlgoBase
+else:
+    _AlgoBase = object
 
-class GroupLRMixin:
+
+class GroupLRMixin(_AlgoBase):
     """Per-parameter-group learning-rate scales and value-target normalisation for on-policy SB3."""
 
-    def _update_learning_rate(self, optimizers) -> None:  # type: ignore[override]
-        super()._update_learning_rate(optimizers)  # type: ignore[misc]
+    def _update_learning_rate(self, optimizers) -> None:
+        super()._update_learning_rate(optimizers)
         if not isinstance(optimizers, list):
             optimizers = [optimizers]
-        base = self.lr_schedule(self._current_progress_remaining)  # type: ignore[attr-defined]
+        base = self.lr_schedule(self._current_progress_remaining)
         for opt in optimizers:
             for group in opt.param_groups:
                 group["lr"] = base * group.get("lr_scale", 1.0)
                 if "name" in group:
-                    self.logger.record(f"train/learning_rate_{group['name']}", group["lr"])  # type: ignore[attr-defined]
+                    self.logger.record(f"train/learning_rate_{group['name']}", group["lr"])
 
     def _normalize_value_targets(self) -> None:
         """With the policy's ``normalize_value``: update the running statistics of the returns, and put the
         rollout's returns and values in normalised units (what the value head predicts)."""
-        policy = self.policy  # type: ignore[attr-defined]
+        policy = self.policy
         if getattr(policy, "normalize_value", False):
-            buf = self.rollout_buffer  # type: ignore[attr-defined]
+            buf = self.rollout_buffer
             policy.update_value_norm(buf.returns)
             buf.returns = policy.normalize_returns(buf.returns)
             buf.values = policy.normalize_returns(buf.values)
 
     def train(self) -> None:
         self._normalize_value_targets()
-        super().train()  # type: ignore[misc]
+        super().train()
 
 
 class CTDEPPO(GroupLRMixin, PPO):

@@ -33,7 +33,9 @@ def field_docs(cls: type) -> dict[str, str]:
     for klass in reversed(cls.__mro__):
         if not dataclasses.is_dataclass(klass) or klass is object:
             continue
-        body = ast.parse(textwrap.dedent(inspect.getsource(klass))).body[0].body
+        node = ast.parse(textwrap.dedent(inspect.getsource(klass))).body[0]
+        assert isinstance(node, ast.ClassDef)
+        body = node.body
         docs.update({
             node.target.id: " ".join(nxt.value.value.split())
             for node, nxt in zip(body[:-1], body[1:], strict=False)
@@ -76,7 +78,7 @@ def add_dataclass_args(
             continue
         flags = [rename.get(f.name, f"--{f.name.replace('_', '-')}"), *aliases.get(f.name, ())]
         default = _default(f)
-        named = {"metavar": flags[0].lstrip("-").replace("-", "_").upper()} if f.name in rename else {}
+        named: dict[str, Any] = {"metavar": flags[0].lstrip("-").replace("-", "_").upper()} if f.name in rename else {}
         doc = docs.get(f.name, "")
         shown = doc if default is None else f"{doc} (default: {default})"
         kind = str(f.type)
@@ -93,12 +95,12 @@ def add_dataclass_args(
 
 def dataclass_from_namespace(cls: type[T], ns: argparse.Namespace) -> T:
     """The ``cls`` instance holding the parsed values of its fields (defaults for the fields without a flag)."""
-    return cls(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(cls) if hasattr(ns, f.name)})
+    return cls(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(cls) if hasattr(ns, f.name)})  # type: ignore[arg-type]
 
 
 def settings_from(cls: type[T], args: Any, **changes: Any) -> T:
     """The ``cls`` (a base of ``args``'s class) holding ``args``'s values of its fields, then ``changes``."""
-    return cls(**{**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)}, **changes})
+    return cls(**{**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)}, **changes})  # type: ignore[arg-type]
 
 
 class ShortUsageParser(argparse.ArgumentParser):

@@ -36,7 +36,7 @@ buffers so they are saved); every method SB3 calls during rollouts returns de-no
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch as th
@@ -47,7 +47,9 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from fv_sb3.env.layout import GLOBAL_EXTRA_DIM, LOCAL_OBS_DIM, n_agents_from_obs_dim, obs_slices
+from fv_sb3.env.layout import GLOBAL_EXTRA_DIM as GLOBAL_EXTRA_DIM  # re-exported
+from fv_sb3.env.layout import LOCAL_OBS_DIM as LOCAL_OBS_DIM  # re-exported
+from fv_sb3.env.layout import n_agents_from_obs_dim, obs_slices
 
 CTDE_MODES = ("mappo", "ippo", "cppo")
 """Which slices the actor and the critic read; see the module docstring."""
@@ -61,11 +63,12 @@ def reads(mode: str) -> dict[str, tuple[str, ...]]:
     if mode not in CTDE_MODES:
         raise ValueError(f"ctde_mode={mode!r} is not allowed; allowed values: {', '.join(CTDE_MODES)}")
     central = ("global", "onehot")
-    return {
+    table: dict[str, dict[str, tuple[str, ...]]] = {
         "mappo": {"actor": ("local",), "critic": central},
         "ippo": {"actor": ("local",), "critic": ("local",)},
         "cppo": {"actor": central, "critic": central},
-    }[mode]
+    }
+    return table[mode]
 
 
 class ObsSlice(nn.Module):
@@ -150,7 +153,13 @@ class SliceExtractor(BaseFeaturesExtractor):
         return self.slice(observations)
 
 
-class CTDEMixin:
+if TYPE_CHECKING:  # the type checker reads the mixins as the SB3 policy they extend
+    from stable_baselines3.common.policies import ActorCriticPolicy as _PolicyBase
+else:
+    _PolicyBase = object
+
+
+class CTDEMixin(_PolicyBase):
     """What the three policy classes share: options, parameter groups, value normalisation.
 
     Subclasses place it first in the bases, before the SB3 policy class.
@@ -203,23 +212,23 @@ class CTDEMixin:
             return v
         return v * self.value_norm_var.sqrt() + self.value_norm_mean
 
-    def forward(self, *args: Any, **kwargs: Any):  # type: ignore[override]
-        out = super().forward(*args, **kwargs)  # type: ignore[misc]
+    def forward(self, *args: Any, **kwargs: Any):
+        out = super().forward(*args, **kwargs)
         if not self.normalize_value:
             return out
         return (out[0], self._denorm(out[1]), *out[2:])
 
     def predict_values(self, *args: Any, **kwargs: Any) -> th.Tensor:
-        return self._denorm(super().predict_values(*args, **kwargs))  # type: ignore[misc]
+        return self._denorm(super().predict_values(*args, **kwargs))
 
     # ---- actor / critic parameter groups -------------------------------------------------------
 
     def _critic_modules(self) -> list[nn.Module]:
-        mods: list[nn.Module] = [self.mlp_extractor.value_net, self.value_net]  # type: ignore[attr-defined]
+        mods: list[nn.Module] = [self.mlp_extractor.value_net, self.value_net]
         if getattr(self, "lstm_critic", None) is not None:
-            mods.append(self.lstm_critic)  # type: ignore[attr-defined]
+            mods.append(self.lstm_critic)
         if getattr(self, "critic", None) is not None:
-            mods.append(self.critic)  # type: ignore[attr-defined]
+            mods.append(self.critic)
         return mods
 
     def _make_grouped_optimizer(self, lr: float) -> None:
@@ -229,12 +238,12 @@ class CTDEMixin:
         to ``schedule(progress) * lr_scale`` at every update. Everything not in the critic (actor MLP,
         action head, actor LSTM) is in the actor group.
         """
-        kwargs = dict(self.optimizer_kwargs)  # type: ignore[attr-defined]
+        kwargs = dict(self.optimizer_kwargs)
         critic_ids = {id(p) for m in self._critic_modules() for p in m.parameters()}
-        params = list(self.parameters())  # type: ignore[attr-defined]
+        params = list(self.parameters())
         actor = [p for p in params if id(p) not in critic_ids]
         critic = [p for p in params if id(p) in critic_ids]
-        self.optimizer = self.optimizer_class(  # type: ignore[attr-defined]
+        self.optimizer = self.optimizer_class(
             [
                 {"params": actor, "lr": lr, "lr_scale": 1.0, "name": "actor"},
                 {"params": critic, "lr": lr * self.critic_lr_scale, "lr_scale": self.critic_lr_scale, "name": "critic"},

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch as th
@@ -67,7 +68,8 @@ class _RolloutTensors:
         cols = (self.actor, self.critic, self.actions, self.advantages, self.old_log_prob, self.old_values, self.returns)
         picked = [th.index_select(x, 0, perm) for x in cols]
         masks = None if self.masks is None else th.index_select(self.masks, 0, perm)
-        return _RolloutTensors(self.n, *picked, masks=masks)
+        actor, critic, actions, advantages, old_log_prob, old_values, returns = picked
+        return _RolloutTensors(self.n, actor, critic, actions, advantages, old_log_prob, old_values, returns, masks)
 
 
 @dataclass
@@ -84,7 +86,13 @@ class _UpdateStats:
     """the last minibatch's"""
 
 
-class FastOnPolicyMixin:
+if TYPE_CHECKING:  # the type checker reads the mixin as the SB3 algorithm it extends
+    from stable_baselines3 import PPO as _AlgoBase
+else:
+    _AlgoBase = object
+
+
+class FastOnPolicyMixin(_AlgoBase):
     """``collect_rollouts`` and ``train`` of SB3's PPO (and sb3-contrib's MaskablePPO), same math, lighter.
 
     What is learned does not change: the same losses in the same order, the same minibatches (one
@@ -130,12 +138,15 @@ class FastOnPolicyMixin:
     flush_denormal: bool = True
     """flush denormal floats to zero during ``learn`` (:func:`fv_sb3.runtime.flush_denormal`; restored after)"""
 
-    def learn(self, *args, **kwargs):  # type: ignore[override]
+    _last_obs: Any  # SB3's, declared for the type checker
+    _last_episode_starts: Any
+
+    def learn(self, *args, **kwargs):
         with flush_denormal(self.fast and self.flush_denormal):
-            return super().learn(*args, **kwargs)  # type: ignore[misc]
+            return super().learn(*args, **kwargs)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_flat_adam_driver", "_rollout_mlps"]  # type: ignore[misc]
+        return [*super()._excluded_save_params(), "_flat_adam_driver", "_rollout_mlps"]
 
     def _flat_adam(self, optimizer) -> FlatAdam | None:
         """The flat-buffer Adam driver of ``optimizer``, or None where it would not be torch's update exactly."""
@@ -149,7 +160,7 @@ class FastOnPolicyMixin:
 
     def _manual_mlps(self, params: list[th.Tensor]) -> tuple[ReluMLP, ReluMLP] | None:
         """The actor's and the critic's :class:`ReluMLP`, or None where autograd must run them."""
-        p = self.policy  # type: ignore[attr-defined]
+        p = self.policy
         mlp = p.mlp_extractor
         branches = ((mlp.policy_net, p.action_net), (mlp.value_net, p.value_net))
         if not self.manual_mlp or not all(ReluMLP.supported(body, head) for body, head in branches):
@@ -166,15 +177,15 @@ class FastOnPolicyMixin:
         p = getattr(self, "policy", None)
         if not getattr(self, "fast", False) or not isinstance(p, (CTDEActorCriticPolicy, CTDEMaskablePolicy)):
             return False
-        buf_ok = type(self.rollout_buffer) is (self._fast_buffer_class() or RolloutBuffer)  # type: ignore[attr-defined]
+        buf_ok = type(self.rollout_buffer) is (self._fast_buffer_class() or RolloutBuffer)
         return (
             buf_ok
-            and isinstance(self.action_space, spaces.Discrete)  # type: ignore[attr-defined]
+            and isinstance(self.action_space, spaces.Discrete)
             and not getattr(self, "use_sde", False)
             and p.share_features_extractor
             and type(p.features_extractor) is FlattenExtractor
             and not p.mlp_extractor.sliced_inputs
-            and len(self.observation_space.shape) == 1  # type: ignore[attr-defined]
+            and len(self.observation_space.shape) == 1
         )
 
     def _fast_buffer_class(self):
@@ -184,11 +195,11 @@ class FastOnPolicyMixin:
 
     def _branches(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Actor and critic inputs of a batch of CTDE observations (the MlpExtractor's own slicing)."""
-        mlp = self.policy.mlp_extractor  # type: ignore[attr-defined]
+        mlp = self.policy.mlp_extractor
         return mlp.actor_slice(obs), mlp.critic_slice(obs)
 
     def _values(self, critic_in: th.Tensor) -> th.Tensor:
-        p = self.policy  # type: ignore[attr-defined]
+        p = self.policy
         return p.value_net(p.mlp_extractor.value_net(critic_in))
 
     def _act(self, obs: th.Tensor, masks: th.Tensor | None, values: bool = True) -> tuple[th.Tensor, th.Tensor | None, th.Tensor]:
@@ -196,7 +207,7 @@ class FastOnPolicyMixin:
 
         :param values: compute the values (else None: the rollout computes them after the last step)
         """
-        p = self.policy  # type: ignore[attr-defined]
+        p = self.policy
         mlps = self.__dict__.get("_rollout_mlps")
         if mlps is None:
             a_in, c_in = self._branches(obs)
@@ -216,8 +227,10 @@ class FastOnPolicyMixin:
 
     def _rollout_values(self, obs: th.Tensor) -> th.Tensor:
         """De-normalised values of one step's observations through the manual critic MLP."""
-        p = self.policy  # type: ignore[attr-defined]
-        return p._denorm(self._rollout_mlps[1].forward(p.mlp_extractor.critic_slice.forward(obs))[0])
+        p = self.policy
+        mlps = self._rollout_mlps
+        assert mlps is not None, "the manual critic runs only where _manual_mlps built it"
+        return p._denorm(mlps[1].forward(p.mlp_extractor.critic_slice.forward(obs))[0])
 
     # ---- rollouts ----------------------------------------------------------------------------------
 
@@ -227,11 +240,11 @@ class FastOnPolicyMixin:
     def _fast_rollout_args_ok(self, args: tuple, kwargs: dict) -> bool:
         return not args and not kwargs
 
-    def collect_rollouts(self, env, callback, rollout_buffer, n_rollout_steps: int, *args, **kwargs) -> bool:  # type: ignore[override]
+    def collect_rollouts(self, env, callback, rollout_buffer, n_rollout_steps: int, *args, **kwargs) -> bool:
         if not self._fast_rollout_args_ok(args, kwargs) or not self._fast_applicable():
-            return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps, *args, **kwargs)  # type: ignore[misc]
-        assert self._last_obs is not None, "No previous observation was provided"  # type: ignore[attr-defined]
-        policy = self.policy  # type: ignore[attr-defined]
+            return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps, *args, **kwargs)
+        assert self._last_obs is not None, "No previous observation was provided"
+        policy = self.policy
         policy.set_training_mode(False)
         self._rollout_mlps = self._manual_mlps(list(policy.parameters()))
         # with the manual MLPs, the values of a step are computed after the rollout, step by step with
@@ -243,21 +256,21 @@ class FastOnPolicyMixin:
         callback.on_rollout_start()
         buf = rollout_buffer
         n_envs = env.num_envs
-        gamma = self.gamma  # type: ignore[attr-defined]
+        gamma = self.gamma
         while n_steps < n_rollout_steps:
             action_masks = self._rollout_masks(env)
             with th.no_grad():
-                obs_tensor = th.as_tensor(self._last_obs)  # type: ignore[attr-defined]
+                obs_tensor = th.as_tensor(self._last_obs)
                 m = None if action_masks is None else th.as_tensor(action_masks, dtype=th.bool).reshape(n_envs, -1)
                 actions_t, values, log_probs = self._act(obs_tensor, m, values=not defer_values)
             actions = actions_t.numpy()
             clipped_actions = actions
             new_obs, rewards, dones, infos = env.step(clipped_actions)
-            self.num_timesteps += n_envs  # type: ignore[attr-defined]
+            self.num_timesteps += n_envs
             callback.update_locals(locals())
             if not callback.on_step():
                 return False
-            self._update_info_buffer(infos, dones)  # type: ignore[attr-defined]
+            self._update_info_buffer(infos, dones)
             n_steps += 1
             actions = actions.reshape(-1, 1)
             if dones.any():
@@ -271,11 +284,11 @@ class FastOnPolicyMixin:
                             terminal_value = policy._denorm(self._values(self._branches(term)[1]))[0]
                         rewards[i] += gamma * terminal_value
             pos = buf.pos
-            buf.observations[pos] = self._last_obs  # type: ignore[attr-defined]
+            buf.observations[pos] = self._last_obs
             buf.actions[pos] = actions
             buf.rewards[pos] = rewards
-            buf.episode_starts[pos] = self._last_episode_starts  # type: ignore[attr-defined]
-            if not defer_values:
+            buf.episode_starts[pos] = self._last_episode_starts
+            if values is not None:  # else computed after the rollout's last step
                 buf.values[pos] = values.numpy().reshape(-1)
             buf.log_probs[pos] = log_probs.numpy()
             if action_masks is not None:
@@ -283,8 +296,8 @@ class FastOnPolicyMixin:
             buf.pos += 1
             if buf.pos == buf.buffer_size:
                 buf.full = True
-            self._last_obs = new_obs  # type: ignore[attr-defined]
-            self._last_episode_starts = dones  # type: ignore[attr-defined]
+            self._last_obs = new_obs
+            self._last_episode_starts = dones
         with th.no_grad():
             if defer_values:
                 observations = th.as_tensor(buf.observations)
@@ -321,27 +334,27 @@ class FastOnPolicyMixin:
             values_pred = old_values + th.clamp(values - old_values, -clip_range_vf, clip_range_vf)
         value_loss = F.mse_loss(returns, values_pred)
         entropy_loss = -th.mean(entropy)
-        loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss  # type: ignore[attr-defined]
+        loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
         return dict(loss=loss, policy_loss=policy_loss, value_loss=value_loss, entropy_loss=entropy_loss, ratio=ratio,
                     log_prob=log_prob)
 
     def train(self) -> None:
         if not self._fast_applicable():
-            return super().train()  # type: ignore[misc]
-        self._normalize_value_targets()  # type: ignore[attr-defined]
-        policy = self.policy  # type: ignore[attr-defined]
+            return super().train()
+        self._normalize_value_targets()
+        policy = self.policy
         policy.set_training_mode(True)
-        self._update_learning_rate(policy.optimizer)  # type: ignore[attr-defined]
-        progress = self._current_progress_remaining  # type: ignore[attr-defined]
-        clip_range = self.clip_range(progress)  # type: ignore[attr-defined]
-        clip_range_vf = self.clip_range_vf(progress) if self.clip_range_vf is not None else None  # type: ignore[attr-defined]
+        self._update_learning_rate(policy.optimizer)
+        progress = self._current_progress_remaining
+        clip_range = self.clip_range(progress)
+        clip_range_vf = self.clip_range_vf(progress) if self.clip_range_vf is not None else None
         data = self._rollout_tensors()
         params = list(policy.parameters())
         flat = self._flat_adam(policy.optimizer)
         manual = self._manual_mlps(params)
         head = None  # the loss's gradient by hand where it is PPO's plain loss: no action masks, no value clipping
         if manual is not None and data.masks is None and clip_range_vf is None and self.manual_loss:
-            head = PPOLossGrad(clip_range, self.ent_coef, self.vf_coef)  # type: ignore[attr-defined]
+            head = PPOLossGrad(clip_range, self.ent_coef, self.vf_coef)
         epoch_fn = self._scripted_epoch() if head is not None and flat is not None and flat.together() else None
         if epoch_fn is not None:
             assert manual is not None and head is not None and flat is not None
@@ -357,7 +370,7 @@ class FastOnPolicyMixin:
     def _rollout_tensors(self) -> _RolloutTensors:
         """The rollout as flat tensors, converted once per update (what ``RolloutBuffer.get`` does once per
         rollout; the buffer is left in the same state)."""
-        buf = self.rollout_buffer  # type: ignore[attr-defined]
+        buf = self.rollout_buffer
         names = ["observations", "actions", "values", "log_probs", "advantages", "returns"]
         if hasattr(buf, "action_masks"):
             names.append("action_masks")
@@ -390,26 +403,26 @@ class FastOnPolicyMixin:
     def _scripted_epochs(self, epoch_fn, data: _RolloutTensors, manual: tuple[ReluMLP, ReluMLP], head: PPOLossGrad,
                          flat: FlatAdam, clip_range: float) -> _UpdateStats:
         """Every epoch's minibatches in TorchScript: the loop of :meth:`_python_epochs` with every piece manual."""
-        grads = [p.grad for p in self.policy.parameters()]  # type: ignore[attr-defined]
+        grads = [p.grad for p in self.policy.parameters()]
         mlp_lists = [[m.biases, m.weights_t, m.weights, m.w_grads, m.b_grad_rows] for m in manual]
-        kl_limit = float("inf") if self.target_kl is None else 1.5 * self.target_kl  # type: ignore[attr-defined]
+        kl_limit = float("inf") if self.target_kl is None else 1.5 * self.target_kl
         adam_args = flat.foreach_args()
         rows: list[th.Tensor] = []
         approx_kl: list[th.Tensor] = []
-        for epoch in range(self.n_epochs):  # type: ignore[attr-defined]
+        for epoch in range(self.n_epochs):
             ep = data.permuted(th.as_tensor(np.random.permutation(data.n)))  # the same draw as RolloutBuffer.get
             with th.no_grad(), th.jit.optimized_execution(False):
                 epoch_rows, continue_training = epoch_fn(
                     ep.actor, ep.critic, ep.actions, ep.advantages, ep.old_log_prob, ep.returns,
-                    self.batch_size, bool(self.normalize_advantage), not self._normalize_single_minibatch(),  # type: ignore[attr-defined]
-                    mlp_lists[0], mlp_lists[1], float(clip_range), float(self.ent_coef), float(self.vf_coef),  # type: ignore[attr-defined]
-                    head._zero, grads, float(self.max_grad_norm), kl_limit, *adam_args,  # type: ignore[attr-defined]
+                    self.batch_size, bool(self.normalize_advantage), not self._normalize_single_minibatch(),
+                    mlp_lists[0], mlp_lists[1], float(clip_range), float(self.ent_coef), float(self.vf_coef),
+                    head._zero, grads, float(self.max_grad_norm), kl_limit, *adam_args,
                 )
             rows.extend(epoch_rows)
             approx_kl = [x[4] for x in epoch_rows]
-            self._n_updates += 1  # type: ignore[attr-defined]
+            self._n_updates += 1
             if not continue_training:
-                if self.verbose >= 1:  # type: ignore[attr-defined]
+                if self.verbose >= 1:
                     print(f"Early stopping at step {epoch} due to reaching max kl: {epoch_rows[-1][4].item():.2f}")
                 break
         table = th.stack(rows)
@@ -420,17 +433,17 @@ class FastOnPolicyMixin:
                        manual: tuple[ReluMLP, ReluMLP] | None, head: PPOLossGrad | None, clip_range: float,
                        clip_range_vf: float | None) -> _UpdateStats:
         """SB3's epochs and minibatches, each piece manual where it applies, else autograd's."""
-        policy = self.policy  # type: ignore[attr-defined]
+        policy = self.policy
         mlp = policy.mlp_extractor
         stepper = policy.optimizer if flat is None else flat  # the same zero_grad() and step()
         grads = [p.grad for p in params]
         flat_grads = None if flat is None else flat.flat_grads()
-        normalize = self.normalize_advantage  # type: ignore[attr-defined]
-        bs = self.batch_size  # type: ignore[attr-defined]
-        target_kl = self.target_kl  # type: ignore[attr-defined]
+        normalize = self.normalize_advantage
+        bs = self.batch_size
+        target_kl = self.target_kl
         stats = _UpdateStats()
         continue_training = True
-        for epoch in range(self.n_epochs):  # type: ignore[attr-defined]
+        for epoch in range(self.n_epochs):
             stats.approx_kl = []
             # the epoch's minibatches are consecutive slices of the permuted rollout: one gather per
             # tensor per epoch instead of one per minibatch (the same rows, the same values)
@@ -469,13 +482,13 @@ class FastOnPolicyMixin:
                 stats.loss = loss
                 if target_kl is not None and approx_kl_div.item() > 1.5 * target_kl:
                     continue_training = False
-                    if self.verbose >= 1:  # type: ignore[attr-defined]
+                    if self.verbose >= 1:
                         print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div.item():.2f}")
                     break
                 if manual is None:
                     stepper.zero_grad()
                     loss.backward()
-                    th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)  # type: ignore[attr-defined]
+                    th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
                 else:
                     if head is not None:
                         grad_logits, grad_values = out["grad_logits"], out["grad_values"]
@@ -483,21 +496,21 @@ class FastOnPolicyMixin:
                         grad_logits, grad_values = th.autograd.grad(loss, (raw_logits, raw_values))
                     manual[0].backward(grad_logits, actor_inputs)  # overwrites every .grad: no zero_grad
                     manual[1].backward(grad_values, critic_inputs)
-                    clip_grad_norm_(grads, self.max_grad_norm, flat_grads)  # type: ignore[attr-defined]
+                    clip_grad_norm_(grads, self.max_grad_norm, flat_grads)
                 stepper.step()
-            self._n_updates += 1  # type: ignore[attr-defined]
+            self._n_updates += 1
             if not continue_training:
                 break
         return stats
 
     def _log_update(self, stats: _UpdateStats, clip_range: float, clip_range_vf: float | None) -> None:
         """SB3's ``train/*`` records, from the per-minibatch tensors (converted once, not per minibatch)."""
-        buf = self.rollout_buffer  # type: ignore[attr-defined]
+        buf = self.rollout_buffer
 
         def mean(xs: list[th.Tensor]) -> float:  # = np.mean of the per-minibatch .item() floats
             return float(np.mean(th.stack(xs).numpy().astype(np.float64))) if xs else float("nan")
 
-        log = self.logger  # type: ignore[attr-defined]
+        log = self.logger
         log.record("train/entropy_loss", mean(stats.entropy_loss))
         log.record("train/policy_gradient_loss", mean(stats.policy_loss))
         log.record("train/value_loss", mean(stats.value_loss))
@@ -506,7 +519,7 @@ class FastOnPolicyMixin:
         if stats.loss is not None:
             log.record("train/loss", stats.loss.item())
         log.record("train/explained_variance", explained_variance(buf.values.flatten(), buf.returns.flatten()))
-        log.record("train/n_updates", self._n_updates, exclude="tensorboard")  # type: ignore[attr-defined]
+        log.record("train/n_updates", self._n_updates, exclude="tensorboard")
         log.record("train/clip_range", clip_range)
         if clip_range_vf is not None:
             log.record("train/clip_range_vf", clip_range_vf)
@@ -539,7 +552,7 @@ class FastCTDERecurrentPPO(CTDERecurrentPPO):
 
     flush_denormal: bool = True
 
-    def learn(self, *args, **kwargs):  # type: ignore[override]
+    def learn(self, *args, **kwargs):
         with flush_denormal(self.flush_denormal):
             return super().learn(*args, **kwargs)
 
