@@ -71,16 +71,28 @@ def resolve_policies(spec: str) -> list[str]:
             if not Path(item).is_file():
                 raise ValueError(f"--policy {item!r}: saved model file not found")
             names.append(item)
+        elif item.endswith(".onnx"):  # an exported actor (experiments/export.py)
+            from fv_sb3.onnx_policy import check_actor_file
+
+            try:
+                check_actor_file(item)
+            except (ValueError, ImportError) as exc:
+                raise ValueError(f"--policy {item!r}: {exc}") from exc
+            names.append(item)
         else:
             raise ValueError(
                 f"--policy {item!r} is not a known policy; allowed: {', '.join(HEURISTICS)}, all, "
-                "or a saved model PATH.zip (comma-separate several)"
+                "a saved model PATH.zip or an exported actor PATH.onnx (comma-separate several)"
             )
     return list(dict.fromkeys(names))
 
 
 def load_policy(name: str, args: Args) -> Any:
     """A heuristic by name, or a saved model through ``fv_sb3.deploy.policy_from_model``."""
+    if name.endswith(".onnx"):
+        from fv_sb3.onnx_policy import OnnxPolicy
+
+        return OnnxPolicy(name, deterministic=args.deterministic)
     if not name.endswith(".zip"):
         return make_policy(name, seed=args.seed)
     try:
