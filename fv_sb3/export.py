@@ -288,8 +288,11 @@ def export_bytes(model: Any, command: str = "unknown") -> bytes:
     dynamic_axes = {name: {batch_axis.get(name, 0): "batch"} for name in (*inputs, *outputs)}
     buf = io.BytesIO()
     with th.no_grad(), warnings.catch_warnings():
-        # the LSTM's initial state is an input of the graph, which is what this warning asks for
+        # the LSTM's initial state is an input of the graph, which is what its batch-size warning asks for;
+        # the tracer's notes on the LSTM's shape checks and the exporter's deprecation notes say nothing here
         warnings.filterwarnings("ignore", message="Exporting a model to ONNX with a batch_size other than 1")
+        warnings.filterwarnings("ignore", category=DeprecationWarning)
+        warnings.filterwarnings("ignore", category=th.jit.TracerWarning)
         th.onnx.export(module, _example_inputs(module), buf, input_names=list(inputs), output_names=list(outputs),
                        dynamic_axes=dynamic_axes, opset_version=OPSET, dynamo=False)
     proto = onnx.load_from_string(buf.getvalue())
