@@ -54,7 +54,7 @@ PROG = "decision_latency.py"
 def build_parser() -> argparse.ArgumentParser:
     p = ShortUsageParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", default=None, help="a saved mappo or ippo model PATH.zip (default: an untrained MAPPO actor)")
-    p.add_argument("--n", type=int, default=20_000, help="timed decisions per runtime (default: 20000)")
+    p.add_argument("--n", type=int, default=10_000, help="timed decisions per runtime (default: 10000)")
     p.add_argument("--warmup", type=int, default=500, help="untimed decisions per runtime first (default: 500)")
     return p
 
