@@ -52,6 +52,7 @@ __all__ = [
     "actor_module",
     "decode_metadata",
     "export_actor",
+    "export_bytes",
     "export_runs",
     "find_run_models",
     "read_metadata",
