@@ -16,6 +16,8 @@ its episodes with replacement. With one stratum this is the ordinary bootstrap o
   Y of the other (the Mann-Whitney U statistic over all pairs, rliable's definition with one task):
   1 when every X beats every Y, 0.5 for identical samples.
 - :func:`compare`: everything for one metric and a set of methods, plus a plain verdict.
+- :func:`bootstrap_ci` and :func:`bootstrap_diff_ci`: the ordinary percentile bootstrap over one level
+  (e.g. a run's mean KPI per training seed), of a statistic and of a difference of means.
 """
 
 from __future__ import annotations
@@ -24,10 +26,14 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
+from scipy.stats import trim_mean
 
 __all__ = [
     "as_strata",
+    "bootstrap_ci",
+    "bootstrap_diff_ci",
     "compare",
+    "iqm_along",
     "iqm",
     "probability_of_improvement",
     "stratified_bootstrap_ci",
@@ -114,9 +120,73 @@ def stratified_bootstrap_ci(
 
 
 def _trim_mean(v: np.ndarray) -> float:
-    from scipy.stats import trim_mean
-
     return float(trim_mean(v, 0.25))
+
+
+# The suite keeps its own bootstrap because ``rliable.library`` does not import with current ``arch`` / ``pandas``.
+
+
+def _tails(confidence: float) -> list[float]:
+    """The percentiles bounding a central interval of ``confidence`` (0.95 -> 2.5, 97.5)."""
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence={confidence!r} must be in (0, 1)")
+    tail = round(50 * (1 - confidence), 10)
+    return [tail, 100 - tail]
+
+
+def iqm_along(values: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Interquartile mean (25% trimmed mean) along ``axis``: the vectorised IQM for :func:`bootstrap_ci`."""
+    return trim_mean(values, 0.25, axis=axis)
+
+
+def bootstrap_ci(
+    values: Any,
+    statistic: Callable[..., Any] = np.mean,
+    reps: int = 10_000,
+    confidence: float = 0.95,
+    seed: int | np.random.Generator = 0,
+) -> tuple[float, float]:
+    """Percentile confidence interval of ``statistic`` over ``values`` (one level: values drawn with replacement).
+
+    The ``reps`` resamples are drawn at once as a ``(reps, n)`` index matrix, and ``statistic`` is
+    vectorised: it is called once as ``statistic(resamples, axis=1)`` (``np.mean``, ``np.median``,
+    :func:`iqm_along`).
+
+    :param values: one score per unit (e.g. a training run's mean over its episodes)
+    :param seed: seed of the resampling generator, or a generator to draw from (several intervals
+        from one generator in turn are reproducible as a whole)
+    :return: ``(low, high)``
+    """
+    tails = _tails(confidence)
+    x = np.asarray(values, dtype=float).ravel()
+    if x.size == 0:
+        raise ValueError("bootstrap_ci needs at least one value")
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, x.size, size=(int(reps), x.size))
+    low, high = np.percentile(np.asarray(statistic(x[idx], axis=1), dtype=float), tails)
+    return float(low), float(high)
+
+
+def bootstrap_diff_ci(
+    a: Any,
+    b: Any,
+    reps: int = 10_000,
+    confidence: float = 0.95,
+    seed: int | np.random.Generator = 0,
+) -> tuple[float, float]:
+    """Percentile confidence interval of ``mean(a) - mean(b)``, each sample resampled with replacement on its own.
+
+    :param seed: seed of the resampling generator, or a generator to draw from (see :func:`bootstrap_ci`)
+    :return: ``(low, high)``
+    """
+    tails = _tails(confidence)
+    xa, xb = np.asarray(a, dtype=float).ravel(), np.asarray(b, dtype=float).ravel()
+    if xa.size == 0 or xb.size == 0:
+        raise ValueError("bootstrap_diff_ci needs at least one value in each sample")
+    rng = np.random.default_rng(seed)
+    diffs = [rng.choice(xa, xa.size).mean() - rng.choice(xb, xb.size).mean() for _ in range(int(reps))]
+    low, high = np.percentile(diffs, tails)
+    return float(low), float(high)
 
 
 def poi_ci(x: Any, y: Any, reps: int = 2000, confidence: float = 0.95, seed: int = 0) -> tuple[float, float]:

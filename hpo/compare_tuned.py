@@ -1,6 +1,8 @@
 """Does tuning beat the paper's defaults? Retrain a study's best.yaml at the full budget and compare.
 
-    python hpo/compare_tuned.py --study-dir reports/hpo/mappo_network_aware_reward --seeds 5 --n-jobs 2
+    python hpo/compare_tuned.py --study-dir runs/hpo/mappo_network_aware_reward_v3 --seeds 5 --n-jobs 2
+    python hpo/compare_tuned.py --study-dir reports/hpo/mappo_network_aware_reward_v2 \\
+        --out reports/hpo/mappo_network_aware_reward_v2 --seeds 5 --n-jobs 2      # the study of record
 
 Trains the tuned settings (best.yaml: PPO hyperparameters and the tuned reward weights as training
 reward) and the defaults (fv_sb3/hyperparams/<method>.yml, Table II reward) for --seeds run seeds
@@ -9,32 +11,47 @@ reward) and the defaults (fv_sb3/hyperparams/<method>.yml, Table II reward) for 
 ablation's MAPPO runs). Every final policy is evaluated under the DEFAULT reward with the ablation's
 protocol: 10 episodes on env seeds 10000+i, sampled actions. Per run the KPI means are the unit; the
 comparison reports mean and IQM over runs with 95% percentile-bootstrap confidence intervals
-(10000 resamples), and the tuned - default difference of means with its bootstrap CI. Results:
-<study-dir>/comparison.json, comparison.md, and a section of summary.md.
+(10000 resamples), and the tuned - default difference of means with its bootstrap CI. Results in
+--out (default runs/hpo/<study-dir name>/, the default folder of that study): final/ (the runs),
+comparison.json, comparison.md, and the comparison section of --out's summary.md if it has one.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import multiprocessing as mp
 import sys
+from collections.abc import Sequence
 from pathlib import Path
+
+import numpy as np
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from fv_sb3 import stats  # noqa: E402
+from fv_sb3.cli import ShortUsageParser  # noqa: E402
+from fv_sb3.deploy import policy_from_model  # noqa: E402
+from fv_sb3.env import list_presets  # noqa: E402
+from fv_sb3.env.layout import EVAL_SEED_BASE, TUNING_SEED_BASE  # noqa: E402
+from fv_sb3.evaluation import evaluate  # noqa: E402
+from fv_sb3.io import atomic_write_json, atomic_write_text  # noqa: E402
+from fv_sb3.train import FINAL_MODEL, METHODS, TrainConfig, load_model, train  # noqa: E402
+from fv_sb3.tuning import setup_process  # noqa: E402
+
 METRICS = ("episode_reward_mean", "completion_rate", "on_time_rate", "battery_usage", "mean_latency")
-FINAL_SEED_BASE = 10_000
 EPISODE_KEY = {"episode_reward_mean": "episode_reward"}
+RESAMPLES = 10_000
+"""Bootstrap resamples of the run-level intervals."""
+STRATIFIED_RESAMPLES = 2_000
+"""Bootstrap resamples of the episode-level statistics (as in the ablation)."""
+SECTION = "## Tuned vs defaults at the full budget"
 
 
 def _job(args: tuple) -> dict:
     variant, seed, run_dir, method, scenario, env_steps, hp_file, env_overrides, episodes, eval_dir = args
-    import yaml  # noqa: F401
-
-    from fv_sb3.train import FINAL_MODEL, TrainConfig, load_model, train
-
     path = Path(run_dir) / FINAL_MODEL
     wall = None
     if path.exists():
@@ -45,62 +62,46 @@ def _job(args: tuple) -> dict:
                           checkpoint_freq=0, progress_bar=False, torch_threads=1)
         res = train(cfg, command=["hpo/compare_tuned.py", variant, f"seed={seed}"])
         model, wall = res["model"], res["wall_s"]
-    from fv_sb3.deploy import policy_from_model
-    from fv_sb3.evaluation import evaluate
-
     ev = evaluate(policy_from_model(model, deterministic=False), scenario=scenario, episodes=episodes,
-                  seed=FINAL_SEED_BASE, env_overrides={})
+                  seed=EVAL_SEED_BASE, env_overrides={})
     row = {"variant": variant, "seed": seed, "run_dir": run_dir, "wall_s": wall, **{m: float(ev[m]) for m in METRICS},
            "episodes": {m: [float(e[EPISODE_KEY.get(m, m)]) for e in ev["per_episode"]] for m in METRICS}}
-    Path(eval_dir).mkdir(parents=True, exist_ok=True)  # ours, also for a reused run folder
-    (Path(eval_dir) / "default_reward_eval.json").write_text(json.dumps(row, indent=2))
+    atomic_write_json(Path(eval_dir) / "default_reward_eval.json", row)  # ours, also for a reused run folder
     print(f"{variant} seed {seed}: reward {row['episode_reward_mean']:.1f}, completion {row['completion_rate']:.1f}%"
           + (f" ({wall:.0f} s)" if wall else " (reused)"), flush=True)
     return row
 
 
-def _boot(x, stat, n=10_000, rng=None):
-    import numpy as np
-
-    x = np.asarray(x, float)
-    idx = rng.integers(0, len(x), size=(n, len(x)))
-    return np.percentile([stat(x[i]) for i in idx], [2.5, 97.5])
-
-
-def compare(rows: list[dict], seed: int = 0) -> dict:
-    import numpy as np
-    from scipy.stats import trim_mean
-
+def compare(rows: Sequence[dict], seed: int = 0, stratified: bool = True) -> dict:
+    """Per metric: mean and IQM over runs of each variant with bootstrap CIs, the tuned - default difference
+    of means with its CI (one generator seeded ``seed``, drawn in that order), and, if ``stratified``, the
+    ablation's episode-level statistics (:func:`fv_sb3.stats.compare`)."""
     rng = np.random.default_rng(seed)
-    iqm = lambda v: float(trim_mean(v, 0.25))  # noqa: E731
     out: dict = {}
     for m in METRICS:
-        d = {}
+        d: dict = {}
         for variant in ("default", "tuned"):
             v = np.array([r[m] for r in rows if r["variant"] == variant])
-            d[variant] = {"runs": v.tolist(), "mean": float(v.mean()), "mean_ci": _boot(v, np.mean, rng=rng).tolist(),
-                          "iqm": iqm(v), "iqm_ci": _boot(v, iqm, rng=rng).tolist()}
+            d[variant] = {"runs": v.tolist(), "mean": float(v.mean()),
+                          "mean_ci": list(stats.bootstrap_ci(v, np.mean, reps=RESAMPLES, seed=rng)),
+                          "iqm": float(stats.iqm_along(v)),
+                          "iqm_ci": list(stats.bootstrap_ci(v, stats.iqm_along, reps=RESAMPLES, seed=rng))}
         a, b = np.array(d["tuned"]["runs"]), np.array(d["default"]["runs"])
-        diffs = [rng.choice(a, len(a)).mean() - rng.choice(b, len(b)).mean() for _ in range(10_000)]
         d["diff_mean"] = float(a.mean() - b.mean())
-        d["diff_ci"] = np.percentile(diffs, [2.5, 97.5]).tolist()
-        try:  # the ablation's statistics: stratified bootstrap over seeds then episodes, probability of improvement
-            from fv_sb3 import stats
-
+        d["diff_ci"] = list(stats.bootstrap_diff_ci(a, b, reps=RESAMPLES, seed=rng))
+        if stratified:  # the ablation's statistics: stratified bootstrap over seeds then episodes, probability of improvement
             strata = {v: [np.array(r["episodes"][m]) for r in rows if r["variant"] == v] for v in ("tuned", "default")}
-            d["stratified"] = stats.compare(strata, reference="tuned", reps=2000, seed=seed)
-        except ImportError:
-            pass
+            d["stratified"] = stats.compare(strata, reference="tuned", reps=STRATIFIED_RESAMPLES, seed=seed)
         out[m] = d
     return out
 
 
 def to_markdown(res: dict, info: dict) -> str:
-    lines = ["## Tuned vs defaults at the full budget", "",
+    lines = [SECTION, "",
              f"{info['seeds']} training seeds (0..{info['seeds'] - 1}) x {info['env_steps']} env steps per variant; each "
              f"final policy evaluated under the **default** reward, {info['episodes']} episodes on env seeds "
-             f"{FINAL_SEED_BASE}+i (sampled actions; the tuning used seeds 20000+i, so these are unseen). "
-             "Unit: a run's mean over its episodes. Brackets: 95% percentile-bootstrap CIs over runs (10000 resamples).",
+             f"{EVAL_SEED_BASE}+i (sampled actions; the tuning used seeds {TUNING_SEED_BASE}+i, so these are unseen). "
+             f"Unit: a run's mean over its episodes. Brackets: 95% percentile-bootstrap CIs over runs ({RESAMPLES} resamples).",
              f"Tuned: `{info['best']}` (trial {info.get('trial')}). Defaults: {info['defaults']}.", "",
              "| metric | default mean [CI] | tuned mean [CI] | default IQM [CI] | tuned IQM [CI] | tuned - default [CI] |",
              "|-|-|-|-|-|-|"]
@@ -130,10 +131,22 @@ def to_markdown(res: dict, info: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def with_section(summary: str, md: str) -> str:
+    """``summary`` with its comparison section replaced by ``md`` (it ends at the next ``## ``), or ``md`` appended."""
+    if SECTION in summary:
+        before, after = summary.split(SECTION, 1)
+        rest = after.split("\n## ", 1)
+        return before + md.strip() + "\n" + ("\n## " + rest[1] if len(rest) > 1 else "")
+    return summary.rstrip() + "\n\n" + md
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = ShortUsageParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--study-dir", required=True, help="output folder of hpo/tune_reward.py (holds best.yaml)")
     p.add_argument("--best", default=None, help="tuned YAML (default: <study-dir>/best.yaml)")
+    p.add_argument("--out", default=None,
+                   help="output folder (default: runs/hpo/<study-dir name>/); give the study's own folder to add the "
+                        "comparison to its summary.md")
     p.add_argument("--method", default="mappo", help="training method (default: mappo)")
     p.add_argument("--scenario", default="network_aware", help="env preset (default: network_aware)")
     p.add_argument("--seeds", type=int, default=5, help="run seeds 0..S-1 per variant (default: 5)")
@@ -145,32 +158,59 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--defaults-pattern", default="{method}_s{seed}/train",
                    help="run folder of seed S below --defaults-from (default: the ablation's {method}_s{seed}/train); "
                         "a seed without final_model.zip there is trained here")
+    return p
+
+
+def validate(a: argparse.Namespace, best: Path, out: Path) -> list[str]:
+    """Every option checked before any work starts: the messages name the option, the value and what is allowed."""
+    errors = []
+    if not best.is_file():
+        errors.append(f"--best={str(best)!r} does not exist; allowed: a tuned YAML such as <study-dir>/best.yaml "
+                      "(run hpo/tune_reward.py first)")
+    if a.method not in METHODS:
+        errors.append(f"--method={a.method!r} is not allowed; allowed: {', '.join(METHODS)}")
+    if a.scenario not in list_presets():
+        errors.append(f"--scenario={a.scenario!r} is not allowed; allowed: {', '.join(list_presets())}")
+    for opt, val, low in (("seeds", a.seeds, 2), ("n-jobs", a.n_jobs, 1), ("env-steps", a.env_steps, 1),
+                          ("episodes", a.episodes, 1)):
+        if val < low:
+            errors.append(f"--{opt}={val!r} is not allowed; allowed: an integer >= {low}")
+    if out.exists() and not out.is_dir():
+        errors.append(f"--out={str(out)!r} is a regular file; allowed: a folder (created if missing)")
+    try:
+        a.defaults_pattern.format(method=a.method, seed=0)
+    except (KeyError, IndexError, ValueError) as exc:
+        errors.append(f"--defaults-pattern={a.defaults_pattern!r} is not allowed ({exc}); allowed: a path "
+                      "with the fields {method} and {seed}")
+    if a.defaults_from is not None and not Path(a.defaults_from).is_dir():
+        errors.append(f"--defaults-from={a.defaults_from!r} is not a folder; allowed: a folder of default runs")
+    return errors
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = build_parser()
     a = p.parse_args(argv)
-    import yaml
-
-    from fv_sb3.runtime import keep_freed_memory
-
-    keep_freed_memory()  # this process and its workers are the suite's: see fv_sb3.runtime
-
     study_dir = Path(a.study_dir)
     best = Path(a.best or study_dir / "best.yaml")
-    if not best.exists():
-        p.error(f"--best {best} does not exist (run hpo/tune_reward.py first)")
-    if a.seeds < 2 or a.n_jobs < 1:
-        p.error(f"--seeds={a.seeds} must be >= 2 and --n-jobs={a.n_jobs} >= 1")
+    out = Path(a.out) if a.out else ROOT / "runs" / "hpo" / study_dir.resolve().name
+    errors = validate(a, best, out)
+    if errors:
+        p.error("; ".join(errors))
+    setup_process()  # this process and its workers are the suite's
+
     tuned_env = (yaml.safe_load(best.read_text()) or {}).get("env_overrides") or {}
     head = best.read_text().splitlines()[0]
     trial = head.split("trial ")[1].split(" ")[0] if "trial " in head else None
     jobs = []
     for s in range(a.seeds):
-        tdir = str(study_dir / "final" / "tuned" / f"seed_{s}")
+        tdir = str(out / "final" / "tuned" / f"seed_{s}")
         jobs.append(("tuned", s, tdir, a.method, a.scenario, a.env_steps, str(best), tuned_env, a.episodes, tdir))
     reused = []
     for s in range(a.seeds):
-        run_dir = eval_dir = study_dir / "final" / "default" / f"seed_{s}"
+        run_dir = eval_dir = out / "final" / "default" / f"seed_{s}"
         if a.defaults_from:
             cand = Path(a.defaults_from) / a.defaults_pattern.format(method=a.method, seed=s)
-            if (cand / "final_model.zip").exists():
+            if (cand / FINAL_MODEL).exists():
                 run_dir = cand
                 reused.append(str(cand))
         jobs.append(("default", s, str(run_dir), a.method, a.scenario, a.env_steps, None, {}, a.episodes, str(eval_dir)))
@@ -181,27 +221,17 @@ def main(argv: list[str] | None = None) -> int:
     if a.n_jobs == 1:
         rows = [_job(j) for j in jobs]
     else:
-        import multiprocessing as mp
-
-        with mp.get_context("spawn").Pool(a.n_jobs, maxtasksperchild=1, initializer=keep_freed_memory) as pool:
+        with mp.get_context("spawn").Pool(a.n_jobs, maxtasksperchild=1, initializer=setup_process) as pool:
             rows = pool.map(_job, jobs, chunksize=1)
     res = compare(rows)
     info = {"seeds": a.seeds, "env_steps": a.env_steps, "episodes": a.episodes, "best": str(best), "trial": trial,
             "defaults": defaults_desc, "wall_s": {r["variant"] + f"_{r['seed']}": r["wall_s"] for r in rows}}
-    (study_dir / "comparison.json").write_text(json.dumps({"info": info, "runs": rows, "stats": res}, indent=2))
+    atomic_write_json(out / "comparison.json", {"info": info, "runs": rows, "stats": res})
     md = to_markdown(res, info)
-    (study_dir / "comparison.md").write_text(md)
-    summary = study_dir / "summary.md"
+    atomic_write_text(out / "comparison.md", md)
+    summary = out / "summary.md"
     if summary.exists():
-        text = summary.read_text()
-        marker = "## Tuned vs defaults at the full budget"
-        if marker in text:  # replace the old section (it ends at the next "## ")
-            before, after = text.split(marker, 1)
-            rest = after.split("\n## ", 1)
-            text = before + md.strip() + "\n" + ("\n## " + rest[1] if len(rest) > 1 else "")
-        else:
-            text = text.rstrip() + "\n\n" + md
-        summary.write_text(text)
+        atomic_write_text(summary, with_section(summary.read_text(), md))
     print(md)
     return 0
 

@@ -6,7 +6,7 @@
     python hpo/tune_reward.py --multi-objective --trials 50        # completion vs battery usage, Pareto front
     python hpo/tune_reward.py --storage postgresql://user@host/db --study-name s1 --trials 200   # on each machine
     python hpo/tune_reward.py --quick --trials 3                   # smoke test
-    optuna-dashboard sqlite:///reports/hpo/<study>/study.db        # follow a study live
+    optuna-dashboard sqlite:///runs/hpo/<study>/study.db           # follow a study live
 
 Each trial samples the reward coefficients and the eq. 3 weight w_L (w_E = 1 - w_L) and PPO's actor and
 critic learning rates, epochs, batch size, rollout length, entropy coefficient, GAE lambda, clip range
@@ -15,30 +15,47 @@ runs of --env-steps each, and scores them under the scenario's DEFAULT reward on
 20000+i (never the sampled reward: the objective must not move with the weights being tuned).
 Intermediate evaluations (--n-evaluations per run) feed the pruner. A diverged (NaN) trial is pruned,
 a failing one recorded as failed; neither stops the study. Ctrl-C marks the running trial failed and
-keeps the finished ones; a rerun continues.
+keeps the finished ones; a rerun continues. A trial left running by a killed worker is marked failed
+at the next start.
 
 --trials is the study's target: trials that finished (complete, pruned, or failed by an error of
 their own) count towards it; a trial interrupted by Ctrl-C or lost with its process does not.
 
-Outputs in --out (default reports/hpo/<study>/): best.yaml (for experiments/train.py --hyperparams:
-PPO in a zoo `default:` block, the reward weights in `env_overrides:`), trials.csv, history.png,
-importances.png, pareto.png (multi-objective, with pareto/trial_<n>.yaml), summary.md,
-invocations.json (wall-clock of each run) and each trial run's folder with TensorBoard events under
-trials/trial_<n>/seed_<k>/tb (tensorboard --logdir <out>/trials).
+The default study is <method>_<scenario>_<objective>_v3 in runs/hpo/<study>/ (not under version
+control). The studies of record in reports/hpo/ are only written with an explicit --out (and their
+--study-name). Outputs in --out: best.yaml (for experiments/train.py --hyperparams: PPO in a zoo
+`default:` block, the reward weights in `env_overrides:`), trials.csv, history.png, importances.png,
+pareto.png (multi-objective, with pareto/trial_<n>.yaml), summary.md, invocations.json (wall-clock
+of each run) and each trial run's folder with TensorBoard events under trials/trial_<n>/seed_<k>/tb
+(tensorboard --logdir <out>/trials).
 """
 
 from __future__ import annotations
 
+import argparse
+import importlib.util
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+import optuna
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from fv_sb3.cli import add_dataclass_args, dataclass_from_namespace, settings_from  # noqa: E402
+from fv_sb3 import tuning  # noqa: E402
+from fv_sb3.cli import (  # noqa: E402
+    ShortUsageParser,
+    add_dataclass_args,
+    dataclass_from_namespace,
+    explicit_dests,
+    settings_from,
+)
+from fv_sb3.env import list_presets  # noqa: E402
+from fv_sb3.train import METHODS  # noqa: E402
 from fv_sb3.tuning import TuneSettings  # noqa: E402
 
 
@@ -47,7 +64,7 @@ class Args(TuneSettings):
     """The command line: :class:`fv_sb3.tuning.TuneSettings`'s options (defined there), then this script's own."""
 
     out: str | None = None
-    """output folder; default reports/hpo/<study>/"""
+    """output folder; default runs/hpo/<study>/ (the studies of record in reports/hpo/ take an explicit --out)"""
     trials: int = 50
     """target number of finished trials of the study (alias --n-trials); a rerun continues up to it"""
     n_jobs: int = 1
@@ -55,7 +72,7 @@ class Args(TuneSettings):
     storage: str | None = None
     """Optuna storage URL; default sqlite:///<out>/study.db; a postgresql:// URL lets several machines share the study"""
     study_name: str | None = None
-    """study name; default <method>_<scenario>_<objective> (or _mo for --multi-objective)"""
+    """study name; default <method>_<scenario>_<objective>_v3 (mo for --multi-objective, _quick appended with --quick)"""
     sampler: str = "tpe"
     """tpe | random | cmaes (cmaes needs the cmaes package; not with --multi-objective)"""
     pruner: str | None = None
@@ -65,7 +82,7 @@ class Args(TuneSettings):
     tune: str = "both"
     """both | reward | ppo: what the trials sample (the other part stays at its default)"""
     quick: bool = False
-    """smoke test: 2048 env steps, 2 evaluations, 3 episodes, 4 env copies (overrides those flags)"""
+    """smoke test: 2048 env steps, 2 evaluations, 3 episodes, 4 env copies (an option given explicitly wins)"""
     timeout: float | None = None
     """stop starting new trials after this many seconds (per worker)"""
     seed: int = 0
@@ -77,33 +94,56 @@ class Args(TuneSettings):
 NOT_FLAGS = ("tune_reward", "tune_ppo", "tensorboard")
 """TuneSettings fields given by --tune and --no-tensorboard."""
 ALIASES = {"trials": ["--n-trials"]}
+QUICK = {"env_steps": 2048, "n_evaluations": 2, "eval_episodes": 3, "n_envs": 4}
+"""What ``--quick`` sets, for each of these options not given on the command line."""
 
 
-def build_parser():
-    import argparse
-
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def build_parser() -> argparse.ArgumentParser:
+    parser = ShortUsageParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_dataclass_args(parser, Args, aliases=ALIASES, exclude=NOT_FLAGS)
     return parser
 
 
-def validate(args: Args) -> list[str]:
-    """Every option checked before any work starts: the messages name the option, the value and what is allowed."""
-    from fv_sb3.env import list_presets
-    from fv_sb3.train import METHODS
-    from fv_sb3.tuning import OBJECTIVES, PRUNERS, SAMPLERS
+def parse(argv: Sequence[str] | None = None) -> tuple[argparse.ArgumentParser, Args]:
+    """The parser and the parsed options, ``--quick``'s presets applied to the options not given explicitly."""
+    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = dataclass_from_namespace(Args, parser.parse_args(argv))
+    if args.quick:
+        given = explicit_dests(parser, argv)
+        for name, value in QUICK.items():
+            if name not in given:
+                setattr(args, name, value)
+    return parser, args
 
+
+def _out_problem(out: Path) -> str | None:
+    if out.exists() and not out.is_dir():
+        return f"--out={str(out)!r} is a regular file; allowed: a folder (created if missing)"
+    existing = out
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        return f"--out={str(out)!r} is under {existing}, a regular file; allowed: a folder (created if missing)"
+    return None
+
+
+def validate(args: Args) -> list[str]:
+    """Every option checked before any work starts: the messages name the option, the value and what is allowed.
+
+    The ``--storage`` URL is checked last, and only when every other option is right (its SQLite folder
+    is created by the check)."""
     errors = []
 
     def bad(opt, val, allowed):
         errors.append(f"--{opt}={val!r} is not allowed; allowed: {allowed}")
 
-    if args.sampler not in SAMPLERS:
-        bad("sampler", args.sampler, ", ".join(SAMPLERS))
-    if args.pruner is not None and args.pruner not in PRUNERS:
-        bad("pruner", args.pruner, ", ".join(PRUNERS))
-    if args.objective not in OBJECTIVES:
-        bad("objective", args.objective, ", ".join(OBJECTIVES))
+    if args.sampler not in tuning.SAMPLERS:
+        bad("sampler", args.sampler, ", ".join(tuning.SAMPLERS))
+    if args.pruner is not None and args.pruner not in tuning.PRUNERS:
+        bad("pruner", args.pruner, ", ".join(tuning.PRUNERS))
+    if args.objective not in tuning.OBJECTIVES:
+        bad("objective", args.objective, ", ".join(tuning.OBJECTIVES))
     if args.method not in METHODS:
         bad("method", args.method, ", ".join(METHODS))
     if args.scenario not in list_presets():
@@ -123,68 +163,73 @@ def validate(args: Args) -> list[str]:
             bad("pruner", args.pruner, "none with --multi-objective (Optuna does not prune multi-objective studies)")
         if args.sampler == "cmaes":
             bad("sampler", args.sampler, "tpe or random with --multi-objective (CMA-ES is single-objective)")
-    if args.sampler == "cmaes":
-        try:
-            import cmaes  # noqa: F401
-        except ImportError:
-            errors.append("--sampler=cmaes needs the cmaes package: pip install cmaes")
-    if args.storage is not None and "://" not in args.storage:
-        bad("storage", args.storage, "an SQLAlchemy URL such as sqlite:///path/study.db or postgresql://user:pw@host/db")
-    if args.storage is not None and args.storage.startswith("postgresql"):
-        import importlib.util
-
-        if not any(importlib.util.find_spec(m) for m in ("psycopg2", "psycopg")):
-            errors.append("--storage=postgresql://... needs a driver: pip install psycopg2-binary (or fv_sb3[postgres])")
+    if args.sampler == "cmaes" and importlib.util.find_spec("cmaes") is None:
+        errors.append("--sampler=cmaes needs the cmaes package: pip install cmaes")
+    if args.out is not None and (problem := _out_problem(Path(args.out))):
+        errors.append(problem)
+    if not errors and args.storage is not None and (problem := tuning.storage_problem(args.storage)):
+        errors.append(problem)
     return errors
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    ns = parser.parse_args(argv)
-    args = dataclass_from_namespace(Args, ns)
+def study_and_out(args: Args) -> tuple[str, Path]:
+    """The study name (default :func:`fv_sb3.tuning.default_study_name`) and the output folder (default
+    ``runs/hpo/<study>/``, outside version control)."""
+    study_name = args.study_name or tuning.default_study_name(args.method, args.scenario, args.objective,
+                                                              args.multi_objective, args.quick)
+    return study_name, Path(args.out) if args.out else ROOT / "runs" / "hpo" / study_name
 
-    from fv_sb3.runtime import keep_freed_memory
 
-    keep_freed_memory()  # this process is the suite's: see fv_sb3.runtime
+def main(argv: Sequence[str] | None = None, objective_factory: tuning.ObjectiveFactory = tuning.Objective) -> int:
+    """Run the study the command line ``argv`` describes.
+
+    :param objective_factory: builds each worker's objective from the settings (default
+        :class:`fv_sb3.tuning.Objective`; picklable for ``--n-jobs`` > 1)
+    :return: the exit status: 0 done, 1 a worker process failed before the target, 130 interrupted
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser, args = parse(argv)
     errors = validate(args)
     if errors:
         parser.error("; ".join(errors))
 
     # ---- derived values ----
-    if args.quick:
-        args.env_steps, args.n_evaluations, args.eval_episodes, args.n_envs = 2048, 2, 3, args.n_envs or 4
     pruner = args.pruner or ("none" if args.multi_objective else "median")
-    tag = "mo" if args.multi_objective else args.objective
-    study_name = args.study_name or f"{args.method}_{args.scenario}_{tag}" + ("_quick" if args.quick else "")
-    out = Path(args.out or ROOT / "reports" / "hpo" / study_name)
-    out.mkdir(parents=True, exist_ok=True)
+    study_name, out = study_and_out(args)
 
-    import optuna
+    def make_out() -> None:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            parser.error(f"--out={str(out)!r} cannot be created ({exc.strerror or exc}); allowed: a folder this user can write")
 
-    from fv_sb3 import tuning
-
+    if args.storage is None:  # the study's SQLite file goes into --out
+        make_out()
     storage = args.storage or tuning.default_storage(out)
     settings = settings_from(TuneSettings, args, out=str(out), tune_reward=args.tune in ("both", "reward"),
                              tune_ppo=args.tune in ("both", "ppo"), tensorboard=not args.no_tensorboard)
     spec = tuning.StudySpec(storage=storage, study_name=study_name, settings=settings, sampler=args.sampler,
                             pruner=pruner, n_startup_trials=args.n_startup_trials, seed=args.seed,
                             n_trials_total=args.trials, timeout=args.timeout)
-    try:
-        tuning.create_study(storage, study_name, settings.directions)  # checks the storage and the directions
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    try:  # reaches the storage, creates the study once (and a new database's schema), checks its directions
+        tuning.create_study(storage, study_name, settings.directions)
     except ValueError as exc:
         parser.error(str(exc))
-    command = " ".join(["hpo/tune_reward.py", *(sys.argv[1:] if argv is None else argv)])
-    print(f"study {study_name!r} in {storage}: target {args.trials} finished trials, {args.n_jobs} worker(s), "
-          f"{args.env_steps} env steps x {args.seeds_per_trial} seeds per trial; outputs in {out}", flush=True)
+    make_out()
+    tuning.setup_process(torch_threads=1)  # this process is the suite's (and the worker when --n-jobs 1)
+    command = " ".join(["hpo/tune_reward.py", *argv])
+    print(f"study {study_name!r} in {tuning.shown_url(storage)}: target {args.trials} finished trials, "
+          f"{args.n_jobs} worker(s), {args.env_steps} env steps x {args.seeds_per_trial} seeds per trial; "
+          f"outputs in {out}", flush=True)
     started = time.strftime("%Y-%m-%d %H:%M:%S")
-    res = tuning.run_study(spec, n_jobs=args.n_jobs)
+    res = tuning.run_study(spec, n_jobs=args.n_jobs, objective_factory=objective_factory)
 
     # ---- outputs (also after Ctrl-C: the study is consistent) ----
     invocations = tuning.record_invocation(out, {"started": started, "command": command, **{
         k: res[k] for k in ("ran", "finished", "wall_s", "interrupted")}})
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = tuning.create_study(storage, study_name, settings.directions)
-    info = {"study_name": study_name, "storage": storage, "sampler": args.sampler, "pruner": pruner,
+    info = {"study_name": study_name, "storage": tuning.shown_url(storage), "sampler": args.sampler, "pruner": pruner,
             "n_startup_trials": args.n_startup_trials, "target_trials": args.trials, "n_jobs": args.n_jobs,
             "invocations": invocations}
     written = tuning.write_outputs(study, out, settings, info)
