@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import os
+import pwd
 import shutil
 import signal
 import socket
@@ -283,8 +284,6 @@ def postgres_url():
     tmp = Path(tempfile.mkdtemp(prefix="fv_pg_"))
     run_as: list[str] = []
     if os.geteuid() == 0:  # postgres refuses to run as root
-        import pwd
-
         for user in ("postgres", "nobody"):
             try:
                 pw = pwd.getpwnam(user)
