@@ -167,6 +167,7 @@ def test_a_trial_left_running_by_a_killed_worker_is_marked_failed_at_the_next_st
     assert "The paper's defaults (trial 1) at the same budget" in summary
 
 
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage")  # trials asked by hand, as a worker's would be
 def test_only_trials_of_workers_that_are_gone_are_marked_failed(tmp_path):
     study = tuning.create_study(tuning.default_storage(tmp_path), "s", ["maximize"])
     gone = subprocess.Popen([sys.executable, "-c", "pass"])
