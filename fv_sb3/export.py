@@ -171,7 +171,8 @@ def actor_module(model: Any) -> nn.Module:
     eval mode, on the CPU, detached from the policy (a copy of its layers)."""
     policy = getattr(model, "policy", model)
     kind = actor_kind(policy)
-    module = {"feedforward": FeedForwardActor, "masked": MaskedActor, "recurrent": RecurrentActor}[kind](policy)
+    actors: dict[str, type[nn.Module]] = {"feedforward": FeedForwardActor, "masked": MaskedActor, "recurrent": RecurrentActor}
+    module = actors[kind](policy)
     return module.to("cpu").eval()
 
 

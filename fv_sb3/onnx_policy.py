@@ -95,7 +95,10 @@ class OnnxPolicy:
         self.rng = np.random.default_rng()
         self._env: Any = None
         self._row: dict[str, int] = {}
-        self._h = self._c = self._starts = None
+        empty = np.zeros(0, np.float32)  # the LSTM states and episode starts, set by reset()
+        self._h: np.ndarray = empty
+        self._c: np.ndarray = empty
+        self._starts: np.ndarray = empty
         if self.kind == "recurrent":
             self._layers, self._hidden = (int(v) for v in self.metadata["lstm_state_shape"])
 

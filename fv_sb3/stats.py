@@ -88,7 +88,7 @@ def _resample(strata: Strata, rng: np.random.Generator) -> np.ndarray:
     picks = rng.integers(0, k, size=k) if k > 1 else np.zeros(1, dtype=int)
     parts = []
     for i in picks:
-        s = strata[i]
+        s = strata[int(i)]
         parts.append(s[rng.integers(0, s.size, size=s.size)])
     return np.concatenate(parts)
 
