@@ -152,7 +152,8 @@ def transfer_plan(args: Args, scenarios: list[str]) -> dict[str, list[str]]:
     if gen == ["none"]:
         return {}
     if gen == ["auto"]:
-        return {"network_aware": [p for p in presets if p != "network_aware"]} if "network_aware" in scenarios else {}
+        table = list_presets(network_models=False)  # the paper's presets: the network-model presets are not in the grid
+        return {"network_aware": [p for p in table if p != "network_aware"]} if "network_aware" in scenarios else {}
     for g in gen:
         if g not in presets:
             raise _bad("generalization", g, "auto, none, or preset names: " + ", ".join(presets))

@@ -13,6 +13,7 @@ from pettingzoo.test import parallel_api_test, parallel_seed_test
 from fv_sb3.env import (
     GLOBAL_EXTRA_DIM,
     LOCAL_OBS_DIM,
+    NETWORK_PRESETS,
     ConfigError,
     EnvConfig,
     add_env_args,
@@ -234,7 +235,8 @@ def test_wallclock_deadlines_make_late_chunks_under_compute_completion():
 def test_keyword_overrides_and_presets():
     env = parallel_env("network_aware", n_drones=8, edge_busy_prob=0.3)
     assert env.config.n_drones == 8 and env.config.edge_busy_prob == 0.3
-    assert len(PRESETS) == 11 and PRESETS[-1] == "paper_network_aware"
+    assert len(PRESETS) == 14 and PRESETS[10] == "paper_network_aware"
+    assert PRESETS[11:] == ["network_markov", "network_trace", "network_pathloss"] == list(NETWORK_PRESETS)
     easy = make_config("easy")
     assert not easy.streaming and easy.max_steps == 150
 

@@ -16,12 +16,28 @@ from fv_sb3.env.config import (
 )
 from fv_sb3.env.fieldvision import FieldVisionEnv, UnknownAgentError, parallel_env
 from fv_sb3.env.layout import ACTIONS, GLOBAL_EXTRA_DIM, LOCAL_OBS_DIM, OBS_LAYOUTS
-from fv_sb3.env.network import NETWORK_MODELS, NetworkModel, NetworkTrace, SinusoidNetwork
-from fv_sb3.env.presets import PAPER_REPAIRS, PRESETS, REFERENCE_PRESETS, list_presets, make_config
+from fv_sb3.env.network import (
+    NETWORK_MODELS,
+    MarkovNetwork,
+    NetworkModel,
+    NetworkTrace,
+    PathLossNetwork,
+    SinusoidNetwork,
+    TraceNetwork,
+)
+from fv_sb3.env.presets import (
+    EXAMPLE_TRACE,
+    NETWORK_PRESETS,
+    PAPER_REPAIRS,
+    PRESETS,
+    REFERENCE_PRESETS,
+    list_presets,
+    make_config,
+)
 
 __all__ = [
-    "ACTIONS", "GLOBAL_EXTRA_DIM", "LOCAL_OBS_DIM", "NETWORK_MODELS", "OBS_LAYOUTS", "PAPER_REPAIRS", "PRESETS",
-    "REFERENCE_PRESETS", "ConfigError", "EnvConfig", "FieldVisionEnv", "NetworkModel", "NetworkTrace",
-    "SinusoidNetwork", "UnknownAgentError", "add_env_args", "env_overrides_from_args", "list_presets",
-    "load_yaml", "make_config", "parallel_env",
+    "ACTIONS", "EXAMPLE_TRACE", "GLOBAL_EXTRA_DIM", "LOCAL_OBS_DIM", "NETWORK_MODELS", "NETWORK_PRESETS", "OBS_LAYOUTS",
+    "PAPER_REPAIRS", "PRESETS", "REFERENCE_PRESETS", "ConfigError", "EnvConfig", "FieldVisionEnv", "MarkovNetwork",
+    "NetworkModel", "NetworkTrace", "PathLossNetwork", "SinusoidNetwork", "TraceNetwork", "UnknownAgentError",
+    "add_env_args", "env_overrides_from_args", "list_presets", "load_yaml", "make_config", "parallel_env",
 ]

@@ -16,12 +16,18 @@ import argparse
 import dataclasses
 import difflib
 import math
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
+
+from fv_sb3.env.network import NETWORK_MODELS
+from fv_sb3.env.network.tracefile import COLUMNS as TRACE_COLUMNS
+from fv_sb3.env.network.tracefile import DRONE_RULE as TRACE_DRONE_RULE
+from fv_sb3.env.network.tracefile import TraceFileError, read_trace
 
 DRONE_CLASSES = ("MPD", "LPD")
 """Known drone classes: high-capability (MPD) and low-capability (LPD), Table I."""
@@ -68,9 +74,24 @@ class EnvConfig:
     cloud_max_load_mb: float = _opt(1000.0, "cloud max load, MB (scales the global cloud-load feature)", "fleet", "positive")
     cloud_slots: int = _opt(8, "cloud slots", "fleet", "int_pos")
     battery_min: float = _opt(0.01, "battery at or below which a drone cannot compute and pays the empty penalty", "fleet", "prob")
+    # the survey flight (docs/simulator.md#survey-paths): where the drones are, for network_model=pathloss and pictures
+    field_width_m: float = _opt(1000.0, "width of the surveyed field, m (split into one strip per drone)", "fleet", "positive")
+    field_length_m: float = _opt(1200.0, "length of the surveyed field, m (the direction of the survey lanes)", "fleet", "positive")
+    survey_swath_m: float = _opt(125.0, "widest spacing of a drone's lawnmower lanes within its strip, m", "fleet", "positive")
+    drone_speed_mps: float = _opt(10.0, "ground speed of a surveying drone, m/s (one step is 1 s)", "fleet", "nonneg")
+    drone_altitude_m: float = _opt(50.0, "flight altitude above the ground station, m", "fleet", "nonneg")
+    ground_station_xy_m: tuple[float, ...] = _opt(
+        (500.0, 0.0), "position of the ground station (edge server, drone-link antenna) on the field, x,y in m", "fleet"
+    )
 
     # ---- network (the paper's eq. 1, 5, 6; docs/simulator.md#network) -----------------------
-    network_model: str = _opt("sinusoid", "drone-to-ground link model", "network", choices=("sinusoid",))
+    network_model: str = _opt(
+        "sinusoid",
+        "drone-to-ground link model: sinusoid (the paper's, every reference preset), markov (Gilbert-Elliott "
+        "regimes), trace (replay of network_trace), pathloss (distance to the ground station along the survey path)",
+        "network",
+        choices=tuple(NETWORK_MODELS),
+    )
     baseline_mbps: float = _opt(5.0, "baseline bandwidth of a drone link, Mbit/s", "network", "nonneg")
     amplitude_mbps: float = _opt(4.0, "amplitude of the bandwidth sinusoid, Mbit/s", "network", "nonneg")
     wavelength_steps: float = _opt(12.0, "period of the bandwidth sinusoid, steps", "network", "positive")
@@ -91,6 +112,39 @@ class EnvConfig:
     cloud_latency_std_ms: float = _opt(10.0, "ground-to-cloud latency std, ms", "network", "nonneg")
     cloud_latency_min_ms: float = _opt(50.0, "ground-to-cloud latency lower clip, ms", "network", "nonneg")
     cloud_latency_max_ms: float = _opt(150.0, "ground-to-cloud latency upper clip, ms", "network", "nonneg")
+    # network_model=markov (docs/simulator.md#markov)
+    markov_p_good_to_bad: float = _opt(0.05, "markov: probability per step that a good link turns bad", "network", "prob")
+    markov_p_bad_to_good: float = _opt(0.25, "markov: probability per step that a bad link recovers", "network", "prob")
+    markov_good_bw_mean_mbps: float = _opt(7.0, "markov: mean bandwidth in the good regime, Mbit/s", "network", "nonneg")
+    markov_good_bw_std_mbps: float = _opt(1.5, "markov: bandwidth std in the good regime, Mbit/s", "network", "nonneg")
+    markov_bad_bw_mean_mbps: float = _opt(0.5, "markov: mean bandwidth in the bad regime, Mbit/s", "network", "nonneg")
+    markov_bad_bw_std_mbps: float = _opt(0.5, "markov: bandwidth std in the bad regime, Mbit/s", "network", "nonneg")
+    markov_good_latency_mean_ms: float = _opt(35.0, "markov: mean latency in the good regime, ms", "network", "nonneg")
+    markov_good_latency_std_ms: float = _opt(8.0, "markov: latency std in the good regime, ms", "network", "nonneg")
+    markov_bad_latency_mean_ms: float = _opt(250.0, "markov: mean latency in the bad regime, ms", "network", "nonneg")
+    markov_bad_latency_std_ms: float = _opt(80.0, "markov: latency std in the bad regime, ms", "network", "nonneg")
+    markov_good_loss_mean: float = _opt(0.01, "markov: mean loss rate in the good regime", "network", "prob")
+    markov_good_loss_std: float = _opt(0.01, "markov: loss-rate std in the good regime", "network", "nonneg")
+    markov_bad_loss_mean: float = _opt(0.2, "markov: mean loss rate in the bad regime", "network", "prob")
+    markov_bad_loss_std: float = _opt(0.1, "markov: loss-rate std in the bad regime", "network", "nonneg")
+    # network_model=trace (docs/simulator.md#trace)
+    network_trace: str = _opt(
+        "", "trace: CSV file of recorded link states (columns step,drone,bandwidth_mbps,latency_ms,loss)", "network"
+    )
+    # network_model=pathloss (docs/simulator.md#path-loss)
+    tx_power_dbm: float = _opt(20.0, "pathloss: drone transmit power, dBm", "network")
+    pathloss_ref_db: float = _opt(40.0, "pathloss: path loss at the 1 m reference distance, dB", "network")
+    pathloss_exponent: float = _opt(3.0, "pathloss: log-distance path-loss exponent", "network", "positive")
+    shadowing_std_db: float = _opt(6.0, "pathloss: std of the log-normal shadowing, dB", "network", "nonneg")
+    shadowing_decorrelation_m: float = _opt(
+        50.0, "pathloss: distance flown over which shadowing decorrelates to 1/e, m (0: independent every step)",
+        "network", "nonneg",
+    )
+    noise_dbm: float = _opt(-104.0, "pathloss: noise power over the channel (thermal over 2 MHz + a 7 dB noise figure), dBm", "network")
+    channel_bandwidth_mhz: float = _opt(2.0, "pathloss: channel bandwidth of the Shannon capacity, MHz", "network", "positive")
+    pathloss_latency_base_ms: float = _opt(30.0, "pathloss: link latency before propagation, ms", "network", "nonneg")
+    pathloss_loss_mid_snr_db: float = _opt(-8.0, "pathloss: SNR at which the loss rate is 0.5, dB", "network")
+    pathloss_loss_width_db: float = _opt(2.0, "pathloss: SNR scale of the logistic loss curve, dB", "network", "positive")
 
     # ---- tasks (docs/simulator.md#tasks) -------------------------------------------------------
     task_model: str = _opt(
@@ -263,6 +317,10 @@ def check_option(name: str, v: Any) -> None:
         _fail(name, list(v), "three positive numbers (high, medium, low)")
     if name == "arrival_rate_spread" and v >= 2.0:
         _fail(name, v, "a value in [0, 2)")
+    if name == "ground_station_xy_m" and (len(v) != 2 or not all(_is_number(x) and math.isfinite(x) for x in v)):
+        _fail(name, list(v), "two finite numbers x,y in m")
+    if name == "network_trace" and not isinstance(v, str):
+        _fail(name, v, "a path to a CSV file (a string)")
 
 
 def validate(cfg: EnvConfig) -> None:
@@ -283,6 +341,29 @@ def validate(cfg: EnvConfig) -> None:
         _fail("chunk_size_min_mb", cfg.chunk_size_min_mb, f"<= chunk_size_max_mb={cfg.chunk_size_max_mb}")
     if cfg.cloud_bw_min_mbps > cfg.cloud_bw_max_mbps:
         _fail("cloud_bw_min_mbps", cfg.cloud_bw_min_mbps, f"<= cloud_bw_max_mbps={cfg.cloud_bw_max_mbps}")
+    if cfg.markov_p_good_to_bad + cfg.markov_p_bad_to_good <= 0.0:
+        _fail(
+            "markov_p_good_to_bad + markov_p_bad_to_good", 0.0,
+            "a sum > 0 (the chain needs a stationary distribution to draw the first regime from)",
+        )
+    if cfg.network_model == "trace":
+        check_trace(cfg)
+
+
+def check_trace(cfg: EnvConfig) -> None:
+    """Read the trace file of ``network_model: trace`` (cached) and check it fits the fleet; raise
+    :class:`ConfigError` naming the file, the line and what is wrong."""
+    if not cfg.network_trace:
+        _fail("network_trace", cfg.network_trace, f"a CSV file of columns {','.join(TRACE_COLUMNS)} (network_model=trace replays it)")
+    try:
+        data = read_trace(cfg.network_trace)
+    except TraceFileError as e:
+        raise ConfigError(str(e)) from None
+    if data.n_drones > cfg.n_drones:
+        raise ConfigError(
+            f"network_trace file {cfg.network_trace!r}, line {data.drone_lines[cfg.n_drones]}: drone {cfg.n_drones} is "
+            f"out of range for n_drones={cfg.n_drones}: {TRACE_DRONE_RULE} (the file holds D={data.n_drones})"
+        )
 
 
 # ---- building configs from presets, keywords, YAML and the command line ----------------------
@@ -328,6 +409,8 @@ def _coerce(name: str, value: Any) -> Any:
             if name == "drone_classes":
                 return tuple(str(x) for x in items)
             return tuple(float(x) for x in items)
+        if isinstance(proto, str) and isinstance(value, os.PathLike):
+            return os.fspath(value)
         return value
     except (TypeError, ValueError):
         allowed = _TYPE_WORDS.get(type(proto), type(proto).__name__)

@@ -31,7 +31,7 @@ from fv_sb3.env.layout import (
     ctde_obs_dim,
     state_dim,
 )
-from fv_sb3.env.network import NetworkTrace, make_network
+from fv_sb3.env.network import NetworkModel, NetworkTrace, make_network
 from fv_sb3.env.presets import make_config
 from fv_sb3.env.tasks import Chunk, schedule
 
@@ -246,6 +246,11 @@ class FieldVisionEnv(ParallelEnv):
         self._wallclock = cfg.deadline_mode == "wallclock"
         self._rng: np.random.Generator | None = None
         self._closed = False
+
+    @property
+    def network(self) -> NetworkModel:
+        """The network model drawing this env's links (``network_model``), e.g. a trace's per-drone offsets."""
+        return self._network
 
     # ---- PettingZoo API -------------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:

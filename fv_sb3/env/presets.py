@@ -2,12 +2,15 @@
 
 Reference presets reproduce the authors' released simulator (``docs/simulator.md#presets``).
 ``paper_*`` presets switch on every repair of ``docs/simulator.md#repairs`` (the values the paper
-does not give are chosen here and documented in :data:`PAPER_REPAIRS`).
+does not give are chosen here and documented in :data:`PAPER_REPAIRS`). The network-model presets
+(:data:`NETWORK_PRESETS`) are ``network_aware`` with another drone-link model
+(``docs/simulator.md#network-models``); they are not part of the paper's tables.
 """
 
 from __future__ import annotations
 
 import difflib
+from pathlib import Path
 from typing import Any
 
 from fv_sb3.env.config import ConfigError, EnvConfig, build_config
@@ -64,11 +67,23 @@ PRESETS: dict[str, dict[str, Any]] = {name: _reference(v) for name, v in _REF_VA
 PRESETS["paper_network_aware"] = {**PRESETS["network_aware"], **PAPER_REPAIRS}
 
 REFERENCE_PRESETS: tuple[str, ...] = tuple(_REF_VALUES)
+"""The ten presets that reproduce the released simulator."""
+
+EXAMPLE_TRACE = str(Path(__file__).resolve().parents[1] / "data" / "example_trace.csv")
+"""The trace file shipped with the package (synthetic: see its header), replayed by ``network_trace``."""
+
+NETWORK_PRESETS: tuple[str, ...] = ("network_markov", "network_trace", "network_pathloss")
+"""``network_aware`` with the markov, trace (:data:`EXAMPLE_TRACE`) and pathloss drone links."""
+PRESETS["network_markov"] = {**PRESETS["network_aware"], "network_model": "markov"}
+PRESETS["network_trace"] = {**PRESETS["network_aware"], "network_model": "trace", "network_trace": EXAMPLE_TRACE}
+PRESETS["network_pathloss"] = {**PRESETS["network_aware"], "network_model": "pathloss"}
 
 
-def list_presets() -> list[str]:
-    """Names of every preset: the ten reference presets, then the paper presets."""
-    return list(PRESETS)
+def list_presets(network_models: bool = True) -> list[str]:
+    """Names of every preset: the ten reference presets, the paper presets, then the network-model
+    presets (:data:`NETWORK_PRESETS`); ``network_models=False`` leaves those out, giving the presets
+    of the paper's tables (the ablation's generalization cells)."""
+    return [p for p in PRESETS if network_models or p not in NETWORK_PRESETS]
 
 
 def make_config(scenario: str = "network_aware", **overrides: Any) -> EnvConfig:
