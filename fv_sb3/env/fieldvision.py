@@ -123,10 +123,34 @@ class FieldVisionEnv(ParallelEnv):
     A swarm of drones flies fixed paths over a field. Each drone cuts its video into chunks that
     arrive in its queue; every step, each drone decides where the head of its queue runs: onboard,
     on the shared edge server (GPU at the ground station) or in the cloud, over its own noisy,
-    time-varying wireless link (a sinusoid of bandwidth plus Gaussian noise). The model is described
-    in ``docs/simulator.md``: the reference presets reproduce the authors' released simulator, the
-    ``paper_*`` presets repair its flaws (``docs/simulator.md#repairs``). One step is one second
-    (``docs/simulator.md#one-step``).
+    time-varying wireless link (by default a sinusoid of bandwidth plus Gaussian noise; see Network
+    Models). The model is described in ``docs/simulator.md``: the reference presets reproduce the
+    authors' released simulator, the ``paper_*`` presets repair its flaws
+    (``docs/simulator.md#repairs``). One step is one second (``docs/simulator.md#one-step``).
+
+    ## Network Models
+    ``network_model`` picks the drone links (``docs/simulator.md#network-models``); every model
+    shares the ground-to-cloud link and "connected when bandwidth > ``connect_threshold_mbps``":
+
+    * ``sinusoid`` (every reference and paper preset): ``baseline_mbps + amplitude_mbps sin(2 pi t /
+      wavelength_steps + phase_i)`` plus ``N(0, noise_std_mbps)``; latency and loss grow as bandwidth falls.
+    * ``markov`` (preset ``network_markov``): a Gilbert-Elliott channel per drone, good and bad regimes
+      switching with ``markov_p_good_to_bad`` / ``markov_p_bad_to_good`` per step, the first drawn from
+      the stationary law; bandwidth, latency and loss Gaussian per regime
+      (``markov_{good,bad}_{bw,latency,loss}_{mean,std}[_mbps|_ms]``), clipped at 0 (loss to [0, 1]).
+    * ``trace`` (preset ``network_trace``): replay of the CSV file ``network_trace`` (columns
+      ``step,drone,bandwidth_mbps,latency_ms,loss``); drone ``i`` replays trace drone ``i mod D`` from a
+      seeded random offset (:attr:`network` ``.offsets``), looping; a malformed file is refused with a
+      ``ConfigError`` naming the file and line when the config is built.
+    * ``pathloss`` (preset ``network_pathloss``): drones fly lawnmower lanes over their strip of the
+      field (``field_width_m``, ``field_length_m``, ``survey_swath_m``, ``drone_speed_mps``,
+      ``drone_altitude_m``); bandwidth is the Shannon rate over ``channel_bandwidth_mhz`` of the SNR
+      ``tx_power_dbm - PL(d) - noise_dbm``, with ``PL(d) = pathloss_ref_db + 10 pathloss_exponent
+      log10(d) + shadowing`` (``shadowing_std_db``, ``shadowing_decorrelation_m``) and ``d`` the distance to
+      ``ground_station_xy_m``; latency ``pathloss_latency_base_ms`` plus propagation; loss logistic in
+      the SNR (``pathloss_loss_mid_snr_db``, ``pathloss_loss_width_db``).
+
+    Each draws only from the env's generator: same seed, same links.
 
     ## Agents
     ``MPD_0, MPD_1, LPD_0, LPD_1`` by default (``n_drones`` and ``drone_classes`` change it):
