@@ -31,8 +31,9 @@ from fv_sb3.env.layout import (
     ctde_obs_dim,
     state_dim,
 )
-from fv_sb3.env.network import NetworkModel, NetworkTrace, make_network
+from fv_sb3.env.network import NetworkModel, NetworkTrace, make_network, survey_lanes, survey_positions
 from fv_sb3.env.presets import make_config
+from fv_sb3.env.render import FrameRenderer, FrameState, ansi_frame
 from fv_sb3.env.tasks import Chunk, schedule
 
 __all__ = [
@@ -209,6 +210,14 @@ class FieldVisionEnv(ParallelEnv):
     ``step_lists(actions)`` is ``step`` without the dicts, for vectorised wrappers: the actions as a
     list in agent order, the observations returned as one array's rows, the rewards and infos as lists.
 
+    ## Rendering
+    ``render_mode`` is given at construction (``metadata["render_modes"]``); ``render()`` returns the
+    frame of the state after the last step: ``"ansi"``, a text with each drone's queue, battery, link
+    and last action, then the edge and the cloud; ``"rgb_array"``, an ``(H, W, 3)`` uint8 image of the
+    field, the drones on their survey paths (the pathloss model's positions; nominal for the other
+    models), each link coloured by its bandwidth, and the queues (``docs/simulator.md#rendering``;
+    ``experiments/render.py`` writes an episode as a GIF).
+
     ## Randomness
     Only from the env's own generator, created by ``reset(seed=...)`` (fresh OS entropy when no seed
     was ever given; a copy made by pickling never shares its original's stream). A seed is ``None``
@@ -225,7 +234,7 @@ class FieldVisionEnv(ParallelEnv):
     * v0: initial release; reproduces the authors' released simulator in the reference presets.
     """
 
-    metadata = {"name": "fieldvision_v0", "render_modes": ["ansi"], "is_parallelizable": True}
+    metadata = {"name": "fieldvision_v0", "render_modes": ["ansi", "rgb_array"], "is_parallelizable": True}
 
     def __init__(
         self, config: EnvConfig | None = None, obs_layout: str = "local", render_mode: str | None = None
@@ -270,6 +279,8 @@ class FieldVisionEnv(ParallelEnv):
         self._wallclock = cfg.deadline_mode == "wallclock"
         self._rng: np.random.Generator | None = None
         self._closed = False
+        self._renderer: FrameRenderer | None = None  # made on the first rgb_array frame
+        self._last_acts: list[int] | None = None
 
     @property
     def network(self) -> NetworkModel:
@@ -297,6 +308,7 @@ class FieldVisionEnv(ParallelEnv):
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
         state["_rng"] = None  # a copy must not share its original's random stream
+        state["_renderer"] = None  # a figure is not copied: the copy draws its own
         return state
 
     def reset(self, seed: int | None = None, options: dict | None = None):
@@ -353,6 +365,7 @@ class FieldVisionEnv(ParallelEnv):
         self._step_rewards: list[list[float]] = []  # per step, each drone's reward
         self._act_counts = [0, 0, 0]
         self._dec_counts = [0, 0, 0]
+        self._last_acts = None
         obs = self._observe()
         masks = self._last_masks
         infos = {a: {"action_mask": masks[i]} for i, a in enumerate(self.agents)}
@@ -385,6 +398,7 @@ class FieldVisionEnv(ParallelEnv):
         """One step of the simulation from valid actions (:meth:`step_lists`' result)."""
         cfg, n = self.config, self.n_drones
         t = self.t = self.t + 1
+        self._last_acts = acts  # for render()
         conn = self._link_state(t)
         compute_mode, wallclock = self._compute_mode, self._wallclock
         w = self._w
@@ -527,20 +541,43 @@ class FieldVisionEnv(ParallelEnv):
             raise self._not_running("state")
         return np.array(self._state_flat, dtype=np.float32)
 
-    def render(self) -> str | None:
-        if self.render_mode != "ansi":
+    def render(self) -> str | np.ndarray | None:
+        """The frame of the state after the last step (``docs/simulator.md#rendering``): with
+        ``render_mode="ansi"`` a text (each drone's queue, battery, link and last action, then the edge
+        and the cloud), with ``"rgb_array"`` an ``(H, W, 3)`` uint8 image (the field, the drones on their
+        survey paths with their links coloured by bandwidth, the queues); ``None`` without a render mode."""
+        if self.render_mode is None:
             return None
         if self._closed or not hasattr(self, "t"):
             raise self._not_running("render")
-        rows = [f"t={self.t}"]
-        trace, j = self._traces[self.t // _TRACE_BLOCK], self.t % _TRACE_BLOCK
-        for i, a in enumerate(self.possible_agents):
-            rows.append(
-                f"{a}: queue={len(self._queues[i])} pending={len(self._pending[i])} battery={self._battery[i]:.3f} "
-                f"load={self._drones[i].load:.1f} bw={trace.bandwidth[j, i]:.2f} connected={bool(trace.connected[j, i])}"
-            )
-        rows.append(f"edge load={self._edge.load:.1f} cloud load={self._cloud.load:.1f} uploads={sum(self._n_uploads)}")
-        return "\n".join(rows)
+        state = self._frame_state()
+        if self.render_mode == "ansi":
+            return ansi_frame(state)
+        if self._renderer is None:
+            self._renderer = FrameRenderer()
+        return self._renderer.rgb(state)
+
+    def _frame_state(self) -> FrameState:
+        """What a frame shows of the state after step ``t``."""
+        cfg, t, n = self.config, self.t, self.n_drones
+        trace, j = self._traces[t // _TRACE_BLOCK], t % _TRACE_BLOCK
+        edge, cloud = self._edge, self._cloud
+        return FrameState(
+            t=t, max_steps=cfg.max_steps, network_model=cfg.network_model, agents=tuple(self.possible_agents),
+            queue=np.array([len(q) for q in self._queues]), pending=np.array([len(p) for p in self._pending]),
+            uploads=np.array([len(g[0]) + len(g[1]) for g in self._uploads]), battery=np.array(self._battery),
+            load_mb=np.array([d.load for d in self._drones]), bandwidth_mbps=trace.bandwidth[j].copy(),
+            latency_ms=trace.latency[j].copy(), loss=trace.loss[j].copy(), connected=trace.connected[j].copy(),
+            last_action=None if self._last_acts is None else tuple(self._last_acts),
+            queue_max=max(10, cfg.chunks_per_drone if cfg.task_model == "mosaic"
+                          else cfg.tasks_per_drone * cfg.chunks_per_task_max),
+            edge_uploads=self._n_uploads[0], cloud_uploads=self._n_uploads[1],
+            edge_jobs=len(edge.waiting) + len(edge.running), cloud_jobs=len(cloud.waiting) + len(cloud.running),
+            edge_load_mb=edge.load, cloud_load_mb=cloud.load, done=self._n_done, lost=self._n_lost, total=self._n_total,
+            positions_m=survey_positions(cfg, n, np.array([t]))[0], paths_m=survey_lanes(cfg, n),
+            field_m=(cfg.field_width_m, cfg.field_length_m),
+            station_m=(float(cfg.ground_station_xy_m[0]), float(cfg.ground_station_xy_m[1])),
+        )
 
     def close(self) -> None:
         """End the episode; ``step`` then raises until ``reset`` reopens the env. Idempotent."""

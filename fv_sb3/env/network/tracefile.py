@@ -97,8 +97,8 @@ def _parse(p: Path, where: str) -> TraceData:
     n_drones: int | None = None  # drones per step, known once step 0 is complete
     step, expected = 0, 0  # the step being read and the drone its next row must name
     width = 0
-    for number, line in enumerate(text.splitlines(), start=1):
-        s = line.strip()
+    for number, text_line in enumerate(text.splitlines(), start=1):
+        s = text_line.strip()
         if not s or s.startswith("#"):
             continue
         fields = [f.strip() for f in s.split(",")]
@@ -197,5 +197,5 @@ def write_trace(path: str | os.PathLike[str], bandwidth: np.ndarray, latency: np
         for i in range(drones):
             lines.append(f"{t},{i},{bandwidth[t, i]:.{decimals}f},{latency[t, i]:.{decimals}f},{loss[t, i]:.{decimals}f}")
     text = "\n".join(lines) + "\n"
-    atomic_write_text(path, text)
+    atomic_write_text(Path(path), text)
     return text
