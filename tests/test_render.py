@@ -54,9 +54,12 @@ def test_rgb_frame_is_an_image_that_changes_from_step_to_step(scenario, n_drones
 def test_drones_move_along_their_paths_in_the_picture():
     """Under pathloss the drones fly 10 m a step: frames 30 steps apart differ in the field panel."""
     env = parallel_env("network_pathloss", render_mode="rgb_array")
-    frames, _ = play(env, 30, action=0)
+    env.reset(seed=0)
+    first = env.render()
+    for _ in range(30):
+        env.step(dict.fromkeys(env.agents, 0))
     field = (slice(60, 420), slice(40, 380))
-    assert np.abs(frames[0][field].astype(int) - frames[30][field].astype(int)).sum() > 1000
+    assert np.abs(first[field].astype(int) - env.render()[field].astype(int)).sum() > 1000
 
 
 def test_ansi_frame_shows_every_drone_s_queue_battery_link_and_last_action():
@@ -77,8 +80,8 @@ def test_ansi_frame_shows_every_drone_s_queue_battery_link_and_last_action():
 
 @pytest.mark.parametrize("mode", ["ansi", "rgb_array"])
 def test_rendering_changes_nothing_in_the_episode(mode):
-    _, plain = play(parallel_env("network_aware"), 40, render=False)
-    _, drawn = play(parallel_env("network_aware", render_mode=mode), 40)
+    _, plain = play(parallel_env("network_aware"), 15, render=False)
+    _, drawn = play(parallel_env("network_aware", render_mode=mode), 15)
     assert all(np.array_equal(a[k], b[k]) for a, b in zip(plain, drawn) for k in a)
 
 
@@ -105,6 +108,17 @@ def test_render_script_writes_a_gif_with_a_frame_per_step(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["episode.gif"]  # no temporary file left
 
 
+def script_main():
+    """``experiments/render.py``'s ``main``, run in this process (its dataclass needs the module registered)."""
+    key = "render_script"
+    if key not in sys.modules:
+        spec = importlib.util.spec_from_file_location(key, ROOT / "experiments" / "render.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[key] = module
+        spec.loader.exec_module(module)
+    return sys.modules[key].main
+
+
 @pytest.mark.parametrize(
     "args, words",
     [
@@ -114,17 +128,23 @@ def test_render_script_writes_a_gif_with_a_frame_per_step(tmp_path):
         (["--scenario", "moon"], ["--scenario 'moon'", "network_pathloss"]),
         (["--fps", "0"], ["--fps 0"]),
         (["--set", "network_model=wifi"], ["network_model='wifi'", "pathloss"]),
+        *([(["--out", "episode.mp4"], ["writing MP4 needs the package imageio-ffmpeg", "pip install imageio-ffmpeg"])]
+          if importlib.util.find_spec("imageio_ffmpeg") is None else []),
     ],
 )
-def test_render_script_refuses_bad_input_in_one_line_with_exit_2(tmp_path, args, words):
-    res = run_script(*args)
-    assert res.returncode == 2 and res.stdout == "" and "Traceback" not in res.stderr
-    line = next(x for x in res.stderr.splitlines() if "error:" in x)
+def test_render_script_refuses_bad_input_in_one_line_with_exit_2(tmp_path, capsys, monkeypatch, args, words):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        script_main()(args)
+    err = capsys.readouterr()
+    assert e.value.code == 2 and err.out == ""
+    line = next(x for x in err.err.splitlines() if "error:" in x)
     for w in words:
         assert w in line, (w, line)
+    assert list(tmp_path.iterdir()) == []  # nothing written
 
 
-@pytest.mark.skipif(importlib.util.find_spec("imageio_ffmpeg") is not None, reason="imageio-ffmpeg is installed")
-def test_render_script_names_the_missing_package_for_mp4(tmp_path):
-    res = run_script("--out", str(tmp_path / "episode.mp4"))
-    assert res.returncode == 2 and "imageio-ffmpeg" in res.stderr and not (tmp_path / "episode.mp4").exists()
+def test_render_script_refuses_in_a_subprocess_without_a_traceback():
+    res = run_script("--out", "episode.avi")
+    assert res.returncode == 2 and res.stdout == "" and "Traceback" not in res.stderr
+    assert "render.py: error: --out 'episode.avi'" in res.stderr

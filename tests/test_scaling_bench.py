@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -39,17 +40,27 @@ def test_scaling_prints_per_drone_rates_and_the_32_vs_4_ratios():
     assert 0 < train32["update_share"] < 1 and train32["method"] == "mappo" and train32["fast"] is True
 
 
+def scaling_main():
+    spec = importlib.util.spec_from_file_location("scaling_script", ROOT / "benchmarks" / "scaling.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.main
+
+
 @pytest.mark.parametrize(
     "args, words",
     [
         (["--n-drones", "0"], ["--n-drones [0]"]),
         (["--scenario", "moon"], ["--scenario 'moon'"]),
         (["--env-steps", "100"], ["--env-steps 100", "two PPO iterations", ">= 2048"]),
+        (["--seconds", "0"], ["--seconds 0.0"]),
     ],
 )
-def test_scaling_refuses_bad_input_with_exit_2(args, words):
-    res = run(*args)
-    assert res.returncode == 2 and res.stdout == "" and "Traceback" not in res.stderr
-    line = res.stderr.splitlines()[-1]
+def test_scaling_refuses_bad_input_with_exit_2(capsys, args, words):
+    with pytest.raises(SystemExit) as e:
+        scaling_main()(args)
+    err = capsys.readouterr()
+    assert e.value.code == 2 and err.out == ""
+    line = err.err.splitlines()[-1]
     for w in words:
         assert w in line, (w, line)
