@@ -57,7 +57,7 @@ class Args(AblationSettings):
     out: str = "reports"
     """output root: <out>/<scenario>/ gets the run folders, tables and figures"""
     generalization: list[str] = field(default_factory=lambda: ["auto"])
-    """presets the network_aware-trained models are also evaluated on: auto (every other preset, for network_aware only), none, or names"""
+    """presets the network_aware-trained models are also evaluated on: auto (every other preset of the paper's tables, for network_aware only), none, or names (any preset)"""
     bootstrap_reps: int = 2000
     """bootstrap replications of the confidence intervals"""
     report_only: bool = False
