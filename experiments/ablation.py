@@ -57,7 +57,7 @@ class Args(AblationSettings):
     out: str = "reports"
     """output root: <out>/<scenario>/ gets the run folders, tables and figures"""
     generalization: list[str] = field(default_factory=lambda: ["auto"])
-    """presets the network_aware-trained models are also evaluated on: auto (every other preset, for network_aware only), none, or names"""
+    """presets the network_aware-trained models are also evaluated on: auto (every other preset of the paper's tables, for network_aware only), none, or names (any preset)"""
     bootstrap_reps: int = 2000
     """bootstrap replications of the confidence intervals"""
     report_only: bool = False
@@ -152,7 +152,8 @@ def transfer_plan(args: Args, scenarios: list[str]) -> dict[str, list[str]]:
     if gen == ["none"]:
         return {}
     if gen == ["auto"]:
-        return {"network_aware": [p for p in presets if p != "network_aware"]} if "network_aware" in scenarios else {}
+        table = list_presets(network_models=False)  # the paper's presets: the network-model presets are not in the grid
+        return {"network_aware": [p for p in table if p != "network_aware"]} if "network_aware" in scenarios else {}
     for g in gen:
         if g not in presets:
             raise _bad("generalization", g, "auto, none, or preset names: " + ", ".join(presets))
