@@ -1,17 +1,28 @@
-"""The ablation of Table III: every method over seeds, held-out evaluation, honest statistics, into reports/.
+"""The ablation of Table III: every method over seeds, held-out evaluation, honest statistics, a check against the record.
 
-    python experiments/ablation.py                                # the default study (`make run`)
+    python experiments/ablation.py                                # the default study (`make run`), into runs/ablation/
     python experiments/ablation.py --jobs 2 --methods default,variants
     python experiments/ablation.py --scenario paper_network_aware
     python experiments/ablation.py --quick --out /tmp/abl         # smoke test, well under a minute
-    python experiments/ablation.py --report-only                  # rebuild tables and figures, no training
+    python experiments/ablation.py --policy my_policies:EdgeFirst # a policy of your own as a row of Table III
+    python experiments/ablation.py --report-only --out reports    # rebuild the record's tables and figures, no training
+    python experiments/ablation.py --out reports                  # (re)write the committed record itself
 
 Grid: every (method, scenario, seed) is an independent job with its own folder under
 ``<out>/<scenario>/runs/<method>_s<seed>/`` (``train/`` holds the train run, ``result.json`` the
-held-out KPIs and per-episode values); heuristics are jobs ``runs/<heuristic>/`` and the
-generalization evaluations jobs ``generalization/<method>_s<seed>__<preset>/``. Results are written
-as each job finishes; a rerun skips finished jobs and resumes interrupted ones from their checkpoints;
+held-out KPIs, the per-episode values, the job's settings and the code version); heuristics and
+``--policy`` rows are jobs ``runs/<name>/``, the generalization evaluations jobs
+``generalization/<method>_s<seed>__<preset>/``. Results are written as each job finishes; a rerun
+skips the finished jobs whose settings match and resumes interrupted ones from their checkpoints;
 Ctrl-C keeps everything finished (and the running trainings' checkpoints) and exits with status 130.
+A folder holding results of other settings (budget, episodes, hyperparameters, ...) stops the run
+before any work, naming the folders and the settings with both values: use another ``--out``, or
+``--overwrite`` to redo those jobs. The reports are built from the jobs of the grid asked for only.
+
+Record check: at the end, each scenario's Table III is compared cell by cell with the record in
+``--compare-to`` (default ``reports/``): "identical", or the cells that differ with both values and
+the difference, and for the learned methods whether the new IQM of reward and completion lies inside
+the record's 95% stratified-bootstrap CI of the IQM (``stats.csv``).
 
 Protocol: learned methods train for the paper's budget (200k env steps, the YAMLs), then their final
 model is evaluated on 10 held-out episodes (env seeds 10000 + i, sampled actions); heuristics on 30
@@ -34,8 +45,39 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fv_sb3.ablation import AblationSettings
-from fv_sb3.cli import add_dataclass_args, dataclass_from_namespace, settings_from
+import yaml
+
+from fv_sb3.ablation import (
+    LEARNED,
+    VARIANTS,
+    AblationSettings,
+    GridPlan,
+    GridReport,
+    Job,
+    build_grid,
+    load_results,
+    mismatch_message,
+    plan_grid,
+    recorded_jobs,
+    run_grid,
+    training_settings,
+)
+from fv_sb3.baselines import HEURISTICS
+from fv_sb3.cli import (
+    ShortUsageParser,
+    add_dataclass_args,
+    dataclass_from_namespace,
+    explicit_dests,
+    output_dir_problem,
+    settings_from,
+)
+from fv_sb3.env import list_presets
+from fv_sb3.io import atomic_write_text
+from fv_sb3.policy_spec import PolicySpecError, load_policy_spec
+from fv_sb3.record import compare_to_record
+from fv_sb3.reports import build_reports, recorded_bootstrap_reps, table3, write_csv
+from fv_sb3.runtime import keep_freed_memory
+from fv_sb3.train import METHODS
 
 DEFAULT_METHODS = "default"
 
@@ -48,47 +90,62 @@ class Args(AblationSettings):
     """training scenario(s), each its own study in <out>/<scenario>/ (fv_sb3.env.list_presets())"""
     methods: str = DEFAULT_METHODS
     """comma-separated methods and groups: mappo, ippo, cppo, mappo_masked, mappo_lstm, any heuristic, or the groups learned (mappo,ippo,cppo), variants (mappo_masked,mappo_lstm), heuristics (all nine), default (learned + heuristics), all"""
+    policy: list[str] = field(default_factory=list)
+    """a policy of your own, package.module:Name (a class or factory called with no arguments, with obs_layout, reset(env, seed=None) and act(observations) as in fv_sb3.baselines), evaluated as a heuristic row named by its name attribute; repeatable"""
     seeds: str = "0-4"
     """training seeds: a range 0-4 and/or a comma list 0,1,7"""
     jobs: int = min(2, os.cpu_count() or 1)
     """worker processes, one torch thread each (0: run every job in this process)"""
     quick: bool = False
-    """smoke test: 2 seeds x 2048 env steps of mappo and ippo, 3 episodes, 3 heuristics on 5 episodes, one generalization preset (explicit flags still win)"""
-    out: str = "reports"
-    """output root: <out>/<scenario>/ gets the run folders, tables and figures"""
+    """smoke test: 2 seeds x 2048 env steps of mappo and ippo, 3 episodes, 3 heuristics on 5 episodes, one generalization preset, no record check (options given explicitly win)"""
+    out: str = "runs/ablation"
+    """output root: <out>/<scenario>/ gets the run folders, tables and figures (--out reports writes the committed record)"""
+    compare_to: str = "reports"
+    """record to compare each scenario's Table III with, cell by cell (<dir>/<scenario>/table3.csv and stats.csv); none: no comparison"""
+    overwrite: bool = False
+    """redo the jobs whose folders hold results of other settings, and rebuild statistics made with other bootstrap replications"""
     generalization: list[str] = field(default_factory=lambda: ["auto"])
     """presets the network_aware-trained models are also evaluated on: auto (every other preset, for network_aware only), none, or names"""
     bootstrap_reps: int = 2000
     """bootstrap replications of the confidence intervals"""
     report_only: bool = False
-    """rebuild the reports from the saved results, train and evaluate nothing"""
+    """rebuild the reports from the saved results of the grid asked for (methods and seeds not given: every one recorded under --out); train and evaluate nothing"""
+    no_fast: bool = False
+    """train with SB3's own rollout and update loops instead of the fast ones (AblationSettings.fast = False), e.g. to try a new loss"""
+    no_figures: bool = False
+    """write the tables only, not fig3 / fig4"""
     no_progress: bool = False
     """hide the progress bar"""
 
 
 NOT_FLAGS = ("eval_seed_base", "heuristic_seed", "eval_episodes_during_training", "n_envs")
 """AblationSettings fields kept at the protocol's values on the command line."""
+NEGATED = ("fast",)
+"""AblationSettings switches on by default, given on the command line as --no-<name> (Args.no_<name>)."""
 QUICK = dict(methods="mappo,ippo,onboard,random,mmde", seeds="0,1", env_steps=2048, episodes=3, heuristic_episodes=5,
-             generalization=["easy"], eval_freq=1024, checkpoint_freq=1024, bootstrap_reps=200)
-"""--quick's values, applied to every option left at its default."""
+             generalization=["easy"], eval_freq=1024, checkpoint_freq=1024, bootstrap_reps=200, compare_to="none")
+"""--quick's values, applied to every option the command line does not give."""
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """Argparse parser derived from :class:`Args` (one definition per option)."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dataclass_args(parser, Args, exclude=NOT_FLAGS, rename={"hyperparams_file": "--hyperparams"})
+    """Argparse parser derived from :class:`Args` (one definition per option); errors print a short usage."""
+    parser = ShortUsageParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_dataclass_args(parser, Args, exclude=NOT_FLAGS + NEGATED, append=("policy",),
+                       rename={"hyperparams_file": "--hyperparams"})
     return parser
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
+    """The parsed command line; with ``--quick``, its presets fill every option not given explicitly."""
     parser = build_parser()
-    ns = parser.parse_args(argv)
-    args = dataclass_from_namespace(Args, ns)
+    args = dataclass_from_namespace(Args, parser.parse_args(argv))
     if args.quick:
-        defaults = Args()
+        given = explicit_dests(parser, argv)
         for k, v in QUICK.items():
-            if getattr(args, k) == getattr(defaults, k):
+            if k not in given:
                 setattr(args, k, v)
+    for name in NEGATED:
+        setattr(args, name, not getattr(args, f"no_{name}"))
     return args
 
 
@@ -105,10 +162,6 @@ def _bad(option: str, value: Any, allowed: str) -> OptionError:
 
 def expand_methods(spec: str) -> list[str]:
     """Method names from ``--methods`` (groups expanded, order kept, duplicates dropped)."""
-    from fv_sb3.ablation import LEARNED, VARIANTS
-    from fv_sb3.baselines import HEURISTICS
-    from fv_sb3.train import METHODS
-
     groups = {"learned": list(LEARNED), "variants": list(VARIANTS), "heuristics": list(HEURISTICS),
               "default": [*LEARNED, *HEURISTICS], "all": [*LEARNED, *VARIANTS, *HEURISTICS]}
     out: list[str] = []
@@ -143,10 +196,24 @@ def parse_seeds(spec: str) -> list[int]:
     return list(dict.fromkeys(seeds))
 
 
+def load_policies(specs: list[str]) -> dict[str, str]:
+    """``--policy`` specs, each imported and checked: table name -> spec."""
+    out: dict[str, str] = {}
+    for spec in specs:
+        try:
+            name = load_policy_spec(spec).name
+        except PolicySpecError as exc:
+            raise OptionError(str(exc)) from None
+        if name in HEURISTICS or name in METHODS or name in out:
+            raise OptionError(f"--policy {spec!r}: its name {name!r} is already a row of the table "
+                              f"({'--policy ' + out[name] if name in out else 'a built-in method'}); give the class "
+                              "another name attribute")
+        out[name] = spec
+    return out
+
+
 def transfer_plan(args: Args, scenarios: list[str]) -> dict[str, list[str]]:
     """Training scenario -> presets its models are evaluated on (the generalization table)."""
-    from fv_sb3.env import list_presets
-
     presets = list_presets()
     gen = list(args.generalization)
     if gen == ["none"]:
@@ -159,11 +226,22 @@ def transfer_plan(args: Args, scenarios: list[str]) -> dict[str, list[str]]:
     return {sc: [g for g in gen if g != sc] for sc in scenarios if sc == "network_aware" or len(scenarios) == 1}
 
 
-def validate(args: Args) -> tuple[list[str], list[int], dict[str, list[str]]]:
-    """Check every option; return (methods, seeds, transfer plan). Raises :class:`OptionError`."""
-    from fv_sb3.env import list_presets
-    from fv_sb3.train import METHODS, load_hyperparams
+@dataclass
+class Grid:
+    """The grid the command line asks for."""
 
+    methods: list[str]
+    seeds: list[int]
+    transfers: dict[str, list[str]]
+    policies: dict[str, str]
+    settings: AblationSettings
+
+
+def validate(args: Args, given: set[str] | frozenset[str] = frozenset()) -> Grid:
+    """Check every option; return the grid asked for. Raises :class:`OptionError`.
+
+    :param given: the options the command line gave explicitly (a missing --compare-to folder is an error then)
+    """
     presets = list_presets()
     for sc in args.scenario:
         if sc not in presets:
@@ -181,94 +259,165 @@ def validate(args: Args) -> tuple[list[str], list[int], dict[str, list[str]]]:
     for k in ("eval_freq", "checkpoint_freq"):
         if getattr(args, k) < 0:
             raise _bad(k, getattr(args, k), "an integer >= 0 (0 disables)")
+    problem = output_dir_problem(args.out)
+    if problem:
+        raise OptionError(f"--out {args.out!r} {problem}; allowed: a folder this user can write in (it is created)")
+    if args.compare_to != "none" and (Path(args.compare_to).exists() or "compare_to" in given) \
+            and not Path(args.compare_to).is_dir():
+        raise _bad("compare_to", args.compare_to, "a folder holding <scenario>/table3.csv (e.g. reports), or none")
     if args.hyperparams_file is not None and not Path(args.hyperparams_file).is_file():
         raise _bad("hyperparams", args.hyperparams_file, "an existing YAML file (a default: block, optional per-scenario blocks)")
+    resolved = str(Path(args.hyperparams_file).resolve()) if args.hyperparams_file else None
+    settings = settings_from(AblationSettings, args, hyperparams_file=resolved)
     for m in methods:
-        if m in METHODS:
-            for sc in args.scenario:
-                try:
-                    load_hyperparams(m, sc, args.hyperparams_file)
-                except (ValueError, FileNotFoundError) as exc:
-                    raise OptionError(f"--hyperparams {args.hyperparams_file!r} for method {m}: {exc}") from None
-    return methods, seeds, transfer_plan(args, args.scenario)
+        for sc in args.scenario if m in METHODS else ():
+            try:
+                training_settings(m, sc, settings)
+            except (ValueError, FileNotFoundError, yaml.YAMLError) as exc:
+                what = f"--hyperparams {args.hyperparams_file!r}" if args.hyperparams_file else f"the {m} hyperparameters"
+                raise OptionError(f"{what} for method {m} on {sc}: {' '.join(str(exc).split())}") from None
+    policies = load_policies(args.policy)
+    return Grid(methods, seeds, transfer_plan(args, args.scenario), policies, settings)
+
+
+def select_jobs(args: Args, grid: Grid, given: set[str]) -> list[Job]:
+    """The jobs of the grid asked for; with --report-only, methods and seeds not given are the recorded ones."""
+    out = Path(args.out)
+    methods, seeds, policies = grid.methods, grid.seeds, grid.policies
+    if args.report_only:
+        rec = [j for sc in args.scenario for j in recorded_jobs(out, sc)]
+        if not rec:
+            raise OptionError(f"--report-only: --out {args.out!r} holds no results of {', '.join(args.scenario)}; "
+                              "run the grid first, or give the --out it was written to")
+        if "methods" not in given:
+            methods = list(dict.fromkeys(j["method"] for j in rec if not j.get("policy")))
+            if "policy" not in given:
+                policies = {j["method"]: j["policy"] for j in rec if j.get("policy")}
+        if "seeds" not in given:
+            seeds = sorted({int(j["seed"]) for j in rec if j.get("seed") is not None})
+    return build_grid(out, args.scenario, methods, seeds, grid.transfers, policies)
+
+
+def check_record(args: Args, plan: GridPlan) -> None:
+    """Refuse (before any work) a grid whose folders hold results of other settings, or statistics made with
+    other bootstrap replications, unless --overwrite. Raises :class:`OptionError`."""
+    refused = {k: d for k, d in plan.mismatched.items() if k not in plan.fresh}
+    if refused:
+        choices = ("give the settings they were made with, or another --out" if args.report_only
+                   else "use another --out, or --overwrite to redo those jobs")
+        raise OptionError(f"--out {args.out!r}: {mismatch_message(refused)}; {choices}")
+    for sc in args.scenario:
+        root = Path(args.out) / sc
+        reps = recorded_bootstrap_reps(root)
+        if (root / "stats.csv").is_file() and reps != args.bootstrap_reps and not args.overwrite:
+            made = f"{reps} replications" if reps is not None else "an unstated number of replications"
+            raise OptionError(f"--bootstrap-reps {args.bootstrap_reps}: {root / 'stats.csv'} was made with {made}; "
+                              f"use --bootstrap-reps {reps or 'N'}, another --out, or --overwrite to rebuild it")
 
 
 # ---- main ---------------------------------------------------------------------------------------
 
 
 def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
     args = parse_args(argv)
-
-    from fv_sb3.runtime import keep_freed_memory
-
     keep_freed_memory()  # this process is the suite's: see fv_sb3.runtime
+    given = explicit_dests(parser, argv)
     try:
-        methods, seeds, transfers = validate(args)
+        grid = validate(args, given)
+        jobs = select_jobs(args, grid, given)
+        plan = plan_grid(jobs, grid.settings, overwrite=args.overwrite and not args.report_only)
+        check_record(args, plan)
     except OptionError as exc:
-        build_parser().error(str(exc))
-
-    from fv_sb3.ablation import build_grid, run_grid
-    from fv_sb3.reports import build_reports
-
-    resolved = str(Path(args.hyperparams_file).resolve()) if args.hyperparams_file else None
-    settings = settings_from(AblationSettings, args, hyperparams_file=resolved)
-    out = Path(args.out)
+        parser.error(str(exc))
+    out, settings = Path(args.out), grid.settings
     report_settings = dataclasses.asdict(settings)
 
-    def report(final: bool) -> None:
+    def report() -> None:
         for sc in args.scenario:
-            written = build_reports(out, sc, report_settings, reps=args.bootstrap_reps, figures=final)
-            if final and written:
+            written = build_reports(out, sc, report_settings, reps=args.bootstrap_reps, figures=not args.no_figures,
+                                    jobs=jobs)
+            if written:
                 print(f"{sc}: wrote " + ", ".join(str(p) for p in written.values()))
+        for sc in args.scenario:
+            show_table3(out / sc)
+            if args.compare_to != "none":
+                print("\n".join(record_check(out / sc, Path(args.compare_to) / sc)))
 
     if args.report_only:
-        report(final=True)
+        if plan.other_code:
+            print(f"report: {len(plan.other_code)} of {len(plan.skip)} results from another code version")
+        report()
         return 0
 
-    jobs = build_grid(out, args.scenario, methods, seeds, transfers)
-    print(f"ablation: {len(jobs)} jobs ({', '.join(methods)}; seeds {seeds}; scenarios {args.scenario}) "
-          f"with {args.jobs} worker(s) into {out}/", flush=True)
+    print(f"ablation: {len(jobs)} jobs ({', '.join(grid.methods + list(grid.policies))}; seeds {grid.seeds}; "
+          f"scenarios {args.scenario}) with {args.jobs} worker(s) into {out}/", flush=True)
+    for reason in plan.corrupt.values():
+        print(f"warning: {reason}; the job is redone", file=sys.stderr)
     t0 = time.perf_counter()
     status, rep = 0, None
     try:
         # tables refresh as train jobs finish (cheap); statistics and figures at the end
-        rep = run_grid(jobs, settings, n_jobs=args.jobs, progress=not args.no_progress,
-                       on_result=lambda j: j.kind == "train" and _refresh_table(out, j.scenario, report_settings))
+        rep = run_grid(jobs, settings, n_jobs=args.jobs, progress=not args.no_progress, plan=plan,
+                       on_result=lambda j: j.kind == "train" and _refresh_table(out, j.scenario, report_settings, jobs))
     except KeyboardInterrupt:
         print("\ninterrupted: finished results are kept; running trainings saved checkpoints; "
               "rerun the same command to resume", file=sys.stderr)
         status = 130
     wall = time.perf_counter() - t0
     for sc in args.scenario:
-        _log_run(out / sc, argv, args, methods, seeds, len(jobs), rep, wall, status)
+        _log_run(out / sc, argv, args, grid, len(jobs), rep, wall, status)
     if rep is not None:
-        print(f"grid: {len(rep.finished)} ran, {len(rep.skipped)} skipped (finished before), {len(rep.failed)} failed, "
-              f"wall-clock {wall:.0f} s")
+        print(summary_line(rep, wall))
         for k, v in rep.failed.items():
             print(f"  failed: {k}: {v}", file=sys.stderr)
         if rep.failed:
             status = 1
-    report(final=True)
+    report()
     return status
 
 
-def _refresh_table(out: Path, scenario: str, settings: dict[str, Any]) -> None:
-    from fv_sb3.ablation import load_results
-    from fv_sb3.reports import _atomic_text, table3, write_csv
+def summary_line(rep: GridReport, wall: float) -> str:
+    """``grid: N ran, M skipped (finished before; K from another code version), F failed, ...``."""
+    other = f"; {rep.other_code} from another code version" if rep.other_code else ""
+    redone = f" ({len(rep.redone)} redone: corrupt or overwritten)" if rep.redone else ""
+    return (f"grid: {len(rep.finished)} ran{redone}, {len(rep.skipped)} skipped (finished before{other}), "
+            f"{len(rep.failed)} failed, wall-clock {wall:.0f} s")
 
-    md, rows = table3(load_results(out, scenario), scenario, settings)
-    _atomic_text(out / scenario / "table3.md", md)
+
+def show_table3(root: Path) -> None:
+    """Print the title and the table of ``root/table3.md``."""
+    path = root / "table3.md"
+    if not path.is_file():
+        return
+    lines = path.read_text().splitlines()
+    print("\n".join([lines[0], *(ln for ln in lines if ln.startswith("|"))]))
+
+
+def record_check(run_root: Path, record_root: Path) -> list[str]:
+    """Lines saying whether ``run_root``'s Table III reproduces the record in ``record_root``."""
+    if run_root.resolve() == record_root.resolve():
+        return [f"record check: {run_root} is the record itself; nothing to compare"]
+    check = compare_to_record(run_root, record_root)
+    if check is None:
+        return [f"record check: no record {record_root / 'table3.csv'} to compare with"]
+    return check.lines()
+
+
+def _refresh_table(out: Path, scenario: str, settings: dict[str, Any], jobs: list[Job]) -> None:
+    md, rows = table3(load_results(out, scenario, jobs), scenario, settings)
+    atomic_write_text(out / scenario / "table3.md", md)
     write_csv(out / scenario / "table3.csv", rows)
 
 
-def _log_run(root: Path, argv: list[str] | None, args: Args, methods: list[str], seeds: list[int], n_jobs: int,
-             rep: Any, wall: float, status: int) -> None:
+def _log_run(root: Path, argv: list[str] | None, args: Args, grid: Grid, n_jobs: int,
+             rep: GridReport | None, wall: float, status: int) -> None:
     root.mkdir(parents=True, exist_ok=True)
     line = {
         "time": time.strftime("%Y-%m-%d %H:%M:%S"),
         "command": " ".join([Path(sys.executable).name, "experiments/ablation.py", *(sys.argv[1:] if argv is None else argv)]),
-        "args": dataclasses.asdict(args), "methods": methods, "seeds": seeds, "grid_jobs": n_jobs,
-        "ran": len(rep.finished) if rep else None, "skipped": len(rep.skipped) if rep else None,
+        "args": dataclasses.asdict(args), "methods": grid.methods, "policies": grid.policies, "seeds": grid.seeds,
+        "grid_jobs": n_jobs, "ran": len(rep.finished) if rep else None, "skipped": len(rep.skipped) if rep else None,
         "failed": len(rep.failed) if rep else None, "wall_clock_s": round(wall, 1), "exit_status": status,
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()},
     }

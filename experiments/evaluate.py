@@ -1,4 +1,4 @@
-"""Evaluate heuristics or saved models under the reference protocol (SPEC 7) and print the KPI table.
+"""Evaluate heuristics, saved models or a policy of your own under the reference protocol and print the KPI table.
 
 Episode ``i`` runs on env seed ``seed + i``; KPIs come from the env's infos only. Examples::
 
@@ -6,6 +6,12 @@ Episode ``i`` runs on env seed ``seed + i``; KPIs come from the env's infos only
     python experiments/evaluate.py --policy mmde --episodes 30 --seed 42 --json runs/mmde.json
     python experiments/evaluate.py --policy runs/mappo/model.zip --deterministic
     python experiments/evaluate.py --policy onboard --set edge_busy_prob=0.3 --env.n_drones 8
+    PYTHONPATH=. python experiments/evaluate.py --policy my_policies:EdgeFirst,mmde
+
+A policy of your own is ``package.module:Name``: a class or factory importable from ``PYTHONPATH``,
+called with no arguments, building an object with ``obs_layout``, ``reset(env, seed=None)`` and
+``act(observations)`` (the protocol of :mod:`fv_sb3.baselines`). Every option is checked before the
+first episode, ``--json`` included.
 
 ``--json`` writes the KPI dict of :func:`fv_sb3.evaluation.evaluate` for one policy, or a mapping
 ``{policy name: KPI dict}`` when several are evaluated (``all`` or a comma-separated list).
@@ -14,30 +20,32 @@ Episode ``i`` runs on env seed ``seed + i``; KPIs come from the env's infos only
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from fv_sb3.baselines import ACTION_NAMES, HEURISTICS, make_policy
-from fv_sb3.cli import add_dataclass_args, dataclass_from_namespace
+from fv_sb3.baselines import HEURISTICS, make_policy
+from fv_sb3.cli import ShortUsageParser, add_dataclass_args, dataclass_from_namespace, output_file_problem
 from fv_sb3.env import list_presets, make_config
 from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
+from fv_sb3.env.layout import ACTIONS, HEURISTIC_SEED_BASE
 from fv_sb3.evaluation import evaluate
+from fv_sb3.io import atomic_write_json
+from fv_sb3.policy_spec import is_policy_spec, load_policy_spec
 
 
 @dataclass
 class Args:
     policy: str = "all"
-    """heuristic name, `all` (every heuristic), a saved model `PATH.zip`, or a comma-separated list of these"""
+    """heuristic name, `all` (every heuristic), a saved model `PATH.zip`, a policy of your own `package.module:Name`, or a comma-separated list of these"""
     scenario: str = "network_aware"
     """env preset to evaluate on"""
     episodes: int = 30
     """number of evaluation episodes (reference protocol: 30)"""
-    seed: int = 42
-    """env seed of the first episode; episode i runs on seed + i (reference protocol: 42)"""
+    seed: int = HEURISTIC_SEED_BASE
+    """env seed of the first episode; episode i runs on seed + i (the default is the reference protocol's)"""
     json: str | None = None
     """write the KPIs to this JSON file"""
     deterministic: bool = False
@@ -47,10 +55,11 @@ class Args:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """Argparse parser built from :class:`Args`, plus every env option (``fv_sb3.env.config``)."""
-    parser = argparse.ArgumentParser(
+    """Argparse parser built from :class:`Args`, plus every env option (``fv_sb3.env.config``); errors print
+    a short usage."""
+    parser = ShortUsageParser(
         description=__doc__.split("\n\n")[0],
-        usage="%(prog)s [--policy NAME|all|PATH.zip] [--scenario NAME] [--episodes N] [--seed S] "
+        usage="%(prog)s [--policy NAME|all|PATH.zip|module:Name] [--scenario NAME] [--episodes N] [--seed S] "
         "[--json FILE] [--deterministic] [--set KEY=VALUE ...] [--env.OPTION VALUE ...] (see --help)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -71,16 +80,21 @@ def resolve_policies(spec: str) -> list[str]:
             if not Path(item).is_file():
                 raise ValueError(f"--policy {item!r}: saved model file not found")
             names.append(item)
+        elif is_policy_spec(item):
+            load_policy_spec(item)  # imported and built once now: a bad spec stops before any episode
+            names.append(item)
         else:
             raise ValueError(
                 f"--policy {item!r} is not a known policy; allowed: {', '.join(HEURISTICS)}, all, "
-                "or a saved model PATH.zip (comma-separate several)"
+                "a saved model PATH.zip, or a policy of your own package.module:Name (comma-separate several)"
             )
     return list(dict.fromkeys(names))
 
 
 def load_policy(name: str, args: Args) -> Any:
-    """A heuristic by name, or a saved model through ``fv_sb3.deploy.policy_from_model``."""
+    """A heuristic by name, a policy of the user's own, or a saved model through ``fv_sb3.deploy.policy_from_model``."""
+    if is_policy_spec(name) and not name.endswith(".zip"):
+        return load_policy_spec(name).build()
     if not name.endswith(".zip"):
         return make_policy(name, seed=args.seed)
     try:
@@ -94,7 +108,7 @@ def load_policy(name: str, args: Args) -> Any:
 
 
 def _fmt_actions(shares: dict[str, float]) -> str:
-    return "/".join(f"{shares[a]:.0f}" for a in ACTION_NAMES)
+    return "/".join(f"{shares[a]:.0f}" for a in ACTIONS)
 
 
 def print_table(results: dict[str, dict[str, Any]], scenario: str, episodes: int, seed: int) -> None:
@@ -151,6 +165,9 @@ def main(argv: list[str] | None = None) -> int:
         make_config(args.scenario, **overrides)
     except ConfigError as exc:
         parser.error(str(exc))
+    problem = output_file_problem(args.json) if args.json else None
+    if problem:
+        parser.error(f"--json {args.json!r} {problem}; allowed: a file path in a folder this user can write in")
 
     results: dict[str, dict[str, Any]] = {}
     for name in policies:
@@ -164,11 +181,9 @@ def main(argv: list[str] | None = None) -> int:
         results[name]["wall_time_s"] = round(time.perf_counter() - start, 3)
     print_table(results, args.scenario, args.episodes, args.seed)
     if args.json:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
         payload = next(iter(results.values())) if len(results) == 1 else results
-        path.write_text(json.dumps(payload, indent=2))
-        print(f"wrote {path}")
+        atomic_write_json(args.json, payload)
+        print(f"wrote {Path(args.json)}")
     return 0
 
 

@@ -10,7 +10,8 @@ fields off the command line, ``append`` marks list fields given once per value.
 
 :class:`ShortUsageParser` answers a mistyped option with one error line and a short usage, and
 :func:`explicit_dests` tells which options the command line gave, so that an explicit option always
-beats a preset such as ``--quick``.
+beats a preset such as ``--quick``. :func:`output_dir_problem` and :func:`output_file_problem` check an
+output path before any work starts.
 """
 
 from __future__ import annotations
@@ -19,9 +20,11 @@ import argparse
 import ast
 import dataclasses
 import inspect
+import os
 import sys
 import textwrap
 from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any, NoReturn, TypeVar
 
 T = TypeVar("T")
@@ -127,3 +130,36 @@ def explicit_dests(parser: argparse.ArgumentParser, argv: Sequence[str] | None =
         probe.add_argument(*action.option_strings, **kwargs)
     ns, _ = probe.parse_known_args(list(sys.argv[1:] if argv is None else argv))
     return set(vars(ns))
+
+
+def output_dir_problem(path: str | Path) -> str | None:
+    """Why ``path`` cannot be (or become) a writable folder, in a few words; None when it can.
+
+    Checked without creating anything: ``path`` itself, else its nearest existing ancestor, must be a
+    folder this process may write in.
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        return "is a file, not a folder"
+    probe = p
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        return f"lies under {probe}, which is a file, not a folder"
+    if not os.access(probe, os.W_OK | os.X_OK):
+        return f"{'is' if probe == p else f'lies under {probe}, which is'} not writable"
+    return None
+
+
+def output_file_problem(path: str | Path) -> str | None:
+    """Why ``path`` cannot be written as a file, in a few words; None when it can."""
+    p = Path(path)
+    if p.is_dir():
+        return "is a folder, not a file"
+    if p.exists() and not os.access(p, os.W_OK):
+        return "is not writable"
+    parent = p.parent
+    if parent.exists() and not parent.is_dir():
+        return f"lies under {parent}, which is a file, not a folder"
+    problem = output_dir_problem(parent)
+    return None if problem is None else (f"lies under {parent}, which {problem}" if problem.startswith("is ") else problem)

@@ -22,13 +22,29 @@ from __future__ import annotations
 import csv
 import io
 import math
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from fv_sb3.ablation import LEARNED, VARIANTS, load_results
+from fv_sb3.ablation import LEARNED, VARIANTS, Job, load_results
+from fv_sb3.baselines import make_policy
+from fv_sb3.env import list_presets, parallel_env
+from fv_sb3.env.layout import (
+    ACTIONS,
+    BANDWIDTH_SCALE_MBPS,
+    EVAL_SEED_BASE,
+    F_BANDWIDTH,
+    F_CONNECTED,
+    F_LATENCY,
+    HEURISTIC_SEED_BASE,
+    LATENCY_SCALE_MS,
+)
+from fv_sb3.evaluation import summarize
+from fv_sb3.io import atomic_write_text
+from fv_sb3.stats import compare
 
 __all__ = [
     "DISPLAY",
@@ -40,6 +56,7 @@ __all__ = [
     "fig4_learning_curves",
     "generalization_table",
     "method_scores",
+    "recorded_bootstrap_reps",
     "stats_table",
     "table3",
 ]
@@ -72,10 +89,11 @@ PAPER_TABLE3: dict[str, tuple[float, ...]] = {
     "mappo": (68.0, 135, 42, 2.9, 31.8, 55.7, 56, 44, 0),
 }
 RELEASE_MAPPO = {"completion_rate": 68.5, "episode_reward_mean": 133.5, "episode_reward_std": 58.0}
-"""The release's own MAPPO reference run on network_aware (5 seeds x 10 episodes, SPEC 8)."""
+"""The release's own MAPPO reference run on network_aware (5 seeds x 10 episodes)."""
 
-ACTIONS = ("local", "edge", "cloud")
 METRICS = {"episode_reward": "episode reward", "completion_rate": "completion %"}
+_REPS_TEXT = "two-stage stratified bootstrap ({reps} replications"
+"""How ``stats.md`` states its bootstrap replications (read back by :func:`recorded_bootstrap_reps`)."""
 
 
 # ---- aggregation --------------------------------------------------------------------------------
@@ -83,8 +101,6 @@ METRICS = {"episode_reward": "episode reward", "completion_rate": "completion %"
 
 def aggregate_learned(seeds: Mapping[int, Mapping[str, Any]]) -> dict[str, Any]:
     """One KPI dict for a learned method from its seeds' results (see the module docstring)."""
-    from fv_sb3.evaluation import summarize
-
     episodes = [dict(e) for s in sorted(seeds) for e in seeds[s]["per_episode"]]
     out = summarize(episodes)
     out.pop("per_episode", None)
@@ -113,9 +129,11 @@ def method_rows(res: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
 
 
 def method_scores(res: Mapping[str, Any], metric: str) -> dict[str, list[np.ndarray]]:
-    """Method -> strata of per-episode ``metric`` (one array per training seed; one for a heuristic)."""
+    """Method -> strata of per-episode ``metric`` (one array per training seed; one for a heuristic), in
+    table order (Table III's rows, the variants, then anything else, e.g. a user's policy)."""
     out: dict[str, list[np.ndarray]] = {}
-    for m in (*TABLE3_ORDER, *VARIANTS):
+    extras = [m for m in list(res["heuristic"]) + list(res["train"]) if m not in TABLE3_ORDER + VARIANTS]
+    for m in (*TABLE3_ORDER, *VARIANTS, *extras):
         if m in res["heuristic"]:
             out[m] = [np.array([float(e[metric]) for e in res["heuristic"][m]["per_episode"]])]
         elif m in res["train"] and res["train"][m]:
@@ -148,16 +166,7 @@ def write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
     w.writeheader()
     for r in rows:
         w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-    _atomic_text(path, buf.getvalue())
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    import os
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write_text(path, buf.getvalue())
 
 
 def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -209,9 +218,9 @@ def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | 
         f"# Table III on `{scenario}`",
         "",
         "Ours, with the paper's value in parentheses. Learned methods: "
-        f"{_seeds_text(res)} held-out episodes each (env seeds {st.get('eval_seed_base', 10_000)} + i, sampled "
+        f"{_seeds_text(res)} held-out episodes each (env seeds {st.get('eval_seed_base', EVAL_SEED_BASE)} + i, sampled "
         "actions, final model); heuristics: episode i on env seed "
-        f"{st.get('heuristic_seed', 42)} + i. Reward std over all episodes (ddof 1).",
+        f"{st.get('heuristic_seed', HEURISTIC_SEED_BASE)} + i. Reward std over all episodes (ddof 1).",
         "",
         _md_table(header, md_rows),
         "",
@@ -256,8 +265,6 @@ def _seeds_text(res: Mapping[str, Any]) -> str:
 
 def stats_table(res: Mapping[str, Any], reps: int = 2000) -> tuple[str, list[dict[str, Any]], dict[str, Any]]:
     """Markdown and CSV rows of the IQM / CI / probability-of-improvement study, and the raw numbers."""
-    from fv_sb3.stats import compare
-
     raw: dict[str, Any] = {}
     csv_rows: list[dict[str, Any]] = []
     sections = []
@@ -284,7 +291,7 @@ def stats_table(res: Mapping[str, Any], reps: int = 2000) -> tuple[str, list[dic
         "# Statistics the paper lacks",
         "",
         "IQM = interquartile mean (25% trimmed mean) of all episode scores pooled over seeds; 95% CI by a "
-        f"two-stage stratified bootstrap ({reps} replications: training seeds resampled with replacement, then "
+        f"{_REPS_TEXT.format(reps=reps)}: training seeds resampled with replacement, then "
         "each drawn seed's episodes resampled with replacement within it; a heuristic is one stratum). "
         "P(MAPPO > method) = probability that an episode of MAPPO scores higher than an episode of the other "
         "method (ties count one half; rliable's probability of improvement), CI by the same bootstrap on both. "
@@ -363,8 +370,6 @@ def generalization_table(res: Mapping[str, Any], scenario: str) -> tuple[str, li
     evals: list[str] = []
     for m in tr:
         evals.extend(e for e in tr[m] if e not in evals)
-    from fv_sb3.env import list_presets
-
     order = [p for p in list_presets() if p in evals]
     cols = [scenario, *order]
     csv_rows, md_rows = [], []
@@ -397,8 +402,8 @@ def generalization_table(res: Mapping[str, Any], scenario: str) -> tuple[str, li
         f"# Generalization: policies trained on `{scenario}`",
         "",
         "Each cell: episode reward mean ± std / completion %, over the trained seeds × held-out episodes "
-        "(env seeds 10000 + i) of that preset; first column: the training scenario itself. No retraining. The "
-        "heuristic reference row (no training) uses its 30-episode protocol (env seeds 42 + i) on each preset.",
+        f"(env seeds {EVAL_SEED_BASE} + i) of that preset; first column: the training scenario itself. No retraining. The "
+        f"heuristic reference row (no training) uses its 30-episode protocol (env seeds {HEURISTIC_SEED_BASE} + i) on each preset.",
         "",
         _md_table(["Method (trained on " + scenario + ")", *[f"`{c}`" for c in cols]], md_rows),
     ])
@@ -417,10 +422,19 @@ def _plt():
     return plt
 
 
-def learning_curves(out: str | Path, scenario: str, method: str) -> tuple[np.ndarray, np.ndarray] | None:
-    """(env_steps, [seeds x evals] of reward and completion) from each seed's ``train/eval.csv``; None if absent."""
+def learning_curves(out: str | Path, scenario: str, method: str,
+                    seeds: Sequence[int] | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+    """(env_steps, [seeds x evals] of reward and completion) from each seed's ``train/eval.csv``; None if absent.
+
+    :param seeds: the training seeds to read (default: every ``<method>_s<seed>`` folder)
+    """
     curves = []
-    for path in sorted((Path(out) / scenario / "runs").glob(f"{method}_s*/train/eval.csv")):
+    runs = Path(out) / scenario / "runs"
+    paths = (sorted(runs.glob(f"{method}_s*/train/eval.csv")) if seeds is None
+             else sorted(runs / f"{method}_s{s}" / "train" / "eval.csv" for s in seeds))
+    for path in paths:
+        if not path.is_file():
+            continue
         with path.open() as f:
             rows = list(csv.DictReader(f))
         if rows:
@@ -435,15 +449,19 @@ def learning_curves(out: str | Path, scenario: str, method: str) -> tuple[np.nda
     return np.array(steps), data
 
 
-def fig4_learning_curves(out: str | Path, scenario: str, methods: Sequence[str], path: Path, episodes: int = 10) -> bool:
-    """Fig. 4: held-out reward and completion vs env steps, mean and 95% t-band over seeds."""
+def fig4_learning_curves(out: str | Path, scenario: str, methods: Sequence[str], path: Path, episodes: int = 10,
+                         seeds: Mapping[str, Sequence[int]] | None = None) -> bool:
+    """Fig. 4: held-out reward and completion vs env steps, mean and 95% t-band over seeds.
+
+    :param seeds: method -> the training seeds to draw (default: every seed folder of the method)
+    """
     from scipy import stats as sps
 
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     drawn = False
     for m in methods:
-        lc = learning_curves(out, scenario, m)
+        lc = learning_curves(out, scenario, m, None if seeds is None else seeds.get(m, ()))
         if lc is None:
             continue
         steps, data = lc
@@ -472,22 +490,12 @@ def fig4_learning_curves(out: str | Path, scenario: str, methods: Sequence[str],
     return True
 
 
-def network_trace(scenario: str, seed: int = 42, steps: int | None = None) -> dict[str, np.ndarray]:
+def network_trace(scenario: str, seed: int = HEURISTIC_SEED_BASE, steps: int | None = None) -> dict[str, np.ndarray]:
     """Per-drone bandwidth (Mbit/s), latency (ms) and connectivity over one episode, read from observations.
 
     The onboard-only policy keeps every chunk on the drone so the episode runs its full length; the
     network does not depend on the actions.
     """
-    from fv_sb3.baselines import (
-        BANDWIDTH_SCALE,
-        F_BANDWIDTH,
-        F_CONNECTED,
-        F_LATENCY,
-        LATENCY_SCALE_MS,
-        make_policy,
-    )
-    from fv_sb3.env import parallel_env
-
     env = parallel_env(scenario=scenario)
     policy = make_policy("onboard", seed=seed)
     obs, _ = env.reset(seed=seed)
@@ -496,7 +504,7 @@ def network_trace(scenario: str, seed: int = 42, steps: int | None = None) -> di
     bw, lat, con = [], [], []
     t = 0
     while env.agents and (steps is None or t < steps):
-        bw.append([obs[a][F_BANDWIDTH] * BANDWIDTH_SCALE if a in obs else np.nan for a in agents])
+        bw.append([obs[a][F_BANDWIDTH] * BANDWIDTH_SCALE_MBPS if a in obs else np.nan for a in agents])
         lat.append([obs[a][F_LATENCY] * LATENCY_SCALE_MS if a in obs else np.nan for a in agents])
         con.append([obs[a][F_CONNECTED] if a in obs else np.nan for a in agents])
         obs, *_ = env.step(policy.act(obs))
@@ -505,7 +513,7 @@ def network_trace(scenario: str, seed: int = 42, steps: int | None = None) -> di
     return {"agents": np.array(agents), "bandwidth": np.array(bw), "latency": np.array(lat), "connected": np.array(con)}
 
 
-def fig3_network(scenario: str, path: Path, seed: int = 42) -> None:
+def fig3_network(scenario: str, path: Path, seed: int = HEURISTIC_SEED_BASE) -> None:
     """Fig. 3: (a) per-drone bandwidth, (b) aggregate bandwidth, (c) latency, (d) connectivity over time."""
     plt = _plt()
     tr = network_trace(scenario, seed)
@@ -535,33 +543,50 @@ def fig3_network(scenario: str, path: Path, seed: int = 42) -> None:
 # ---- everything ---------------------------------------------------------------------------------
 
 
+def recorded_bootstrap_reps(root: str | Path) -> int | None:
+    """The bootstrap replications ``root/stats.md`` states it was built with; None without one (or unstated)."""
+    try:
+        text = (Path(root) / "stats.md").read_text()
+    except OSError:
+        return None
+    pattern = re.escape(_REPS_TEXT).replace(re.escape("{reps}"), r"(\d+)")
+    match = re.search(pattern, text)
+    return int(match.group(1)) if match else None
+
+
 def build_reports(out: str | Path, scenario: str, settings: Mapping[str, Any] | None = None, reps: int = 2000,
-                  figures: bool = True) -> dict[str, Path]:
-    """Write every report file of one scenario from its saved results; return name -> path of what was written."""
+                  figures: bool = True, jobs: Sequence[Job] | None = None, stats: bool = True) -> dict[str, Path]:
+    """Write every report file of one scenario from its saved results; return name -> path of what was written.
+
+    :param jobs: report only these jobs' results (the grid asked for); None: every result under ``out/scenario``
+    :param stats: also write ``stats.md`` / ``stats.csv`` (False keeps the ones there)
+    """
     out = Path(out)
     root = out / scenario
-    res = load_results(out, scenario)
+    res = load_results(out, scenario, jobs)
     written: dict[str, Path] = {}
     if not res["heuristic"] and not res["train"]:
         return written
     md, rows = table3(res, scenario, settings)
-    _atomic_text(root / "table3.md", md)
+    atomic_write_text(root / "table3.md", md)
     write_csv(root / "table3.csv", rows)
     written.update(table3_md=root / "table3.md", table3_csv=root / "table3.csv")
-    md, rows, _ = stats_table(res, reps=reps)
-    _atomic_text(root / "stats.md", md)
-    write_csv(root / "stats.csv", rows)
-    written.update(stats_md=root / "stats.md", stats_csv=root / "stats.csv")
+    if stats:
+        md, rows, _ = stats_table(res, reps=reps)
+        atomic_write_text(root / "stats.md", md)
+        write_csv(root / "stats.csv", rows)
+        written.update(stats_md=root / "stats.md", stats_csv=root / "stats.csv")
     md, rows = generalization_table(res, scenario)
     if rows:
-        _atomic_text(root / "generalization.md", md)
+        atomic_write_text(root / "generalization.md", md)
         write_csv(root / "generalization.csv", rows)
         written.update(generalization_md=root / "generalization.md", generalization_csv=root / "generalization.csv")
     if figures:
         learned = [m for m in (*LEARNED, *VARIANTS) if m in res["train"]]
         if learned and fig4_learning_curves(
                 out, scenario, learned, root / "fig4_learning_curves.png",
-                int((settings or {}).get("eval_episodes_during_training", 10))):
+                int((settings or {}).get("eval_episodes_during_training", 10)),
+                {m: sorted(res["train"][m]) for m in learned}):
             written["fig4"] = root / "fig4_learning_curves.png"
         fig3_network(scenario, root / "fig3_network.png")
         written["fig3"] = root / "fig3_network.png"

@@ -1,19 +1,37 @@
-"""The ablation grid: layout, skip of finished jobs, resume of interrupted ones, option validation, and a
-subprocess smoke test of ``experiments/ablation.py --quick`` (training, heuristics, stats, tables, figures)."""
+"""The ablation grid: layout, skip of finished jobs, resume of interrupted ones, corrupt results, the progress
+bar, option validation, and a subprocess smoke test of ``experiments/ablation.py --quick`` (training,
+heuristics, stats, tables, figures)."""
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import importlib.util
 import json
+import logging
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 from fv_sb3 import ablation
-from fv_sb3.ablation import AblationSettings, Job, build_grid, is_finished, run_grid, run_job
+from fv_sb3.ablation import (
+    AblationSettings,
+    Job,
+    build_grid,
+    is_finished,
+    load_results,
+    plan_grid,
+    result_record,
+    run_grid,
+    run_job,
+)
+from fv_sb3.baselines import HEURISTICS
+from fv_sb3.env import list_presets
+from fv_sb3.io import atomic_write_json
+from fv_sb3.train import TrainConfig, resolve
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "ablation.py"
@@ -39,8 +57,11 @@ def test_grid_layout_one_folder_per_job(tmp_path):
     assert all(j.depends_on in train for j in jobs if j.kind == "transfer")
 
 
-def _finish(job: Job) -> None:
-    ablation.atomic_write_json(Path(job.folder) / "result.json", {"status": "finished", "job": {}})
+def _finish(job: Job, st: AblationSettings | None = None) -> None:
+    """Write a result for ``job`` as run_job would, with one dummy episode."""
+    kpis = {"episodes": 1, "seed": 0, "completion_rate": 50.0, "episode_reward_mean": 0.0,
+            "per_episode": [{"completion_rate": 50.0, "episode_reward": 0.0}]}
+    atomic_write_json(Path(job.folder) / "result.json", result_record(job, st or AblationSettings(), kpis))
 
 
 def test_finished_jobs_are_skipped(tmp_path):
@@ -75,9 +96,7 @@ def test_transfer_of_a_failed_train_job_is_not_run(tmp_path):
 
 
 def test_interrupted_training_writes_no_result(tmp_path, monkeypatch):
-    import fv_sb3.train as tr
-
-    monkeypatch.setattr(tr, "train", lambda cfg, **kw: {"status": "interrupted"})
+    monkeypatch.setattr(ablation, "train", lambda cfg, **kw: {"status": "interrupted"})
     job = build_grid(tmp_path, ["network_aware"], ["mappo"], [0])[0]
     assert run_job(job, AblationSettings(env_steps=1024))["status"] == "interrupted"
     assert not is_finished(job)
@@ -108,15 +127,145 @@ def test_interrupted_job_with_checkpoint_goes_through_resume(tmp_path, monkeypat
         calls["train"] += 1
         return real_train(*a, **kw)
 
-    monkeypatch.setattr(tr, "resume", spy_resume)
+    monkeypatch.setattr(ablation, "resume", spy_resume)
+    monkeypatch.setattr(ablation, "train", spy_train)
     res = run_job(job, st)
-    monkeypatch.setattr(tr, "train", spy_train)
-    assert calls["resume"] == 1
+    assert calls == {"resume": 1, "train": 0}
     assert res["status"] == "finished" and res["train"]["how"] == "resumed"
     assert res["train"]["env_steps"] >= 1024
     assert is_finished(job) and len(res["per_episode"]) == 2
     saved = json.loads((Path(job.folder) / "result.json").read_text())
     assert saved["kpis"]["episodes"] == 2 and saved["job"]["method"] == "mappo"
+
+
+def test_the_progress_bar_counts_skipped_and_failed_jobs_and_ends_at_100(tmp_path, capsys):
+    jobs = build_grid(tmp_path, ["network_aware"], ["mappo", "onboard", "random"], [0], {"network_aware": ["easy"]})
+    _finish(next(j for j in jobs if j.method == "onboard"))
+
+    def fake(job, st):  # the train job fails, so its transfer is never run
+        if job.method == "random":
+            _finish(job)
+            return {"status": "finished"}
+        return {"status": "failed"}
+
+    rep = run_grid(jobs, AblationSettings(), n_jobs=0, progress=True, runner=fake)
+    assert len(rep.skipped) == 1 and len(rep.finished) == 1 and len(rep.failed) == 2
+    err = capsys.readouterr().err
+    assert "100%" in err and f"{len(jobs)}/{len(jobs)}" in err.replace(" ", "")
+
+
+def _corrupt(path: Path, how: str) -> None:
+    if how == "not-json":
+        path.write_text("this is not JSON")
+    elif how == "truncated":
+        path.write_text(path.read_text()[:40])
+    else:  # a key a result holds is missing
+        data = json.loads(path.read_text())
+        del data["per_episode"]
+        path.write_text(json.dumps(data))
+
+
+@pytest.mark.parametrize("how", ["not-json", "truncated", "missing-keys"])
+def test_a_corrupt_result_is_named_and_its_job_redone(how, tmp_path, caplog):
+    jobs = build_grid(tmp_path, ["network_aware"], ["onboard", "random"], [0])
+    for j in jobs:
+        _finish(j)
+    bad = Path(jobs[0].folder) / "result.json"
+    _corrupt(bad, how)
+    with caplog.at_level(logging.WARNING, logger="fv_sb3.ablation"):
+        res = load_results(tmp_path, "network_aware", jobs)
+    assert list(res["heuristic"]) == ["random"] and str(bad) in caplog.text
+    plan = plan_grid(jobs, AblationSettings())
+    assert list(plan.corrupt) == [jobs[0].key] and str(bad) in plan.corrupt[jobs[0].key]
+    calls: list[str] = []
+
+    def fake(job, st):
+        calls.append(job.key)
+        _finish(job)
+        return {"status": "finished"}
+
+    rep = run_grid(jobs, AblationSettings(), n_jobs=0, progress=False, runner=fake, plan=plan)
+    assert calls == [jobs[0].key] and rep.redone == [jobs[0].key]
+    assert is_finished(jobs[0])
+
+
+def test_results_of_other_settings_are_refused_or_overwritten(tmp_path):
+    st = AblationSettings(env_steps=2048, episodes=3)
+    jobs = build_grid(tmp_path, ["network_aware"], ["mappo", "onboard"], [0], {"network_aware": ["easy"]})
+    for j in jobs:
+        _finish(j, st)
+    assert not plan_grid(jobs, st).todo
+    asked = AblationSettings(env_steps=8192, episodes=3, heuristic_episodes=30)
+    plan = plan_grid(jobs, asked)
+    train, transfer = jobs[1].key, jobs[2].key
+    assert set(plan.mismatched) == {train, transfer}  # the heuristic's protocol did not change
+    assert plan.mismatched[train] == [("env_steps", 2048, 8192)]
+    with pytest.raises(ablation.SettingsMismatch, match="env_steps 2048 \\(recorded\\) vs 8192 \\(asked\\)"):
+        run_grid(jobs, asked, n_jobs=0, progress=False, runner=lambda j, s: {"status": "finished"})
+    calls: list[str] = []
+
+    def fake(job, s):
+        assert not Path(job.folder).exists()  # overwritten: the old folder is cleared first
+        calls.append(job.key)
+        _finish(job, s)
+        return {"status": "finished"}
+
+    rep = run_grid(jobs, asked, n_jobs=0, progress=False, runner=fake, plan=plan_grid(jobs, asked, overwrite=True))
+    assert calls == [train, transfer] and rep.skipped == [jobs[0].key]
+    assert not plan_grid(jobs, asked).todo
+
+
+def test_an_unfinished_train_run_of_other_settings_is_a_mismatch(tmp_path):
+    st = AblationSettings(env_steps=1024, eval_freq=0, checkpoint_freq=512, n_envs=2)
+    job = build_grid(tmp_path, ["network_aware"], ["mappo"], [0])[0]
+    (Path(job.folder) / "train").mkdir(parents=True)
+    cfg = TrainConfig(method="mappo", env_steps=4096, seed=0, n_envs=2, eval_freq=0, checkpoint_freq=512,
+                               run_dir=str(Path(job.folder) / "train"))
+    cfg, hp = resolve(cfg)
+    (Path(job.folder) / "train" / "config.yml").write_text(yaml.safe_dump(
+        {"train": dataclasses.asdict(cfg), "hyperparams": dataclasses.asdict(hp)}))
+    assert plan_grid([job], st).mismatched == {job.key: [("env_steps", 4096, 1024)]}
+    assert not plan_grid([job], AblationSettings(env_steps=4096, eval_freq=0, checkpoint_freq=512, n_envs=2)).mismatched
+
+
+def test_the_committed_record_derives_the_default_settings():
+    """The committed results predate recorded settings: derived from their files, they match the default grid."""
+    out = ROOT / "reports"
+    others = [p for p in list_presets() if p != "network_aware"]
+    jobs = build_grid(out, ["network_aware"], [*ablation.LEARNED, *ablation.VARIANTS, *HEURISTICS], range(5),
+                      {"network_aware": others})
+    jobs += build_grid(out, ["paper_network_aware"], [*ablation.LEARNED, *HEURISTICS], range(5))
+    plan = plan_grid(jobs, AblationSettings())
+    assert not plan.mismatched and not plan.corrupt and not plan.todo
+    assert len(plan.skip) == len(jobs) == len(plan.other_code)  # usable, and reported as another code version
+    changed = plan_grid(jobs[:20], AblationSettings(episodes=5, fast=False))
+    assert {k for d in changed.mismatched.values() for k, _, _ in d} == {"episodes", "fast"}
+
+
+def test_no_fast_reaches_every_training_job(tmp_path, monkeypatch):
+    seen = []
+    monkeypatch.setattr(ablation, "train", lambda cfg, **kw: seen.append(cfg.fast) or {"status": "interrupted"})
+    mod = _script()
+    args = mod.parse_args(["--no-fast", "--methods", "mappo"])
+    st = mod.settings_from(AblationSettings, args)
+    assert args.fast is False and st.fast is False and mod.parse_args([]).fast is True
+    job = build_grid(tmp_path, ["network_aware"], ["mappo"], [0])[0]
+    run_job(job, st)
+    assert seen == [False]
+    assert ablation.job_settings(job, st)["fast"] is False
+
+
+@pytest.mark.parametrize("key", sorted(_script().QUICK))
+def test_an_explicit_option_wins_over_quick(key):
+    """Every option --quick presets, given explicitly (even with its default value), is kept."""
+    mod = _script()
+    default = getattr(mod.Args(), key)
+    given = default if default is not None else 200_000  # env_steps: None means the YAML's, 200000
+    values = [str(v) for v in given] if isinstance(given, list) else [str(given)]
+    args = mod.parse_args(["--quick", f"--{key.replace('_', '-')}", *values])
+    assert getattr(args, key) == given != mod.QUICK[key]
+    others = {k: v for k, v in mod.QUICK.items() if k != key}
+    assert all(getattr(args, k) == v for k, v in others.items())
 
 
 @pytest.mark.parametrize(
@@ -130,6 +279,8 @@ def test_interrupted_job_with_checkpoint_goes_through_resume(tmp_path, monkeypat
         (["--episodes", "0"], "--episodes 0"),
         (["--hyperparams", "/no/such.yaml"], "--hyperparams '/no/such.yaml'"),
         (["--generalization", "moon"], "--generalization 'moon'"),
+        (["--compare-to", "/no/such/record"], "--compare-to '/no/such/record'"),
+        (["--policy", "nowhere:Policy"], "--policy 'nowhere:Policy'"),
     ],
 )
 def test_bad_options_are_refused_before_any_work(argv, message, tmp_path, capsys):
@@ -138,7 +289,7 @@ def test_bad_options_are_refused_before_any_work(argv, message, tmp_path, capsys
         mod.main([*argv, "--out", str(tmp_path / "o")])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert message in err and "allowed" in err
+    assert message in err and ("allowed" in err or "not found" in err)
     assert not (tmp_path / "o").exists()
 
 
@@ -171,4 +322,4 @@ def test_quick_smoke_subprocess(tmp_path):
     # a rerun skips every finished job
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr[-2000:]
-    assert "0 ran, 12 skipped" in p.stdout
+    assert "0 ran, 12 skipped (finished before)" in p.stdout
