@@ -346,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.report_only:
         if plan.other_code:
-            print(f"report: {len(plan.other_code)} of {len(plan.skip)} results from another code version")
+            print(f"report: {len(plan.other_code)} of {len(plan.skip)} jobs from another code version")
         report()
         return 0
 
@@ -378,8 +378,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def summary_line(rep: GridReport, wall: float) -> str:
-    """``grid: N ran, M skipped (finished before; K from another code version), F failed, ...``."""
-    other = f"; {rep.other_code} from another code version" if rep.other_code else ""
+    """``grid: N ran, M skipped (finished before; K jobs from another code version), F failed, ...``."""
+    other = f"; {rep.other_code} jobs from another code version" if rep.other_code else ""
     redone = f" ({len(rep.redone)} redone: corrupt or overwritten)" if rep.redone else ""
     return (f"grid: {len(rep.finished)} ran{redone}, {len(rep.skipped)} skipped (finished before{other}), "
             f"{len(rep.failed)} failed, wall-clock {wall:.0f} s")
