@@ -31,7 +31,7 @@ from fv_sb3.ablation import (
 from fv_sb3.baselines import HEURISTICS
 from fv_sb3.env import list_presets
 from fv_sb3.io import atomic_write_json
-from fv_sb3.train import TrainConfig, resolve
+from fv_sb3.train import TrainConfig, resolve, resume, train
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "ablation.py"
@@ -105,19 +105,17 @@ def test_interrupted_training_writes_no_result(tmp_path, monkeypatch):
 
 
 def test_interrupted_job_with_checkpoint_goes_through_resume(tmp_path, monkeypatch):
-    import fv_sb3.train as tr
-
     st = AblationSettings(env_steps=1024, episodes=2, eval_freq=0, checkpoint_freq=512, n_envs=2)
     job = build_grid(tmp_path, ["network_aware"], ["mappo"], [0])[0]
     run_dir = Path(job.folder) / "train"
     # a run interrupted after its first checkpoint: checkpoints exist, no final model, no result
-    tr.train(tr.TrainConfig(method="mappo", env_steps=768, seed=0, run_dir=str(run_dir), n_envs=2, eval_freq=0,
-                            final_eval=False, checkpoint_freq=512, progress_bar=False, tensorboard=False))
+    train(TrainConfig(method="mappo", env_steps=768, seed=0, run_dir=str(run_dir), n_envs=2, eval_freq=0,
+                      final_eval=False, checkpoint_freq=512, progress_bar=False, tensorboard=False))
     (run_dir / "final_model.zip").unlink()
     (run_dir / "result.json").unlink()
     assert ablation.has_checkpoint(run_dir)
     calls = {"resume": 0, "train": 0}
-    real_resume, real_train = tr.resume, tr.train
+    real_resume, real_train = resume, train
 
     def spy_resume(*a, **kw):
         calls["resume"] += 1

@@ -10,7 +10,13 @@ from pathlib import Path
 import pytest
 
 from fv_sb3.ablation import AblationSettings
-from fv_sb3.cli import field_docs
+from fv_sb3.cli import (
+    dataclass_from_namespace,
+    field_docs,
+    output_dir_problem,
+    output_file_problem,
+    settings_from,
+)
 from fv_sb3.train import TrainConfig
 from fv_sb3.tuning import TuneSettings
 
@@ -55,8 +61,6 @@ def test_shared_options_take_default_and_help_from_the_settings(rel):
 
 @pytest.mark.parametrize("rel", list(SCRIPTS))
 def test_parsed_command_line_gives_back_the_settings(rel):
-    from fv_sb3.cli import dataclass_from_namespace, settings_from
-
     settings = SCRIPTS[rel]
     mod = _script(rel)
     ns = mod.build_parser().parse_args(["--env-steps", "1234"])
@@ -68,3 +72,25 @@ def test_parsed_command_line_gives_back_the_settings(rel):
     for f in dataclasses.fields(settings):
         if f.name not in ("env_steps", "out"):  # tune_reward's --out means "default folder of the study" when unset
             assert getattr(got, f.name) == getattr(defaults, f.name), f.name
+
+
+@pytest.mark.parametrize(
+    ("make", "kind", "problem"),
+    [
+        (lambda t: t / "new" / "folder", "dir", None),
+        (lambda t: t, "dir", None),
+        (lambda t: t / "file", "dir", "is a file, not a folder"),
+        (lambda t: t / "file" / "sub", "dir", "lies under {t}/file, which is a file, not a folder"),
+        (lambda t: t / "new" / "out.json", "file", None),
+        (lambda t: t, "file", "is a folder, not a file"),
+        (lambda t: t / "file" / "out.json", "file", "lies under {t}/file, which is a file, not a folder"),
+    ],
+    ids=["new-dir", "dir", "dir-is-file", "dir-under-file", "new-file", "file-is-dir", "file-under-file"],
+)
+def test_output_paths_are_checked_without_creating_anything(make, kind, problem, tmp_path):
+    (tmp_path / "file").write_text("x")
+    before = sorted(tmp_path.rglob("*"))
+    check = output_dir_problem if kind == "dir" else output_file_problem
+    got = check(make(tmp_path))
+    assert got == (problem.format(t=tmp_path) if problem else None)
+    assert sorted(tmp_path.rglob("*")) == before

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from user_policies import EdgeWhenConnected
 
 from fv_sb3.evaluation import KPI_KEYS, evaluate
 from fv_sb3.policy_spec import PolicySpecError, load_policy_spec
@@ -39,8 +40,6 @@ def test_a_users_policy_class_is_evaluated_by_its_spec(tmp_path):
     assert set(KPI_KEYS) <= set(data) and data["policy"] == "user_policies:EdgeWhenConnected"
     assert data["decision_actions"]["edge"] > 0 and data["decision_actions"]["cloud"] == 0
     # the same numbers as the library's evaluation of the same class
-    from user_policies import EdgeWhenConnected
-
     ref = evaluate(EdgeWhenConnected(), episodes=2, seed=42)
     assert data["episode_reward_mean"] == pytest.approx(ref["episode_reward_mean"])
 
