@@ -68,6 +68,7 @@ from fv_sb3.cli import (
     add_dataclass_args,
     dataclass_from_namespace,
     explicit_dests,
+    field_docs,
     output_dir_problem,
     settings_from,
 )
@@ -130,8 +131,9 @@ QUICK = dict(methods="mappo,ippo,onboard,random,mmde", seeds="0,1", env_steps=20
 def build_parser() -> argparse.ArgumentParser:
     """Argparse parser derived from :class:`Args` (one definition per option); errors print a short usage."""
     parser = ShortUsageParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dataclass_args(parser, Args, exclude=NOT_FLAGS + NEGATED, append=("policy",),
-                       rename={"hyperparams_file": "--hyperparams"})
+    add_dataclass_args(parser, Args, exclude=NOT_FLAGS + NEGATED + ("policy",), rename={"hyperparams_file": "--hyperparams"})
+    parser.add_argument("--policy", dest="policy", action="append", default=[], metavar="MODULE:NAME",
+                        help=field_docs(Args)["policy"])
     return parser
 
 
