@@ -238,6 +238,10 @@ def test_the_committed_record_derives_the_default_settings():
     assert len(plan.skip) == len(jobs) == len(plan.other_code)  # usable, and reported as another code version
     changed = plan_grid(jobs[:20], AblationSettings(episodes=5, fast=False))
     assert {k for d in changed.mismatched.values() for k, _, _ in d} == {"episodes", "fast"}
+    # a 20k-step grid never takes the 200k run for its own
+    mappo = build_grid(out, ["network_aware"], ["mappo"], [0])
+    assert plan_grid(mappo, AblationSettings(env_steps=20_000)).mismatched == {
+        mappo[0].key: [("env_steps", 200_000, 20_000)]}
 
 
 def test_no_fast_reaches_every_training_job(tmp_path, monkeypatch):
