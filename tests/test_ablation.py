@@ -282,16 +282,25 @@ def test_an_explicit_option_wins_over_quick(key):
         (["--hyperparams", "/no/such.yaml"], "--hyperparams '/no/such.yaml'"),
         (["--generalization", "moon"], "--generalization 'moon'"),
         (["--compare-to", "/no/such/record"], "--compare-to '/no/such/record'"),
-        (["--policy", "nowhere:Policy"], "--policy 'nowhere:Policy'"),
+        (["--policy", "nowhere:Policy"], "--policy 'nowhere:Policy': module 'nowhere' not found"),
+        (["--policy", "user_policies:Mmde"], "its name 'mmde' is already a row"),
+        (["--hyperparams", "{t}/list.yml"], "--hyperparams '{t}/list.yml' for method mappo on network_aware: "),
+        (["--hyperparams", "{t}/key.yml"], "unknown hyperparameter 'ent_coeff'"),
+        (["--out", "{t}/a_file"], "--out '{t}/a_file' is a file, not a folder"),
     ],
 )
 def test_bad_options_are_refused_before_any_work(argv, message, tmp_path, capsys):
+    (tmp_path / "list.yml").write_text("- 1\n- 2\n")
+    (tmp_path / "key.yml").write_text("default:\n  ent_coeff: 0.1\n")
+    (tmp_path / "a_file").write_text("x")
+    argv = [a.format(t=tmp_path) for a in argv]
     mod = _script()
     with pytest.raises(SystemExit) as exc:
-        mod.main([*argv, "--out", str(tmp_path / "o")])
+        mod.main(["--methods", "mappo", *argv] + ([] if "--out" in argv else ["--out", str(tmp_path / "o")]))
     assert exc.value.code == 2
-    err = capsys.readouterr().err
-    assert message in err and ("allowed" in err or "not found" in err)
+    out, err = capsys.readouterr()
+    assert message.format(t=tmp_path) in err and out == ""
+    assert len(err.strip().splitlines()) == 3  # usage, the message, the pointer to --help
     assert not (tmp_path / "o").exists()
 
 

@@ -125,12 +125,9 @@ def test_an_identical_rerun_reports_identical(grid_out, tmp_path):
 
 @pytest.fixture
 def bad_files(tmp_path) -> dict[str, Path]:
-    files = {"file": tmp_path / "a_file", "yaml_syntax": tmp_path / "syntax.yml", "yaml_list": tmp_path / "list.yml",
-             "yaml_key": tmp_path / "key.yml"}
+    files = {"file": tmp_path / "a_file", "yaml_syntax": tmp_path / "syntax.yml"}
     files["file"].write_text("x")
     files["yaml_syntax"].write_text("default: [1, 2\n")
-    files["yaml_list"].write_text("- 1\n- 2\n")
-    files["yaml_key"].write_text("default:\n  ent_coeff: 0.1\n")
     return files
 
 
@@ -138,23 +135,18 @@ def bad_files(tmp_path) -> dict[str, Path]:
     ("argv", "named"),
     [
         (["--metods", "mappo"], "--metods"),
-        (["--out", "{file}"], "--out '{file}' is a file"),
         (["--out", "{file}/sub"], "--out '{file}/sub' lies under {file}"),
-        (["--hyperparams", "/no/such.yaml"], "--hyperparams '/no/such.yaml'"),
         (["--hyperparams", "{yaml_syntax}"], "--hyperparams '{yaml_syntax}'"),
-        (["--hyperparams", "{yaml_list}"], "--hyperparams '{yaml_list}'"),
-        (["--hyperparams", "{yaml_key}"], "unknown hyperparameter 'ent_coeff'"),
         (["--policy", "user_policies:NoAct"], "--policy 'user_policies:NoAct'"),
-        (["--policy", "user_policies:Mmde"], "its name 'mmde' is already a row"),
     ],
-    ids=["typo", "out-is-file", "out-under-file", "hyperparams-missing", "hyperparams-syntax", "hyperparams-list",
-         "hyperparams-key", "policy-protocol", "policy-name"],
+    ids=["typo", "out-under-file", "hyperparams-syntax", "policy-protocol"],
 )
 def test_bad_inputs_are_refused_before_any_work(argv, named, bad_files, tmp_path):
+    """In a subprocess: exit 2, one message naming the option, no traceback (more cases in-process in test_ablation)."""
     fill = {k: str(v) for k, v in bad_files.items()}
     argv = [a.format(**fill) for a in argv]
     out = ["--out", str(tmp_path / "o")] if "--out" not in argv else []
-    p = _run(*argv, *out, "--methods", "mappo", "--no-progress", timeout=120)
+    p = _run("--methods", "mappo", "--no-progress", *argv, *out, timeout=120)
     assert p.returncode == 2, p.stdout + p.stderr
     assert named.format(**fill) in p.stderr, p.stderr
     assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) <= 3, p.stderr
