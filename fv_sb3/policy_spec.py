@@ -110,7 +110,7 @@ def load_policy_spec(spec: str, option: str = "--policy") -> PolicySpec:
                               "(see fv_sb3.baselines)")
     name = getattr(policy, "name", None)
     if not isinstance(name, str) or not name:
-        name = getattr(obj, "__qualname__", attr)
+        name = str(getattr(obj, "__qualname__", attr))
     if not _NAME.match(name):
         raise PolicySpecError(f"{option} {spec!r}: its name {name!r} is not usable as a table row and folder name; "
                               "allowed: letters, digits, _ . + - (set a name attribute)")

@@ -15,6 +15,7 @@ import csv
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 __all__ = ["CellDiff", "IntervalCheck", "RecordCheck", "compare_to_record", "read_csv_rows"]
 
@@ -22,7 +23,7 @@ INTERVAL_METRICS = ("episode_reward", "completion_rate")
 """The metrics of ``stats.csv`` whose interval a learned method's new value is checked against."""
 
 
-def read_csv_rows(path: str | Path, key: str | tuple[str, ...] = "method") -> dict[str | tuple[str, ...], dict[str, str]]:
+def read_csv_rows(path: str | Path, key: str | tuple[str, ...] = "method") -> dict[Any, dict[str, str]]:
     """Rows of a CSV as written (strings), by the value of column ``key`` (or a tuple of columns)."""
     with Path(path).open(newline="") as f:
         rows = list(csv.DictReader(f))
@@ -31,7 +32,9 @@ def read_csv_rows(path: str | Path, key: str | tuple[str, ...] = "method") -> di
     return {tuple(r[k] for k in key): r for r in rows}
 
 
-def _number(text: str) -> float | None:
+def _number(text: str | None) -> float | None:
+    if text is None:
+        return None
     try:
         v = float(text)
     except (TypeError, ValueError):

@@ -241,7 +241,7 @@ def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | 
     if "mappo" in rows and scenario == "network_aware":
         k = rows["mappo"]
         heur = {m: rows[m]["episode_reward_mean"] for m in rows if m in res["heuristic"]}
-        best_h = max(heur, key=heur.get) if heur else None
+        best_h = max(heur, key=lambda m: heur[m]) if heur else None
         ok_r = k["episode_reward_mean"] >= RELEASE_MAPPO["episode_reward_mean"]
         ok_c = k["completion_rate"] >= RELEASE_MAPPO["completion_rate"]
         lines += ["", "Against the release's MAPPO (133.5 reward, 68.5% completion): ours "

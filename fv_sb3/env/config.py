@@ -372,7 +372,7 @@ def check_trace(cfg: EnvConfig) -> None:
 def _prototype(name: str) -> Any:
     """The default value of an option, whose type is the option's type."""
     f = FIELDS[name]
-    return f.default if f.default is not dataclasses.MISSING else f.default_factory()
+    return f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[operator]
 
 
 def _coerce(name: str, value: Any) -> Any:
@@ -564,7 +564,8 @@ def _kind(value: Any) -> str:
         return f"the number {value!r}"
     if isinstance(value, str):
         return f"the string {value!r}"
-    return {list: "a list", dict: "a mapping"}.get(type(value), f"a {type(value).__name__}")
+    names: dict[type, str] = {list: "a list", dict: "a mapping"}
+    return names.get(type(value), f"a {type(value).__name__}")
 
 
 def add_env_args(parser: argparse.ArgumentParser) -> None:

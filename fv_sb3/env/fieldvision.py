@@ -234,7 +234,7 @@ class FieldVisionEnv(ParallelEnv):
     * v0: initial release; reproduces the authors' released simulator in the reference presets.
     """
 
-    metadata = {"name": "fieldvision_v0", "render_modes": ["ansi", "rgb_array"], "is_parallelizable": True}
+    metadata: dict[str, Any] = {"name": "fieldvision_v0", "render_modes": ["ansi", "rgb_array"], "is_parallelizable": True}
 
     def __init__(
         self, config: EnvConfig | None = None, obs_layout: str = "local", render_mode: str | None = None
@@ -590,6 +590,7 @@ class FieldVisionEnv(ParallelEnv):
         are drawn on first use, in order, and turned into Python lists once, so a step only indexes."""
         while t >= len(self._step_conn):
             start = len(self._traces) * _TRACE_BLOCK
+            assert self._rng is not None, "reset() draws the generator before the first link state"
             tr = self._network.sample(self._rng, self.n_drones, start, start + _TRACE_BLOCK)
             self._traces.append(tr)
             self._step_links += link_block(tr, self.config.link_overheads).tolist()
