@@ -1,4 +1,4 @@
-"""SB3 callbacks of FieldVision training: mission KPIs per rollout, held-out evaluation, Ctrl-C safety.
+"""SB3 callbacks of FieldVision training: mission KPIs per rollout, held-out evaluation, the progress bar.
 
 Scalars (TensorBoard and ``progress.csv`` of the run folder), namespaced so TensorBoard groups them:
 
@@ -8,20 +8,35 @@ Scalars (TensorBoard and ``progress.csv`` of the run folder), namespaced so Tens
   ``action_local`` / ``action_edge`` / ``action_cloud`` (shares over all drone-steps, percent),
   ``episodes``.
 - ``eval/*``: the same KPIs on held-out seeds ``eval_seed_base + i`` (disjoint from training seeds,
-  see :mod:`fv_sb3.vec_env`), ``eval/episode_reward_mean`` / ``_std`` being the team episode reward.
+  see :mod:`fv_sb3.env.layout`), ``eval/episode_reward_mean`` / ``_std`` being the team episode reward.
+
+The KPI and evaluation callbacks have ``get_state()`` / ``set_state()`` (their counters, the best
+score, the evaluations so far), which a checkpoint saves so that a resumed run evaluates at the same
+steps and keeps the same best model.
 """
 
 from __future__ import annotations
 
-import csv
-import json
+import copy
 import math
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+
+from fv_sb3.io import atomic_path, atomic_write_json
+from fv_sb3.run_folder import EVAL_CSV, append_csv_row
+
+with warnings.catch_warnings():  # tqdm's rich bar, as SB3's progress bar (its experimental warning is noise)
+    warnings.simplefilter("ignore")
+    from tqdm import TqdmExperimentalWarning
+    from tqdm.rich import tqdm
+
+BEST_MODEL = "best_model.zip"
+BEST_MODEL_JSON = "best_model.json"
 
 KPI_KEYS = (
     "completion_rate",
@@ -89,6 +104,13 @@ class KPICallback(BaseCallback):
             self.logger.record(f"kpi/{k}", v)
         self._episodes = []
 
+    def get_state(self) -> dict[str, Any]:
+        return {"n_calls": self.n_calls, "episodes": copy.deepcopy(self._episodes)}
+
+    def set_state(self, state: Mapping[str, Any]) -> None:
+        self.n_calls = int(state["n_calls"])
+        self._episodes = copy.deepcopy(list(state["episodes"]))
+
 
 class HeldOutEvalCallback(BaseCallback):
     """Evaluates the current policy every ``eval_freq`` simulator steps on held-out seeds.
@@ -96,13 +118,13 @@ class HeldOutEvalCallback(BaseCallback):
     Results go to ``eval/*`` scalars, a line of ``eval.csv`` in the run folder, and
     ``model.last_eval`` (a dict with ``env_steps`` and the KPIs) so that a later callback, e.g. an
     Optuna pruning callback, can read them. The best policy by team episode reward is saved as
-    ``best_model.zip``.
+    ``best_model.zip`` (its evaluation in ``best_model.json``).
 
     :param eval_fn: ``eval_fn(model) -> dict`` of KPIs (see :func:`fv_sb3.train.evaluate_model`)
     :param eval_freq: simulator steps between evaluations (summed over env copies)
     :param n_copies: env copies (one callback step = ``n_copies`` simulator steps)
-    :param run_dir: where ``eval.csv`` and ``best_model.zip`` go (None: nowhere)
     :param n_agents: drones per copy (agent-steps = simulator steps * N)
+    :param run_dir: where ``eval.csv`` and ``best_model.zip`` go (None: nowhere)
     """
 
     def __init__(
@@ -143,17 +165,59 @@ class HeldOutEvalCallback(BaseCallback):
         self.history.append(row)
         self.model.last_eval = row  # type: ignore[attr-defined]
         if self.run_dir is not None:
-            path = self.run_dir / "eval.csv"
-            new = not path.exists()
-            with path.open("a", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=list(row))
-                if new:
-                    w.writeheader()
-                w.writerow(row)
+            append_csv_row(self.run_dir / EVAL_CSV, row)
             reward = row.get("episode_reward_mean", -math.inf)
             if reward > self.best:
                 self.best = reward
-                self.model.save(self.run_dir / "best_model.zip")
-                (self.run_dir / "best_model.json").write_text(json.dumps(row, indent=2))
+                with atomic_path(self.run_dir / BEST_MODEL) as tmp:
+                    self.model.save(tmp)
+                atomic_write_json(self.run_dir / BEST_MODEL_JSON, row)
         self.logger.dump(self.num_timesteps)
         return row
+
+    def get_state(self) -> dict[str, Any]:
+        """The step counter (the next evaluation is at the next multiple of ``every_calls``), the best
+        reward, the evaluations so far (``eval.csv``'s rows)."""
+        return {"n_calls": self.n_calls, "best": self.best, "history": copy.deepcopy(self.history)}
+
+    def set_state(self, state: Mapping[str, Any]) -> None:
+        self.n_calls = int(state["n_calls"])
+        self.best = float(state["best"])
+        self.history = copy.deepcopy(list(state["history"]))
+
+
+class EnvStepsProgressBar(BaseCallback):
+    """SB3's progress bar in simulator steps, from the steps done to the steps this run will have done.
+
+    SB3's own bar counts to the ``total_timesteps`` asked for, while ``learn`` stops at the first whole
+    rollout at or past it; this bar's total is that rollout's end, so a finished run ends at 100%.
+
+    :param done: simulator steps done before this session (a resumed run)
+    :param total: simulator steps done at the end (whole rollouts)
+    :param n_copies: env copies (one callback step = ``n_copies`` simulator steps)
+    """
+
+    def __init__(self, done: int, total: int, n_copies: int) -> None:
+        super().__init__()
+        self.done, self.total, self.n_copies = int(done), int(total), int(n_copies)
+        self.pbar: Any = None
+
+    def _on_training_start(self) -> None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", TqdmExperimentalWarning)
+            self.pbar = tqdm(total=self.total, initial=self.done, unit="env steps")
+
+    def _on_step(self) -> bool:
+        self.pbar.update(self.n_copies)
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.pbar is not None:
+            self.pbar.refresh()
+            self.pbar.close()
+
+
+__all__ = [
+    "BEST_MODEL", "BEST_MODEL_JSON", "EVAL_KEYS", "KPI_KEYS", "EnvStepsProgressBar", "HeldOutEvalCallback",
+    "KPICallback", "summarize_kpis",
+]

@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from fv_sb3.policies import LOCAL_OBS_DIM
+from fv_sb3.env.layout import LOCAL_OBS_DIM
+from fv_sb3.models import load_model, policies_method
 
 
 class DroneActor:
@@ -82,7 +83,7 @@ class ModelPolicy:
         self.model = model
         self.policy = model.policy
         self.deterministic = deterministic
-        self.method = getattr(model, "fv_method", None) or _method_of_policy(model.policy)
+        self.method = getattr(model, "fv_method", None) or policies_method(model.policy)
         self.name = self.method
         self.decentralized = self.method in ("mappo", "ippo")
         self.obs_layout = "local" if self.decentralized else "ctde"
@@ -141,16 +142,6 @@ def mask_from_local(local: np.ndarray, battery_min: float = 0.01) -> np.ndarray:
     return m
 
 
-def _method_of_policy(policy: Any) -> str:
-    from fv_sb3.policies import CTDEMaskablePolicy, CTDERecurrentPolicy
-
-    if isinstance(policy, CTDEMaskablePolicy):
-        return "mappo_masked"
-    if isinstance(policy, CTDERecurrentPolicy):
-        return "mappo_lstm"
-    return getattr(policy, "ctde_mode", "mappo")
-
-
 def policy_from_model(path_or_model: str | Path | Any, deterministic: bool = False) -> ModelPolicy:
     """A saved model (``.zip`` path or loaded model) as an evaluation-protocol policy object.
 
@@ -158,7 +149,5 @@ def policy_from_model(path_or_model: str | Path | Any, deterministic: bool = Fal
     :param deterministic: take the most likely action (default: sample, as the paper)
     """
     if isinstance(path_or_model, (str, Path)):
-        from fv_sb3.train import load_model
-
         path_or_model = load_model(path_or_model)
     return ModelPolicy(path_or_model, deterministic=deterministic)

@@ -7,30 +7,31 @@
 Methods (:data:`METHODS`): ``mappo``, ``ippo``, ``cppo`` (:class:`~fv_sb3.algorithms.CTDEPPO`),
 ``mappo_masked`` (``MaskablePPO``), ``mappo_lstm`` (``RecurrentPPO``); hyperparameters come from
 ``fv_sb3/hyperparams/<method>.yml`` (a ``default:`` block and optional per-scenario blocks), which a
-``hyperparams_file`` replaces and ``hyperparams`` overrides key by key.
+``hyperparams_file`` replaces and ``hyperparams`` overrides key by key; the schema is
+:mod:`fv_sb3.hyperparams` (its names are importable from here too).
 
 Counting. ``env_steps`` counts simulator steps (all drones of one env copy act once), summed over the
 ``n_envs`` copies. SB3 counts one timestep per drone slot, so ``total_timesteps = env_steps * N``
-(N drones), rounded up by SB3 to whole rollouts of ``n_envs * N * n_steps``. The paper's budget,
+(N drones), rounded up by SB3 to whole rollouts of ``n_envs * N * n_steps`` (the progress bar's
+total and ``result['env_steps']`` are the steps done, :func:`planned_env_steps`). The paper's budget,
 200k env steps with 4 drones, is 800k SB3 timesteps, 196 rollouts of 8 x 4 x 128.
 
 Seeds. Training episodes of a run with seed ``s`` use env seeds ``1e9 * (s + 1) + 1e6 * copy + k``
-(:func:`fv_sb3.vec_env.train_episode_seed`); torch and the SB3 sampler are seeded with ``s``.
+(:func:`fv_sb3.env.layout.train_episode_seed`); torch and the SB3 sampler are seeded with ``s``.
 Held-out evaluation uses env seeds ``eval_seed_base + i`` (default 10_000 + i), the heuristics'
 protocol ``42 + i``: both below 1e9, so never a training episode. ``eval_seed_base`` must be below
 1e9 - ``eval_episodes`` (checked).
 
 Run folder (``run_dir``): ``config.yml`` (this config and the resolved hyperparameters),
-``command.txt``, ``versions.json``, ``progress.csv`` and TensorBoard events under ``tb/``,
-``eval.csv``, ``checkpoints/`` (periodic and on Ctrl-C), ``best_model.zip`` (best held-out reward),
-``final_model.zip`` and ``result.json``. :func:`resume` continues from the newest checkpoint.
+``command.txt``, ``versions.json``, ``progress.csv`` and TensorBoard events, ``eval.csv``,
+``checkpoints/model_<env_steps>_env_steps.zip`` (periodic and on Ctrl-C, named by the simulator
+steps trained on), ``best_model.zip`` (best held-out reward), ``final_model.zip`` and ``result.json``. :func:`resume` continues from the newest checkpoint.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
-import platform
+import math
 import re
 import sys
 import time
@@ -39,149 +40,39 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import torch as th
 import yaml
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.logger import TensorBoardOutputFormat, configure
+from stable_baselines3.common.utils import LinearSchedule
 
-METHODS = ("mappo", "ippo", "cppo", "mappo_masked", "mappo_lstm")
-REWARD_MODES = ("team", "own")
-HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
+from fv_sb3.callbacks import EnvStepsProgressBar, HeldOutEvalCallback, KPICallback
+from fv_sb3.deploy import policy_from_model
+from fv_sb3.env import make_config
+from fv_sb3.evaluation import evaluate
+from fv_sb3.hyperparams import (
+    HYPERPARAM_KEYS,
+    HYPERPARAMS_DIR,
+    LR_SCHEDULES,
+    REWARD_MODES,
+    Hyperparams,
+    _bad,
+    _validate_hyperparams,
+    load_env_overrides,
+    load_hyperparams,
+)
+from fv_sb3.io import atomic_path
+from fv_sb3.models import METHOD_CLASSES, METHODS, evaluation_overrides, load_model, obs_layout_of
+from fv_sb3.run_folder import append_command, write_config, write_result, write_versions
+from fv_sb3.vec_env import BACKENDS, make_vec_env
+
 FINAL_MODEL = "final_model.zip"
+CHECKPOINT_RE = re.compile(r"^model_(\d+)_env_steps\.zip$")
 
 
-# ---- hyperparameters: one definition per key ---------------------------------------------------
-
-
-@dataclass
-class Hyperparams:
-    """Hyperparameters of one method (the keys of ``fv_sb3/hyperparams/<method>.yml``)."""
-
-    n_envs: int = 8
-    """env copies; each gives N drone slots to SB3"""
-    n_steps: int = 128
-    """simulator steps per env copy per rollout"""
-    batch_size: int = 256
-    """minibatch size in agent-steps (slots)"""
-    n_epochs: int = 4
-    """passes over each rollout"""
-    gamma: float = 0.99
-    """discount factor"""
-    gae_lambda: float = 0.95
-    """GAE lambda"""
-    clip_range: float = 0.2
-    """PPO clip range"""
-    ent_coef: float = 0.02
-    """entropy coefficient"""
-    vf_coef: float = 0.5
-    """value-loss coefficient"""
-    max_grad_norm: float = 0.5
-    """gradient clipping norm"""
-    actor_lr: float = 3e-4
-    """actor learning rate (SB3's learning_rate)"""
-    critic_lr: float = 5e-4
-    """critic learning rate (applied as a scale critic_lr / actor_lr on the critic's parameter group)"""
-    lr_schedule: str = "constant"
-    """constant or linear (to 0 at the end); both rates follow it"""
-    normalize_advantage: bool = True
-    """normalise advantages per minibatch (SB3 default)"""
-    normalize_value: bool = False
-    """the critic learns normalised returns (the MAPPO paper's value normalisation)"""
-    actor_net: list[int] = field(default_factory=lambda: [128, 128])
-    """hidden sizes of the actor MLP (ReLU)"""
-    critic_net: list[int] = field(default_factory=lambda: [256, 256])
-    """hidden sizes of the critic MLP (ReLU)"""
-    ortho_init: bool = True
-    """SB3's orthogonal initialisation"""
-    target_kl: float | None = None
-    """early-stop an update when the approximate KL exceeds 1.5 x this (None: never)"""
-    lstm_hidden_size: int = 64
-    """mappo_lstm only: hidden size of the actor's and the critic's LSTM"""
-    env_steps: int = 200_000
-    """default training budget in simulator steps (TrainConfig.env_steps overrides)"""
-    reward_mode: str = "team"
-    """team (shared reward, eq. 3) or own (each drone's reward); TrainConfig.reward_mode overrides"""
-
-
-HYPERPARAM_KEYS = tuple(f.name for f in dataclasses.fields(Hyperparams))
-LR_SCHEDULES = ("constant", "linear")
-
-
-def _bad(option: str, value: Any, allowed: str, where: str = "") -> ValueError:
-    return ValueError(f"{option}={value!r} is not allowed; allowed: {allowed}{where}")
-
-
-def load_hyperparams(
-    method: str, scenario: str = "network_aware", file: str | Path | None = None, overrides: Mapping[str, Any] | None = None
-) -> Hyperparams:
-    """Hyperparameters of ``method``: the YAML's ``default`` block, then its ``scenario`` block, then ``overrides``.
-
-    :param file: a YAML replacing ``fv_sb3/hyperparams/<method>.yml`` (same format)
-    """
-    path = Path(file) if file is not None else HYPERPARAMS_DIR / f"{method}.yml"
-    if not path.exists():
-        raise FileNotFoundError(f"hyperparameter file {path} does not exist")
-    data = yaml.safe_load(path.read_text()) or {}
-    if not isinstance(data, dict) or "default" not in data:
-        raise ValueError(f"{path}: expected a mapping with a 'default:' block (and optional per-scenario blocks)")
-    merged: dict[str, Any] = {}
-    for block in (data.get("default") or {}, data.get(scenario) or {}, overrides or {}):
-        for k, v in block.items():
-            if k not in HYPERPARAM_KEYS:
-                import difflib
-
-                close = difflib.get_close_matches(k, HYPERPARAM_KEYS, n=1)
-                hint = f" Did you mean {close[0]!r}?" if close else ""
-                raise ValueError(f"unknown hyperparameter {k!r} (in {path} or overrides); allowed: {', '.join(HYPERPARAM_KEYS)}.{hint}")
-            merged[k] = v
-    hp = Hyperparams(**merged)
-    _validate_hyperparams(hp, str(path))
-    return hp
-
-
-def load_env_overrides(file: str | Path | None) -> dict[str, Any]:
-    """The ``env_overrides:`` block of a hyperparameter YAML (e.g. the tuned reward weights of
-    ``hpo/tune_reward.py``'s ``best.yaml``): env options applied to training, ``{}`` if absent."""
-    if file is None:
-        return {}
-    data = yaml.safe_load(Path(file).read_text()) or {}
-    block = data.get("env_overrides") or {}
-    if not isinstance(block, Mapping):
-        raise ValueError(f"{file}: 'env_overrides:' must be a mapping of env option -> value")
-    return dict(block)
-
-
-def evaluation_overrides(env_overrides: Mapping[str, Any]) -> dict[str, Any]:
-    """The env options an evaluation keeps: all but the reward coefficients, so that KPIs (episode
-    reward included) are always measured under the scenario's default (Table II) reward."""
-    from fv_sb3.env.config import FIELDS
-
-    return {k: v for k, v in env_overrides.items() if FIELDS[k].metadata["section"] != "reward"}
-
-
-def _validate_hyperparams(hp: Hyperparams, where: str) -> None:
-    w = f" (in {where} or the hyperparams overrides)"
-    for k in ("n_envs", "n_steps", "batch_size", "n_epochs", "env_steps", "lstm_hidden_size"):
-        v = getattr(hp, k)
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-            raise _bad(k, v, "an integer >= 1", w)
-    for k in ("actor_lr", "critic_lr", "clip_range", "max_grad_norm"):
-        v = getattr(hp, k)
-        if not isinstance(v, (int, float)) or not v > 0:
-            raise _bad(k, v, "a number > 0", w)
-    for k in ("gamma", "gae_lambda"):
-        v = getattr(hp, k)
-        if not isinstance(v, (int, float)) or not 0 <= v <= 1:
-            raise _bad(k, v, "a number in [0, 1]", w)
-    for k in ("ent_coef", "vf_coef"):
-        v = getattr(hp, k)
-        if not isinstance(v, (int, float)) or v < 0:
-            raise _bad(k, v, "a number >= 0", w)
-    if hp.lr_schedule not in LR_SCHEDULES:
-        raise _bad("lr_schedule", hp.lr_schedule, ", ".join(LR_SCHEDULES), w)
-    if hp.reward_mode not in REWARD_MODES:
-        raise _bad("reward_mode", hp.reward_mode, ", ".join(REWARD_MODES), w)
-    for k in ("actor_net", "critic_net"):
-        v = getattr(hp, k)
-        if not isinstance(v, (list, tuple)) or not all(isinstance(x, int) and x > 0 for x in v):
-            raise _bad(k, v, "a list of positive integers", w)
+def checkpoint_name(env_steps: int) -> str:
+    """File name of the checkpoint taken after ``env_steps`` simulator steps: ``model_<env_steps>_env_steps.zip``."""
+    return f"model_{int(env_steps)}_env_steps.zip"
 
 
 # ---- the training config -----------------------------------------------------------------------
@@ -233,7 +124,7 @@ class TrainConfig:
     progress_bar: bool = True
     """show SB3's progress bar"""
     tensorboard: bool = True
-    """write TensorBoard events under run_dir/tb"""
+    """write TensorBoard events in run_dir"""
     verbose: int = 0
     """SB3 verbosity (1: print the logger's tables)"""
 
@@ -244,32 +135,33 @@ def validate_config(cfg: TrainConfig) -> None:
         raise _bad("method", cfg.method, ", ".join(METHODS))
     if cfg.reward_mode is not None and cfg.reward_mode not in REWARD_MODES:
         raise _bad("reward_mode", cfg.reward_mode, ", ".join(REWARD_MODES) + " or None (method default)")
-    from fv_sb3.vec_env import BACKENDS
-
     if cfg.backend not in BACKENDS:
         raise _bad("backend", cfg.backend, ", ".join(BACKENDS))
     for k in ("env_steps", "n_envs"):
         v = getattr(cfg, k)
         if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
             raise _bad(k, v, "an integer >= 1 or None (YAML default)")
-    if not isinstance(cfg.seed, int) or cfg.seed < 0:
+    if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool) or cfg.seed < 0:
         raise _bad("seed", cfg.seed, "an integer >= 0")
     for k in ("eval_freq", "checkpoint_freq"):
         v = getattr(cfg, k)
-        if not isinstance(v, int) or v < 0:
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
             raise _bad(k, v, "an integer >= 0 (0 disables)")
-    if not isinstance(cfg.eval_episodes, int) or cfg.eval_episodes < 1:
+    if not isinstance(cfg.eval_episodes, int) or isinstance(cfg.eval_episodes, bool) or cfg.eval_episodes < 1:
         raise _bad("eval_episodes", cfg.eval_episodes, "an integer >= 1")
-    if not 0 <= cfg.eval_seed_base <= 1_000_000_000 - cfg.eval_episodes:
+    if not isinstance(cfg.eval_seed_base, int) or not 0 <= cfg.eval_seed_base <= 1_000_000_000 - cfg.eval_episodes:
         raise _bad("eval_seed_base", cfg.eval_seed_base, "0 .. 1e9 - eval_episodes (training seeds start at 1e9)")
-    if not isinstance(cfg.fast, bool):
-        raise _bad("fast", cfg.fast, "True or False")
-    if not isinstance(cfg.torch_threads, int) or cfg.torch_threads < 1:
+    for k in ("fast", "final_eval", "progress_bar", "tensorboard"):
+        if not isinstance(getattr(cfg, k), bool):
+            raise _bad(k, getattr(cfg, k), "True or False")
+    if not isinstance(cfg.torch_threads, int) or isinstance(cfg.torch_threads, bool) or cfg.torch_threads < 1:
         raise _bad("torch_threads", cfg.torch_threads, "an integer >= 1")
+    if not isinstance(cfg.verbose, int) or isinstance(cfg.verbose, bool) or cfg.verbose < 0:
+        raise _bad("verbose", cfg.verbose, "an integer >= 0")
     if not isinstance(cfg.env_overrides, Mapping):
         raise _bad("env_overrides", cfg.env_overrides, "a mapping of env option -> value")
-    from fv_sb3.env import make_config
-
+    if not isinstance(cfg.hyperparams, Mapping):
+        raise _bad("hyperparams", cfg.hyperparams, "a mapping of hyperparameter -> value")
     load_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams)
     # raises ConfigError naming scenario / option
     make_config(cfg.scenario, **{**load_env_overrides(cfg.hyperparams_file), **dict(cfg.env_overrides)})
@@ -296,23 +188,12 @@ def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
 # ---- building the model ------------------------------------------------------------------------
 
 
-def _classes(method: str):
-    from fv_sb3 import algorithms, policies
-
-    if method == "mappo_masked":
-        return algorithms.CTDEMaskablePPO, policies.CTDEMaskablePolicy, "mappo"
-    if method == "mappo_lstm":
-        return algorithms.CTDERecurrentPPO, policies.CTDERecurrentPolicy, "mappo"
-    return algorithms.CTDEPPO, policies.CTDEActorCriticPolicy, method
-
-
-def build_model(cfg: TrainConfig, hp: Hyperparams, env, tensorboard_log: str | None = None):
-    """The SB3 algorithm for ``cfg.method`` on ``env`` with ``hp``."""
-    algo_cls, policy_cls, mode = _classes(cfg.method)
+def build_model(cfg: TrainConfig, hp: Hyperparams, env):
+    """The SB3 algorithm for ``cfg.method`` on ``env`` with ``hp``; it carries the env settings it is
+    trained on (``fv_*`` attributes, see :mod:`fv_sb3.models`), saved with it."""
+    algo_cls, policy_cls, mode = METHOD_CLASSES[cfg.method]
     lr: Any = hp.actor_lr
     if hp.lr_schedule == "linear":
-        from stable_baselines3.common.utils import LinearSchedule
-
         lr = LinearSchedule(hp.actor_lr, 0.0, 1.0)
     policy_kwargs: dict[str, Any] = dict(
         ctde_mode=mode,
@@ -349,24 +230,9 @@ def build_model(cfg: TrainConfig, hp: Hyperparams, env, tensorboard_log: str | N
     model.fv_method = cfg.method
     model.fv_scenario = cfg.scenario
     model.fv_env_overrides = dict(cfg.env_overrides)
+    model.fv_n_drones = int(env.num_envs // cfg.n_envs)
+    model.fv_obs_layout = obs_layout_of(cfg.method)
     return model
-
-
-def load_model(path: str | Path, env=None, device: str = "cpu"):
-    """Load any model saved by :func:`train` (``.zip``), whatever its method."""
-    import zipfile
-
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"no saved model at {path}")
-    with zipfile.ZipFile(path) as zf:
-        data = json.loads(zf.read("data"))
-    method = data.get("fv_method")
-    if method not in METHODS:
-        doc = str(data.get("policy_class", {}).get("__doc__", ""))
-        method = "mappo_masked" if "MaskablePPO" in doc else "mappo_lstm" if "RecurrentPPO" in doc else "mappo"
-    algo_cls, _, _ = _classes(method)
-    return algo_cls.load(path, env=env, device=device)
 
 
 # ---- evaluation on held-out seeds --------------------------------------------------------------
@@ -385,9 +251,6 @@ def evaluate_model(
     Reward coefficients in ``env_overrides`` are dropped (:func:`evaluation_overrides`): the KPIs are
     measured under the scenario's default reward, whatever reward the model was trained on.
     """
-    from fv_sb3.deploy import policy_from_model
-    from fv_sb3.evaluation import evaluate
-
     scenario = scenario or getattr(model, "fv_scenario", "network_aware")
     if env_overrides is None:
         env_overrides = getattr(model, "fv_env_overrides", {})
@@ -401,98 +264,77 @@ def evaluate_model(
 # ---- the run folder ----------------------------------------------------------------------------
 
 
-def _versions() -> dict[str, str]:
-    import importlib.metadata as md
-    import subprocess
-
-    out = {"python": platform.python_version(), "platform": platform.platform()}
-    for pkg in ("fv_sb3", "torch", "stable-baselines3", "sb3-contrib", "gymnasium", "pettingzoo", "supersuit", "numpy"):
-        try:
-            out[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:
-            out[pkg] = "not installed"
-    try:
-        out["git_commit"] = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=5
-        ).stdout.strip()
-    except Exception:  # noqa: BLE001
-        out["git_commit"] = "unknown"
-    return out
-
-
 def _write_run_files(run_dir: Path, cfg: TrainConfig, hp: Hyperparams, command: Sequence[str] | None) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.yml").write_text(
-        yaml.safe_dump({"train": dataclasses.asdict(cfg), "hyperparams": dataclasses.asdict(hp)}, sort_keys=False)
-    )
-    cmd = list(command) if command is not None else [sys.executable, *sys.argv]
-    with (run_dir / "command.txt").open("a") as f:
-        f.write(" ".join(cmd) + "\n")
-    (run_dir / "versions.json").write_text(json.dumps(_versions(), indent=2))
+    write_config(run_dir, dataclasses.asdict(cfg), dataclasses.asdict(hp))
+    append_command(run_dir, list(command) if command is not None else [sys.executable, *sys.argv])
+    write_versions(run_dir)
 
 
 def _latest_checkpoint(run_dir: Path) -> Path | None:
-    ckpts = list((run_dir / "checkpoints").glob("model_*_steps.zip"))
-    if not ckpts:
-        return None
-
-    def steps(p: Path) -> int:
-        m = re.search(r"_(\d+)_steps\.zip$", p.name)
-        return int(m.group(1)) if m else -1
-
-    return max(ckpts, key=steps)
+    found = [(int(m.group(1)), p) for p in (run_dir / "checkpoints").glob("model_*_env_steps.zip")
+             if (m := CHECKPOINT_RE.match(p.name))]
+    return max(found)[1] if found else None
 
 
-def _rollout_checkpoints(run_dir: Path, every_timesteps: int):
-    """A callback saving ``model_<timesteps>_steps.zip`` at rollout boundaries (see :class:`_RolloutCheckpoints`)."""
-    from stable_baselines3.common.callbacks import BaseCallback
+class RolloutCheckpoints(BaseCallback):
+    """Checkpoints ``checkpoints/model_<env_steps>_env_steps.zip`` taken between two PPO iterations.
 
-    class _RolloutCheckpoints(BaseCallback):
-        """Checkpoints taken between two PPO iterations, and the step count to save at Ctrl-C.
+    A checkpoint is saved at the start of the first rollout at or past each multiple of
+    ``every_timesteps``: its ``num_timesteps`` counts exactly the steps its parameters were trained
+    on, so a resume runs the same iterations as an uninterrupted run. SB3's own
+    ``CheckpointCallback`` saves mid-rollout, counting steps whose rollout is then thrown away.
 
-        A checkpoint is saved at the start of the first rollout at or past each multiple of
-        ``every_timesteps``: its ``num_timesteps`` counts exactly the steps its parameters were trained
-        on, so a resume runs the same iterations as an uninterrupted run. SB3's own
-        ``CheckpointCallback`` saves mid-rollout, counting steps whose rollout is then thrown away.
-        """
+    :param run_dir: the run folder
+    :param every_timesteps: SB3 timesteps between checkpoints (0: none)
+    :param n_agents: drones per copy (env steps = timesteps / N)
+    """
 
-        def __init__(self) -> None:
-            super().__init__()
-            self.rollout_start = 0
-            self.collecting = False
-            self._next = 0  # the step count of the next periodic checkpoint (set at the start of learn())
+    def __init__(self, run_dir: Path, every_timesteps: int, n_agents: int) -> None:
+        super().__init__()
+        self.run_dir, self.every, self.n_agents = Path(run_dir), int(every_timesteps), int(n_agents)
+        self.rollout_start = 0
+        self.collecting = False
+        self._next = 0  # the step count of the next periodic checkpoint (set at the start of learn())
 
-        def _schedule(self) -> None:
-            if every_timesteps:
-                self._next = (self.model.num_timesteps // every_timesteps + 1) * every_timesteps
+    def _schedule(self) -> None:
+        if self.every:
+            self._next = (self.model.num_timesteps // self.every + 1) * self.every
 
-        def _init_callback(self) -> None:
+    def _init_callback(self) -> None:
+        self._schedule()
+
+    def _on_rollout_start(self) -> None:
+        self.collecting = True
+        self.rollout_start = self.model.num_timesteps
+        if self.every and self.model.num_timesteps >= self._next:
+            self.save()
             self._schedule()
 
-        def _on_rollout_start(self) -> None:
-            self.collecting = True
-            self.rollout_start = self.model.num_timesteps
-            if every_timesteps and self.model.num_timesteps >= self._next:
-                self.save()
-                self._schedule()
+    def _on_rollout_end(self) -> None:
+        self.collecting = False
 
-        def _on_rollout_end(self) -> None:
-            self.collecting = False
+    def _on_step(self) -> bool:
+        return True
 
-        def _on_step(self) -> bool:
-            return True
+    def save(self, model=None) -> Path:
+        """Save ``model`` (default: the one trained); during a rollout (Ctrl-C), as of the rollout's start."""
+        model = self.model if model is None else model
+        if self.collecting:  # the rollout's steps are lost: not trained on
+            model.num_timesteps = self.rollout_start
+        path = self.run_dir / "checkpoints" / checkpoint_name(model.num_timesteps // self.n_agents)
+        with atomic_path(path) as tmp:
+            model.save(tmp)
+        return path
 
-        def save(self, model=None) -> Path:
-            """Save ``model`` (default: the one trained); during a rollout (Ctrl-C), as of the rollout's start."""
-            model = self.model if model is None else model
-            if self.collecting:  # the rollout's steps are lost: not trained on
-                model.num_timesteps = self.rollout_start
-            path = run_dir / "checkpoints" / f"model_{model.num_timesteps}_steps.zip"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            model.save(path)
-            return path
 
-    return _RolloutCheckpoints()
+def planned_env_steps(done_timesteps: int, total_timesteps: int, rollout_timesteps: int, n_agents: int) -> int:
+    """Simulator steps a run will have done at its end: SB3 stops at the first whole rollout at or past
+    ``total_timesteps``."""
+    if done_timesteps >= total_timesteps:
+        return done_timesteps // n_agents
+    rollouts = math.ceil((total_timesteps - done_timesteps) / rollout_timesteps)
+    return (done_timesteps + rollouts * rollout_timesteps) // n_agents
 
 
 # ---- train / resume ----------------------------------------------------------------------------
@@ -511,13 +353,6 @@ def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Seq
         (Ctrl-C: a checkpoint is saved first).
     """
     cfg, hp = resolve(cfg)
-    import torch as th
-    from stable_baselines3.common.callbacks import CallbackList
-    from stable_baselines3.common.logger import configure
-
-    from fv_sb3.callbacks import HeldOutEvalCallback, KPICallback
-    from fv_sb3.vec_env import make_vec_env
-
     th.set_num_threads(cfg.torch_threads)
     run_dir = Path(cfg.run_dir)
     _write_run_files(run_dir, cfg, hp, command)
@@ -532,8 +367,6 @@ def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Seq
         if _resume_from is not None:
             model = load_model(_resume_from, env=env, device=cfg.device)
             model.fast = bool(cfg.fast)
-            # fresh training episodes after a resume: skip every env seed the first part could have used
-            env.venv.episode_offset = model.num_timesteps // env.num_envs + 1
             reset = False
         else:
             model = build_model(cfg, hp, env)
@@ -547,13 +380,16 @@ def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Seq
             cbs.append(HeldOutEvalCallback(
                 lambda m: evaluate_model(m, cfg.scenario, cfg.eval_episodes, cfg.eval_seed_base, cfg.env_overrides),
                 cfg.eval_freq, cfg.n_envs, n_agents, run_dir))
-        checkpoints = _rollout_checkpoints(run_dir, cfg.checkpoint_freq * n_agents)
+        checkpoints = RolloutCheckpoints(run_dir, cfg.checkpoint_freq * n_agents, n_agents)
         cbs.append(checkpoints)
+        done = 0 if reset else model.num_timesteps
+        if cfg.progress_bar:
+            end = planned_env_steps(done, total, model.n_steps * env.num_envs, n_agents)
+            cbs.append(EnvStepsProgressBar(done // n_agents, end, cfg.n_envs))
         cbs.extend(callbacks or [])
-        remaining = max(0, total - (0 if reset else model.num_timesteps))
+        remaining = max(0, total - done)
         try:
-            model.learn(remaining, callback=CallbackList(cbs), progress_bar=cfg.progress_bar,
-                        reset_num_timesteps=reset, tb_log_name="tb")
+            model.learn(remaining, callback=CallbackList(cbs), reset_num_timesteps=reset, tb_log_name="tb")
         except KeyboardInterrupt:
             status = "interrupted"
             path = checkpoints.save(model)  # a rollout cut short is not counted (a Ctrl-C in the update is)
@@ -570,29 +406,21 @@ def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Seq
             "wall_s": wall,
         }
         if status == "finished":
-            model.save(run_dir / FINAL_MODEL)
+            with atomic_path(run_dir / FINAL_MODEL) as tmp:
+                model.save(tmp)
             result["model_path"] = str(run_dir / FINAL_MODEL)
             if cfg.final_eval:
                 fe = evaluate_model(model, cfg.scenario, cfg.eval_episodes, cfg.eval_seed_base, cfg.env_overrides)
                 result["final_eval"] = {k: v for k, v in fe.items() if not isinstance(v, (list, dict)) or k in ("actions", "decision_actions")}
-        (run_dir / "result.json").write_text(json.dumps(result, indent=2, default=_json_default))
+        write_result(run_dir, result)
         result["model"] = model
         return result
     finally:
         env.close()
 
 
-def _json_default(o: Any) -> Any:
-    try:
-        return float(o)
-    except Exception:  # noqa: BLE001
-        return str(o)
-
-
 def _log_hparams(model, cfg: TrainConfig, hp: Hyperparams) -> None:
     """Hyperparameters as a TensorBoard text table (CleanRL style)."""
-    from stable_baselines3.common.logger import TensorBoardOutputFormat
-
     rows = {**{f"train.{k}": v for k, v in dataclasses.asdict(cfg).items()}, **{f"hp.{k}": v for k, v in dataclasses.asdict(hp).items()}}
     table = "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in rows.items())
     for fmt in model.logger.output_formats:
@@ -614,15 +442,13 @@ def resume(run_dir: str | Path, callbacks: Sequence[Any] | None = None, **change
     cfg = TrainConfig(**{**saved, **changes, "run_dir": str(run_dir)})
     ckpt = _latest_checkpoint(run_dir)
     if ckpt is None:
-        if (run_dir / FINAL_MODEL).exists():
-            ckpt = run_dir / FINAL_MODEL
-        else:
-            raise FileNotFoundError(f"{run_dir}/checkpoints has no model_<steps>_steps.zip to resume from")
+        raise FileNotFoundError(f"{run_dir}/checkpoints has no model_<env_steps>_env_steps.zip to resume from")
     return train(cfg, callbacks=callbacks, _resume_from=ckpt)
 
 
 __all__ = [
-    "HYPERPARAM_KEYS", "METHODS", "Hyperparams", "TrainConfig", "build_model", "evaluate_model", "evaluation_overrides",
-    "load_env_overrides", "load_hyperparams",
-    "load_model", "resolve", "resume", "train", "validate_config",
+    "FINAL_MODEL", "HYPERPARAMS_DIR", "HYPERPARAM_KEYS", "LR_SCHEDULES", "METHODS", "REWARD_MODES", "Hyperparams",
+    "TrainConfig", "build_model", "checkpoint_name", "evaluate_model", "evaluation_overrides", "load_env_overrides",
+    "load_hyperparams", "load_model", "planned_env_steps", "resolve", "resume", "train", "validate_config",
+    "_validate_hyperparams",
 ]

@@ -26,47 +26,46 @@ and every episode gets its own seed, all >= 1e9. Held-out evaluation of learned 
 ``EVAL_SEED_BASE + i = 10_000 + i`` and the heuristics' protocol ``42 + i``, both below 1e9, so
 evaluation never replays a training episode.
 
-Two backends give the same slots, rewards, infos and seeds (first episode of each copy):
+Two backends give the same slots, observations, rewards, dones, time-limit flags, terminal
+observations and episode seeds over whole runs, so a run learns bit for bit the same parameters on
+either (``tests/test_vec_env.py`` checks it for MAPPO over several episode ends):
 
 - ``"native"`` (default): a thin loop over the copies, written for this env (about 2x less overhead
-  per step than SuperSuit, see ``benchmarks/train_throughput.py``); it seeds *every* episode.
+  per step than SuperSuit, see ``benchmarks/train_throughput.py``).
 - ``"supersuit"``: SuperSuit's ``pettingzoo_env_to_vec_env_v1`` + ``concat_vec_envs_v1`` (in-process,
-  gymnasium base class) adapted to SB3 (SB3-STACK.md traps 1-5); later episodes of a copy continue
-  the env's own generator (SuperSuit resets without a seed).
+  gymnasium base class) adapted to SB3 (SB3-STACK.md traps 1-5). Each copy is wrapped in
+  :class:`TrainEpisodeSeeds` before SuperSuit, so its automatic resets (``reset(seed=None)``) take
+  the next training episode seed, as the native backend's resets do. The infos differ in one way:
+  on an episode's last step SuperSuit merges the next episode's reset info (its ``action_mask``)
+  into the slot's info.
+
+Exact resume. :func:`get_vec_env_state` / :func:`set_vec_env_state` save and restore everything a
+VecEnv of either backend carries between two steps (each copy's full state, its random generator
+included, the seed counters, the masks, ``VecMonitor``'s episode counters), so that a run continued
+from a checkpoint steps through the same episodes as if it had never stopped.
 """
 
 from __future__ import annotations
 
+import copy as _copy
 from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
+import supersuit as ss
 from gymnasium import spaces
-from stable_baselines3.common.vec_env import VecEnv, VecMonitor
+from pettingzoo.utils.wrappers import BaseParallelWrapper
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 
-REWARD_MODES = ("team", "own")
+from fv_sb3.env.fieldvision import FieldVisionEnv, parallel_env
+from fv_sb3.env.layout import EVAL_SEED_BASE, train_episode_seed
+from fv_sb3.hyperparams import REWARD_MODES
+
 BACKENDS = ("native", "supersuit")
-EVAL_SEED_BASE = 10_000
-"""First seed of held-out evaluation episodes of learned methods (episode i: 10_000 + i)."""
-_RUN_STRIDE = 1_000_000_000
-_COPY_STRIDE = 1_000_000
-
-
-def train_episode_seed(run_seed: int, copy: int, episode: int) -> int:
-    """Env seed of training episode ``episode`` of env copy ``copy`` in a run seeded ``run_seed``."""
-    if run_seed < 0:
-        raise ValueError(f"seed={run_seed} must be >= 0")
-    if not 0 <= copy < _RUN_STRIDE // _COPY_STRIDE:
-        raise ValueError(f"env copy {copy} out of range: n_envs must be <= {_RUN_STRIDE // _COPY_STRIDE}")
-    if not 0 <= episode < _COPY_STRIDE:
-        raise ValueError(f"episode {episode} of env copy {copy}: more than {_COPY_STRIDE} episodes per copy")
-    return _RUN_STRIDE * (run_seed + 1) + _COPY_STRIDE * copy + episode
 
 
 def default_env_fn(scenario: str, env_overrides: Mapping[str, Any] | None = None) -> Callable[[], Any]:
     """Factory of CTDE-layout FieldVision ParallelEnvs for ``scenario`` with ``env_overrides``."""
-    from fv_sb3.env import parallel_env
-
     overrides = dict(env_overrides or {})
     overrides.pop("obs_layout", None)
 
@@ -118,8 +117,6 @@ class FieldVisionVecEnv(VecEnv):
                 raise ValueError(f"agent {a} has other spaces than {self.agents[0]}: parameter sharing needs equal spaces")
         super().__init__(n_envs * self.n_agents, obs_space, act_space)
         self.run_seed = int(seed)
-        self.episode_offset = 0
-        """index of the first training episode of each copy at reset (a resumed run skips used seeds)"""
         self._episode_index = np.zeros(n_envs, dtype=np.int64)
         self._obs = np.zeros((self.num_envs, *obs_space.shape), dtype=np.float32)
         self._rews = np.zeros(self.num_envs, dtype=np.float32)
@@ -128,8 +125,6 @@ class FieldVisionVecEnv(VecEnv):
         self._masks = np.ones((self.num_envs, n_act), dtype=bool)
         self._stale_masks: dict[int, list[Any]] = {}
         """copy -> its slots' masks from the last step, not yet written to ``_masks`` (few learners ask)"""
-        from fv_sb3.env.fieldvision import FieldVisionEnv
-
         self.use_step_lists = True
         """step FieldVision copies through ``FieldVisionEnv.step_lists`` (the same arrays and infos without the
         ParallelEnv API's dicts; False: through ``step``, for comparison)"""
@@ -143,8 +138,8 @@ class FieldVisionVecEnv(VecEnv):
         """Set the run seed; the next ``reset()`` restarts every copy's seed sequence from it."""
         if seed is not None:
             self.run_seed = int(seed)
-        self._episode_index[:] = self.episode_offset
-        return [train_episode_seed(self.run_seed, j, self.episode_offset) for j in range(self.n_copies)]
+        self._episode_index[:] = 0
+        return [train_episode_seed(self.run_seed, j, 0) for j in range(self.n_copies)]
 
     def _reset_copy(self, j: int) -> None:
         env = self.envs[j]
@@ -161,7 +156,7 @@ class FieldVisionVecEnv(VecEnv):
         ]
 
     def reset(self) -> np.ndarray:
-        self._episode_index[:] = self.episode_offset
+        self._episode_index[:] = 0
         self._stale_masks.clear()
         for j in range(self.n_copies):
             self._reset_copy(j)
@@ -216,6 +211,43 @@ class FieldVisionVecEnv(VecEnv):
         rows, own, terminated, truncated, slots = env.step_lists(acts)
         return rows, own, terminated or truncated, [truncated and not terminated] * len(own), slots
 
+    # ---- exact resume -------------------------------------------------------------------------------
+
+    def get_state(self) -> dict[str, Any]:
+        """What this VecEnv carries between two steps: each copy's attributes (its random generator
+        included; pickling a copy itself would drop it, see ``FieldVisionEnv.__getstate__``), the seed
+        counters, the current observations, masks and reset infos. To pickle right away: the copies'
+        attribute dicts are the live ones."""
+        return {
+            "copies": [env.__dict__ for env in self.envs],
+            "run_seed": self.run_seed,
+            "episode_index": self._episode_index.copy(),
+            "obs": self._obs.copy() if hasattr(self, "_obs") else None,
+            "masks": self._masks.copy(),
+            "stale_masks": {j: list(m) for j, m in self._stale_masks.items()},
+            "reset_infos": _copy.deepcopy(self.reset_infos),
+        }
+
+    def set_state(self, state: Mapping[str, Any]) -> None:
+        """Restore a :meth:`get_state` (unpickled) into this VecEnv, built with the same options."""
+        copies = state["copies"]
+        if len(copies) != len(self.envs):
+            raise ValueError(f"the saved VecEnv state has {len(copies)} env copies, this VecEnv {len(self.envs)}: "
+                             "resume with the run's n_envs")
+        for env, attrs in zip(self.envs, copies):
+            env.__dict__.clear()
+            env.__dict__.update(attrs)
+        self.run_seed = int(state["run_seed"])
+        self._set_episode_index(state["episode_index"])
+        if state.get("obs") is not None:
+            self._obs[:] = state["obs"]
+        self._masks[:] = state["masks"]
+        self._stale_masks = {int(j): list(m) for j, m in state["stale_masks"].items()}
+        self.reset_infos = list(state["reset_infos"])
+
+    def _set_episode_index(self, index: Any) -> None:
+        self._episode_index[:] = index
+
     # ---- masks, attributes ------------------------------------------------------------------------
 
     def _write_masks(self) -> None:
@@ -268,40 +300,86 @@ class FieldVisionVecEnv(VecEnv):
         return [None for _ in range(self.num_envs)]
 
 
+class TrainEpisodeSeeds(BaseParallelWrapper):
+    """A ParallelEnv whose resets without a seed take the run's next training episode seed.
+
+    ``reset(seed=None)`` resets on :func:`train_episode_seed` ``(run_seed, copy, next_episode)`` and
+    counts the episode; ``reset(seed=s)`` resets on ``s``. SuperSuit resets a copy without a seed
+    when its episode ends; with this wrapper in between, every episode of every copy is seeded as
+    the native backend seeds it.
+
+    :param env: the ParallelEnv
+    :param run_seed: the run's seed
+    :param copy: this copy's index
+    """
+
+    def __init__(self, env: Any, run_seed: int = 0, copy: int = 0) -> None:
+        super().__init__(env)
+        self.run_seed = int(run_seed)
+        self.copy = int(copy)
+        self.next_episode = 0
+        self.last_rewards: list[float] = []
+        """the drones' rewards of the last step, as the env returned them (SuperSuit keeps float32 copies)"""
+
+    @property
+    def metadata(self) -> dict[str, Any]:  # type: ignore[override]
+        return self.env.metadata
+
+    def reset(self, seed: int | None = None, options: dict | None = None):  # type: ignore[override]
+        if seed is None:
+            seed = train_episode_seed(self.run_seed, self.copy, self.next_episode)
+            self.next_episode += 1
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, actions):  # type: ignore[override]
+        out = self.env.step(actions)
+        self.last_rewards = [float(out[1].get(a, 0.0)) for a in self.env.possible_agents]
+        return out
+
+
 class SuperSuitVecEnv(FieldVisionVecEnv):
     """The same slots through SuperSuit's vector env (``backend="supersuit"``)."""
 
     def __init__(self, env_fn: Callable[[], Any], n_envs: int, reward_mode: str = "team", seed: int = 0) -> None:
-        import supersuit as ss
-
-        par = env_fn()
+        par = TrainEpisodeSeeds(env_fn(), seed)
         try:
             markov = ss.pettingzoo_env_to_vec_env_v1(par)
             self.concat = ss.concat_vec_envs_v1(markov, n_envs, num_cpus=0, base_class="gymnasium")
         except BaseException:
             par.close()
             raise
-        self.envs = [ve.par_env for ve in self.concat.vec_envs]
+        self.wrappers: list[TrainEpisodeSeeds] = [ve.par_env for ve in self.concat.vec_envs]
+        for j, w in enumerate(self.wrappers):  # SuperSuit made the copies with cloudpickle: number them
+            w.copy = j
+        self.envs = [w.env for w in self.wrappers]
         self.agents = list(par.possible_agents)
         self.n_agents = len(self.agents)
         self.n_copies = n_envs
         self.reward_mode = reward_mode
         VecEnv.__init__(self, self.concat.num_envs, self.concat.observation_space, self.concat.action_space)
         self.run_seed = int(seed)
-        self.episode_offset = 0
-        self._episode_index = np.zeros(n_envs, dtype=np.int64)
         self._masks = np.ones((self.num_envs, self.action_space.n), dtype=bool)
         self._stale_masks = {}  # unused: this backend writes the masks at every step
         self._actions = None
 
+    @property
+    def _episode_index(self) -> np.ndarray:  # type: ignore[override]
+        return np.array([w.next_episode for w in self.wrappers], dtype=np.int64)
+
+    def seed(self, seed: int | None = None):  # type: ignore[override]
+        if seed is not None:
+            self.run_seed = int(seed)
+        for w in self.wrappers:
+            w.run_seed, w.next_episode = self.run_seed, 0
+        return [train_episode_seed(self.run_seed, j, 0) for j in range(self.n_copies)]
+
     def reset(self) -> np.ndarray:
-        # each copy on its own seed (ConcatVecEnv would use seed + i)
         obs_list, infos = [], []
-        for j, ve in enumerate(self.concat.vec_envs):
-            o, inf = ve.reset(seed=train_episode_seed(self.run_seed, j, self.episode_offset))
+        for w, ve in zip(self.wrappers, self.concat.vec_envs):
+            w.run_seed, w.next_episode = self.run_seed, 0
+            o, inf = ve.reset()  # each copy on its own first training seed (ConcatVecEnv would use seed + i)
             obs_list.append(o)
             infos.extend(inf)
-        self._episode_index[:] = self.episode_offset + 1
         for i, inf in enumerate(infos):
             m = inf.get("action_mask")
             self._masks[i] = True if m is None else np.asarray(m, dtype=bool)
@@ -311,26 +389,65 @@ class SuperSuitVecEnv(FieldVisionVecEnv):
     def step_wait(self):
         obs, rews, terms, truncs, infos = self.concat.step(self._actions)
         n = self.n_agents
-        rews = np.asarray(rews, dtype=np.float32)
-        team = rews.reshape(-1, n).sum(axis=1)
+        own = [r for w in self.wrappers for r in w.last_rewards]  # the env's floats, as the native backend sums them
+        team = [float(sum(own[b : b + n])) for b in range(0, len(own), n)]
         terms = np.asarray(terms, dtype=bool)
         truncs = np.asarray(truncs, dtype=bool)
         dones = terms | truncs
         out = []
         for i, inf in enumerate(infos):
-            d = _slot_info(inf, i % n, float(team[i // n]))
+            d = _slot_info(inf, i % n, team[i // n])
             if dones[i]:
                 d["TimeLimit.truncated"] = bool(truncs[i]) and not bool(terms[i])
-                self._episode_index[i // n] += i % n == 0
             m = d.get("action_mask")  # after a reset SuperSuit merged the reset info in: the new mask
             if m is not None:
                 self._masks[i] = np.asarray(m, dtype=bool)
             out.append(d)
-        r = np.repeat(team, n).astype(np.float32) if self.reward_mode == "team" else rews
+        r = np.repeat(np.asarray(team, dtype=np.float32), n) if self.reward_mode == "team" else np.asarray(own, dtype=np.float32)
         return np.asarray(obs, dtype=np.float32), r, dones, out
 
     def close(self) -> None:
         self.concat.close()
+
+    def _set_episode_index(self, index: Any) -> None:
+        for w, k in zip(self.wrappers, index):
+            w.run_seed, w.next_episode = self.run_seed, int(k)
+
+
+def _unwrap(venv: VecEnv) -> tuple[FieldVisionVecEnv, VecMonitor | None]:
+    monitor = None
+    while isinstance(venv, VecEnvWrapper):
+        if isinstance(venv, VecMonitor):
+            monitor = venv
+        venv = venv.venv
+    if not isinstance(venv, FieldVisionVecEnv):
+        raise TypeError(f"{type(venv).__name__} is not a FieldVision VecEnv (make_vec_env builds one)")
+    return venv, monitor
+
+
+def get_vec_env_state(venv: VecEnv) -> dict[str, Any]:
+    """Everything ``venv`` (built by :func:`make_vec_env`) carries between two steps, to pickle.
+
+    See :meth:`FieldVisionVecEnv.get_state`; ``VecMonitor``'s running episode returns, lengths and count
+    come too (not its start time: episode ``t`` stays wall-clock time since this process's start).
+    """
+    inner, monitor = _unwrap(venv)
+    state = {"vec_env": inner.get_state(), "backend": type(inner).__name__}
+    if monitor is not None:
+        state["monitor"] = {k: _copy.deepcopy(getattr(monitor, k)) for k in ("episode_returns", "episode_lengths", "episode_count")}
+    return state
+
+
+def set_vec_env_state(venv: VecEnv, state: Mapping[str, Any]) -> None:
+    """Restore a state of :func:`get_vec_env_state` into a VecEnv built with the same options."""
+    inner, monitor = _unwrap(venv)
+    if state.get("backend") != type(inner).__name__:
+        raise ValueError(f"the saved VecEnv state is of {state.get('backend')}, this VecEnv is {type(inner).__name__}: "
+                         "resume with the run's backend")
+    inner.set_state(state["vec_env"])
+    if monitor is not None and "monitor" in state:
+        for k, v in state["monitor"].items():
+            setattr(monitor, k, _copy.deepcopy(v))
 
 
 def make_vec_env(
@@ -368,3 +485,9 @@ def make_vec_env(
     if monitor:
         venv = VecMonitor(venv)
     return venv
+
+
+__all__ = [
+    "BACKENDS", "EVAL_SEED_BASE", "REWARD_MODES", "FieldVisionVecEnv", "SuperSuitVecEnv", "TrainEpisodeSeeds",
+    "default_env_fn", "get_vec_env_state", "make_vec_env", "set_vec_env_state", "train_episode_seed",
+]

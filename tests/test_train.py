@@ -73,7 +73,7 @@ def test_resume_continues_to_the_budget(tmp_path):
 
     # a run "interrupted" half way: train half, keep only its checkpoint
     half = train(tiny(tmp_path, env_steps=4 * 4 * 16 * 2, checkpoint_freq=4 * 16))
-    ckpts = sorted((Path(half["run_dir"]) / "checkpoints").glob("model_*_steps.zip"))
+    ckpts = sorted((Path(half["run_dir"]) / "checkpoints").glob("model_*_env_steps.zip"))
     assert ckpts
     (Path(half["run_dir"]) / T.FINAL_MODEL).unlink()
     res = resume(half["run_dir"], env_steps=cfg.env_steps)
@@ -103,8 +103,10 @@ def test_ctrl_c_checkpoint_resumes_to_the_uninterrupted_run(tmp_path, checkpoint
     # Ctrl-C in the middle of the third rollout
     res = train(tiny(tmp_path, "cut", **cfg), callbacks=[_interrupt_at(2 * 16 + 5)])
     assert res["status"] == "interrupted"
-    ckpts = sorted((Path(res["run_dir"]) / "checkpoints").glob("model_*_steps.zip"))
+    ckpts = sorted((Path(res["run_dir"]) / "checkpoints").glob("model_*_env_steps.zip"), key=lambda p: int(p.name.split("_")[1]))
     assert ckpts
+    for p in ckpts:  # named by the simulator steps, as the CLI counts them: SB3 timesteps / 4 drones
+        assert p.name == f"model_{load_model(p).num_timesteps // 4}_env_steps.zip"
     # the checkpoint counts the two rollouts trained on, not the one cut short
     assert load_model(ckpts[-1]).num_timesteps == 2 * rollout
     if checkpoint_freq:  # periodic checkpoints fall between iterations too
@@ -112,6 +114,33 @@ def test_ctrl_c_checkpoint_resumes_to_the_uninterrupted_run(tmp_path, checkpoint
     done = resume(res["run_dir"])
     assert done["status"] == "finished"
     assert done["timesteps"] == whole["timesteps"]  # the same iterations as the uninterrupted run
+
+
+@pytest.mark.parametrize("env_steps", [100, 128])
+def test_progress_bar_ends_at_the_steps_done(tmp_path, monkeypatch, env_steps):
+    """SB3 trains whole rollouts (4 copies x 16 steps = 64 env steps): the bar's total is the steps done."""
+    import fv_sb3.callbacks as C
+
+    bars = []
+
+    class Bar:
+        def __init__(self, total, initial, unit):
+            self.total, self.n, self.unit = total, initial, unit
+            bars.append(self)
+
+        def update(self, k):
+            self.n += k
+
+        def refresh(self):
+            pass
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(C, "tqdm", Bar)
+    res = train(tiny(tmp_path, env_steps=env_steps, progress_bar=True))
+    assert res["env_steps"] == 128
+    assert [(b.n, b.total, b.unit) for b in bars] == [(128, 128, "env steps")]
 
 
 def test_drone_actor_reads_only_its_local_features(tmp_path):

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch as th
 from mock_env import MockFieldVision
 
-from fv_sb3.vec_env import EVAL_SEED_BASE, FieldVisionVecEnv, make_vec_env, train_episode_seed
+from fv_sb3.env.layout import EVAL_SEED_BASE, train_episode_seed
+from fv_sb3.vec_env import FieldVisionVecEnv, make_vec_env
 
 
 def _roll(venv, steps, seed=0):
@@ -80,13 +82,39 @@ def test_copies_and_episodes_get_distinct_seeds_and_same_seed_repeats():
     assert len(seeds) == 3 * 8 * 50 and min(seeds) >= 1_000_000_000 > EVAL_SEED_BASE + 10**6
 
 
-def test_first_episode_identical_in_both_backends():
-    a = _roll(make_vec_env("network_aware", n_envs=2, seed=3, backend="native"), 20)
-    b = _roll(make_vec_env("network_aware", n_envs=2, seed=3, backend="supersuit"), 20)
-    for x, y in zip(a, b, strict=False):
-        if x[2].any():
-            break
-        assert np.allclose(x[0], y[0]) and np.allclose(x[1], y[1])
+def test_both_backends_step_through_the_same_episodes():
+    """Observations, rewards and dones agree bit for bit across several episode ends of every copy:
+    SuperSuit's automatic resets take the same training seeds as the native backend's."""
+    make = dict(n_envs=2, seed=3, env_overrides={"max_steps": 15})
+    a = _roll(make_vec_env("network_aware", backend="native", **make), 50)
+    b = _roll(make_vec_env("network_aware", backend="supersuit", **make), 50)
+    ends = 0
+    for x, y in zip(a, b, strict=True):
+        assert np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1]) and np.array_equal(x[2], y[2])
+        for i in np.flatnonzero(x[2]):
+            assert x[3][i]["TimeLimit.truncated"] == y[3][i]["TimeLimit.truncated"]
+            assert np.array_equal(x[3][i]["terminal_observation"], y[3][i]["terminal_observation"])
+        ends += int(x[2].any())
+    assert ends >= 3
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_mappo_learns_the_same_parameters_on_both_backends(tmp_path):
+    """Four rollouts of 2 copies x 32 steps, episodes of at most 10 steps: every parameter is equal."""
+    from fv_sb3.train import TrainConfig, build_model, resolve
+
+    params = []
+    for backend in ("native", "supersuit"):
+        cfg, hp = resolve(TrainConfig(method="mappo", scenario="easy", env_steps=2 * 32 * 4, n_envs=2, seed=1,
+                                      run_dir=str(tmp_path), hyperparams=dict(n_steps=32, batch_size=64),
+                                      env_overrides={"max_steps": 10}, backend=backend))
+        env = make_vec_env(cfg.scenario, n_envs=cfg.n_envs, seed=cfg.seed, env_overrides=cfg.env_overrides, backend=backend)
+        model = build_model(cfg, hp, env)
+        model.learn(cfg.env_steps * 4)
+        assert len(model.ep_info_buffer) >= 8 * 2 * 4  # several episode ends per copy
+        params.append(list(model.policy.parameters()))
+        env.close()
+    assert all(th.equal(p, q) for p, q in zip(*params, strict=True))
 
 
 def test_fieldvision_list_path_equals_the_parallel_env_path():
