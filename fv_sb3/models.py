@@ -1,7 +1,7 @@
 """Saved models of FieldVision training: which classes each method uses, loading, and what a model knows.
 
 :data:`METHOD_CLASSES` maps each method to its algorithm class, its policy class and the policy's CTDE
-mode; :func:`load_model` loads any model saved by :func:`fv_sb3.train.train` (checking the file
+mode (:data:`FAST_CLASSES`: the fast path's algorithm classes); :func:`load_model` loads any model saved by :func:`fv_sb3.train.train` (checking the file
 first: a bad file raises :class:`ModelFileError` naming the file and what is wrong).
 
 A model saved by training carries its env settings as attributes (saved in the zip's ``data``):
@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fv_sb3 import algorithms, policies
+from fv_sb3 import algorithms, fast, policies
 from fv_sb3.env.config import FIELDS
 from fv_sb3.env.layout import n_agents_from_obs_dim
 
@@ -28,14 +28,27 @@ METHODS = ("mappo", "ippo", "cppo", "mappo_masked", "mappo_lstm")
 DECENTRALIZED = ("mappo", "ippo")
 """Methods whose actor reads only the drone's local features (any fleet size)."""
 
-METHOD_CLASSES: dict[str, tuple[type, type, str]] = {
+METHOD_CLASSES: dict[str, tuple[Any, Any, str]] = {
     "mappo": (algorithms.CTDEPPO, policies.CTDEActorCriticPolicy, "mappo"),
     "ippo": (algorithms.CTDEPPO, policies.CTDEActorCriticPolicy, "ippo"),
     "cppo": (algorithms.CTDEPPO, policies.CTDEActorCriticPolicy, "cppo"),
     "mappo_masked": (algorithms.CTDEMaskablePPO, policies.CTDEMaskablePolicy, "mappo"),
     "mappo_lstm": (algorithms.CTDERecurrentPPO, policies.CTDERecurrentPolicy, "mappo"),
 }
-"""method -> (algorithm class, policy class, the policy's ``ctde_mode``)"""
+"""method -> (algorithm class, policy class, the policy's ``ctde_mode``); the plain SB3 algorithms"""
+FAST_CLASSES: dict[str, Any] = {
+    "mappo": fast.FastCTDEPPO,
+    "ippo": fast.FastCTDEPPO,
+    "cppo": fast.FastCTDEPPO,
+    "mappo_masked": fast.FastCTDEMaskablePPO,
+    "mappo_lstm": fast.FastCTDERecurrentPPO,
+}
+"""method -> the fast path's algorithm class (:mod:`fv_sb3.fast`: the same floats as the plain one)"""
+
+
+def algorithm_class(method: str, fast: bool = False) -> Any:
+    """The algorithm class of ``method``: the fast path's, or SB3's plain one."""
+    return FAST_CLASSES[method] if fast else METHOD_CLASSES[method][0]
 
 
 class ModelFileError(ValueError):
@@ -98,14 +111,15 @@ def method_of_data(data: Mapping[str, Any]) -> str:
     return "mappo_masked" if "MaskablePPO" in doc else "mappo_lstm" if "RecurrentPPO" in doc else "mappo"
 
 
-def load_model(path: str | Path, env: Any = None, device: str = "cpu") -> Any:
+def load_model(path: str | Path, env: Any = None, device: str = "cpu", fast: bool = False) -> Any:
     """Load any model saved by :func:`fv_sb3.train.train` (``.zip``), whatever its method.
 
     :param env: the VecEnv to continue training on (None: for acting only)
+    :param fast: load it into the fast path's class (to train on), else SB3's plain one
     :raises ModelFileError: the file is not a loadable model (the message names it and says why)
     """
     data = read_model_data(path)
-    algo_cls = METHOD_CLASSES[method_of_data(data)][0]
+    algo_cls = algorithm_class(method_of_data(data), fast)
     try:
         return algo_cls.load(path, env=env, device=device)
     except (KeyError, RuntimeError, EOFError, zipfile.BadZipFile, AttributeError, TypeError) as exc:
@@ -154,6 +168,6 @@ def policies_method(policy: Any) -> str:
 
 
 __all__ = [
-    "DECENTRALIZED", "METHODS", "METHOD_CLASSES", "ModelEnv", "ModelFileError", "evaluation_overrides", "load_model",
+    "DECENTRALIZED", "FAST_CLASSES", "METHODS", "METHOD_CLASSES", "algorithm_class", "ModelEnv", "ModelFileError", "evaluation_overrides", "load_model",
     "method_of_data", "model_env", "obs_layout_of", "policies_method", "read_model_data",
 ]

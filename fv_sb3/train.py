@@ -40,7 +40,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import torch as th
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.logger import TensorBoardOutputFormat, configure
@@ -62,8 +61,16 @@ from fv_sb3.hyperparams import (
     load_hyperparams,
 )
 from fv_sb3.io import atomic_path
-from fv_sb3.models import METHOD_CLASSES, METHODS, evaluation_overrides, load_model, obs_layout_of
+from fv_sb3.models import (
+    METHOD_CLASSES,
+    METHODS,
+    algorithm_class,
+    evaluation_overrides,
+    load_model,
+    obs_layout_of,
+)
 from fv_sb3.run_folder import append_command, write_config, write_result, write_versions
+from fv_sb3.runtime import torch_threads
 from fv_sb3.vec_env import BACKENDS, make_vec_env
 
 FINAL_MODEL = "final_model.zip"
@@ -119,8 +126,8 @@ class TrainConfig:
     torch_threads: int = 1
     """torch threads of this process (1: steady timings on small nets, SB3-STACK.md trap 12)"""
     fast: bool = True
-    """PPO / MaskablePPO rollouts and updates through fv_sb3.algorithms.FastOnPolicyMixin (the same math
-    and random draws as SB3, less Python overhead); False: SB3's own collect_rollouts / train"""
+    """train with the fast path (fv_sb3.fast: the same math, random draws and floats as SB3, in about half the
+    time); False: SB3's own rollout and update loops, and no process setting changed"""
     progress_bar: bool = True
     """show SB3's progress bar"""
     tensorboard: bool = True
@@ -189,9 +196,11 @@ def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
 
 
 def build_model(cfg: TrainConfig, hp: Hyperparams, env):
-    """The SB3 algorithm for ``cfg.method`` on ``env`` with ``hp``; it carries the env settings it is
-    trained on (``fv_*`` attributes, see :mod:`fv_sb3.models`), saved with it."""
-    algo_cls, policy_cls, mode = METHOD_CLASSES[cfg.method]
+    """The SB3 algorithm for ``cfg.method`` on ``env`` with ``hp`` (the fast path's class unless
+    ``cfg.fast`` is False); it carries the env settings it is trained on (``fv_*`` attributes, see
+    :mod:`fv_sb3.models`), saved with it."""
+    algo_cls = algorithm_class(cfg.method, cfg.fast)
+    _, policy_cls, mode = METHOD_CLASSES[cfg.method]
     lr: Any = hp.actor_lr
     if hp.lr_schedule == "linear":
         lr = LinearSchedule(hp.actor_lr, 0.0, 1.0)
@@ -226,7 +235,6 @@ def build_model(cfg: TrainConfig, hp: Hyperparams, env):
         device=cfg.device,
         verbose=cfg.verbose,
     )
-    model.fast = bool(cfg.fast)
     model.fv_method = cfg.method
     model.fv_scenario = cfg.scenario
     model.fv_env_overrides = dict(cfg.env_overrides)
@@ -353,7 +361,12 @@ def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Seq
         (Ctrl-C: a checkpoint is saved first).
     """
     cfg, hp = resolve(cfg)
-    th.set_num_threads(cfg.torch_threads)
+    with torch_threads(cfg.torch_threads):  # restored on return
+        return _train(cfg, hp, callbacks, command, _resume_from)
+
+
+def _train(cfg: TrainConfig, hp: Hyperparams, callbacks: Sequence[Any] | None, command: Sequence[str] | None,
+           _resume_from: Path | None) -> dict[str, Any]:
     run_dir = Path(cfg.run_dir)
     _write_run_files(run_dir, cfg, hp, command)
 
@@ -365,8 +378,7 @@ def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Seq
         n_agents = env.num_envs // cfg.n_envs
         total = cfg.env_steps * n_agents
         if _resume_from is not None:
-            model = load_model(_resume_from, env=env, device=cfg.device)
-            model.fast = bool(cfg.fast)
+            model = load_model(_resume_from, env=env, device=cfg.device, fast=cfg.fast)
             reset = False
         else:
             model = build_model(cfg, hp, env)
@@ -385,7 +397,7 @@ def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Seq
         done = 0 if reset else model.num_timesteps
         if cfg.progress_bar:
             end = planned_env_steps(done, total, model.n_steps * env.num_envs, n_agents)
-            cbs.append(EnvStepsProgressBar(done // n_agents, end, cfg.n_envs))
+            cbs.append(EnvStepsProgressBar(done // n_agents, end, env.num_envs // n_agents))
         cbs.extend(callbacks or [])
         remaining = max(0, total - done)
         try:
