@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from fv_sb3.baselines import ACTION_NAMES, HEURISTICS, make_policy
-from fv_sb3.cli import add_dataclass_args, dataclass_from_namespace
+from fv_sb3.cli import add_dataclass_args, dataclass_from_namespace, explicit_dests
 from fv_sb3.env import list_presets, make_config
 from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
 from fv_sb3.evaluation import evaluate
@@ -87,8 +87,8 @@ def resolve_policies(spec: str) -> list[str]:
     return list(dict.fromkeys(names))
 
 
-def load_policy(name: str, args: Args) -> Any:
-    """A heuristic by name, or a saved model through ``fv_sb3.deploy.policy_from_model``."""
+def load_policy(name: str, args: Args, models: dict[str, Any] | None = None) -> Any:
+    """A heuristic by name, or a saved model through ``fv_sb3.deploy.policy_from_model`` (``models``: loaded ones)."""
     if name.endswith(".onnx"):
         from fv_sb3.onnx_policy import OnnxPolicy
 
@@ -102,7 +102,14 @@ def load_policy(name: str, args: Args) -> Any:
             f"--policy {name!r}: loading saved models needs fv_sb3.deploy.policy_from_model, "
             f"which is not available ({exc})"
         ) from exc
-    return policy_from_model(name, deterministic=args.deterministic)
+    return policy_from_model((models or {}).get(name, name), deterministic=args.deterministic)
+
+
+def load_models(policies: list[str]) -> dict[str, Any]:
+    """The saved models among ``policies``, loaded (a bad file raises ValueError naming it)."""
+    from fv_sb3.models import load_model
+
+    return {name: load_model(name) for name in policies if name.endswith(".zip")}
 
 
 def _fmt_actions(shares: dict[str, float]) -> str:
@@ -161,12 +168,22 @@ def main(argv: list[str] | None = None) -> int:
     try:
         overrides = env_overrides_from_args(ns)
         make_config(args.scenario, **overrides)
-    except ConfigError as exc:
+        # saved models carry the env they were trained on: it is the evaluation's unless the command line says
+        from fv_sb3.deploy import evaluation_env
+        from fv_sb3.models import model_env
+
+        models = load_models(policies)
+        explicit_scenario = args.scenario if "scenario" in explicit_dests(parser, argv) else None
+        args.scenario, overrides, notes = evaluation_env({n: model_env(m) for n, m in models.items()},
+                                                         explicit_scenario if models else args.scenario, overrides)
+    except (ConfigError, ValueError) as exc:
         parser.error(str(exc))
+    for note in notes:
+        print(note)
 
     results: dict[str, dict[str, Any]] = {}
     for name in policies:
-        policy = load_policy(name, args)
+        policy = load_policy(name, args, models)
         start = time.perf_counter()
         results[name] = evaluate(
             policy, scenario=args.scenario, episodes=args.episodes, seed=args.seed,

@@ -1,7 +1,7 @@
 """Train MAPPO, Single-Agent PPO (ippo), Centralized PPO (cppo) or an sb3-contrib variant on FieldVision.
 
     python experiments/train.py --method mappo --scenario network_aware --env-steps 200000 --seed 0 --run-dir runs/mappo_s0
-    python experiments/train.py --resume --run-dir runs/mappo_s0          # continue an interrupted run
+    python experiments/train.py --resume --run-dir runs/mappo_s0          # continue a stopped or killed run
     tensorboard --logdir runs                                              # kpi/*, eval/*, train/*, rollout/*
 
 Counting: --env-steps counts simulator steps (every drone of one env copy acts once), summed over the
@@ -12,7 +12,11 @@ rollouts of n_envs x N x n_steps.
 Hyperparameters: fv_sb3/hyperparams/<method>.yml (the paper's Section V-D defaults: 8 envs x 128
 steps, batch 256, 4 epochs, gamma 0.99, GAE 0.95, clip 0.2, entropy 0.02, value coef 0.5, grad norm
 0.5, actor/critic lr 3e-4/5e-4); --hyperparams FILE replaces it, --hp KEY=VALUE overrides one key.
-Ctrl-C saves a checkpoint first; --resume continues from the newest one.
+Checkpoints: checkpoints/model_<env_steps>_env_steps.zip every --checkpoint-freq env steps. Ctrl-C
+stops at the end of the current PPO iteration with a checkpoint (a second Ctrl-C stops at once); a
+run stopped either way, or killed, continues with --resume exactly as if it had never stopped (the
+same parameters, eval.csv and progress.csv). A finished run is left as it is; --resume --env-steps N
+--extend trains it further.
 """
 
 from __future__ import annotations
@@ -20,12 +24,21 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+import warnings
 from dataclasses import dataclass
 
 import yaml
 
-from fv_sb3.cli import add_dataclass_args, dataclass_from_namespace, settings_from
-from fv_sb3.train import TrainConfig
+from fv_sb3.checkpoints import CheckpointWarning
+from fv_sb3.cli import (
+    ShortUsageParser,
+    add_dataclass_args,
+    dataclass_from_namespace,
+    explicit_dests,
+    settings_from,
+)
+from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
+from fv_sb3.train import TrainConfig, check_new_run, plan_resume, resolve, run_resume, train
 
 
 @dataclass
@@ -35,7 +48,10 @@ class Args(TrainConfig):
     hp: list[str] = dataclasses.field(default_factory=list)
     """override one hyperparameter, repeatable, e.g. --hp n_epochs=10 --hp normalize_value=true"""
     resume: bool = False
-    """continue the run in --run-dir from its newest checkpoint (other flags: only --env-steps, --progress-bar apply)"""
+    """continue the run in --run-dir exactly from its newest checkpoint, as configured in its config.yml (other
+    flags: only --env-steps, --extend, --no-progress-bar, --verbose)"""
+    extend: bool = False
+    """with --resume: train a finished run further, to a larger --env-steps (from its final model's state)"""
     no_progress_bar: bool = False
     """hide the progress bar"""
 
@@ -43,39 +59,54 @@ class Args(TrainConfig):
 NOT_FLAGS = ("env_overrides", "hyperparams", "final_eval", "device", "fast", "progress_bar", "tensorboard")
 """TrainConfig fields without a flag: --set / --env.* give env_overrides, --hp the hyperparameters."""
 FLAGS = {"hyperparams_file": "--hyperparams"}
+RESUME_FLAGS = {"resume", "run_dir", "env_steps", "extend", "no_progress_bar", "verbose"}
+"""What --resume takes; the run's other options come from its config.yml."""
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from fv_sb3.env.config import add_env_args
-
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = ShortUsageParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_dataclass_args(parser, Args, append=("hp",), exclude=NOT_FLAGS, rename=FLAGS)
     add_env_args(parser)
     return parser
+
+
+def _one_line_warnings(message, category, filename, lineno, file=None, line=None) -> str:  # noqa: ANN001
+    return f"warning: {message}\n"
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     ns = parser.parse_args(argv)
     args = dataclass_from_namespace(Args, ns)
-
-    from fv_sb3.env.config import ConfigError, env_overrides_from_args
-    from fv_sb3.train import resume, train, validate_config
-
+    warnings.formatwarning = _one_line_warnings  # a skipped checkpoint or a version change: one line each
+    warnings.simplefilter("always", CheckpointWarning)
     command = [sys.executable, *sys.argv] if argv is None else ["experiments/train.py", *argv]
+
     if args.resume:
         if args.run_dir is None:
             parser.error("--resume needs --run-dir DIR (the run folder to continue)")
-        changes = {"progress_bar": not args.no_progress_bar}
+        given = explicit_dests(parser, argv) - RESUME_FLAGS
+        if given:
+            flags = ", ".join(sorted(next(a.option_strings[0] for a in parser._actions if a.dest == d) for d in given))
+            parser.error(f"--resume continues the run as its {args.run_dir}/config.yml says; {flags} cannot be given "
+                         "with it (only --env-steps, --extend, --no-progress-bar, --verbose)")
+        changes: dict = {"progress_bar": not args.no_progress_bar}
         if args.env_steps is not None:
             changes["env_steps"] = args.env_steps
+        if "verbose" in explicit_dests(parser, argv):
+            changes["verbose"] = args.verbose
         try:
-            result = resume(args.run_dir, **changes)
-        except (FileNotFoundError, ValueError) as exc:
+            plan = plan_resume(args.run_dir, extend=args.extend, **changes)
+        except (ValueError, FileNotFoundError) as exc:
             parser.error(str(exc))
+        result = run_resume(plan, command=command)
+        if result.get("resumed") is False:
+            print(f"{args.run_dir} is finished: {result['env_steps']} env steps ({result['timesteps']} SB3 timesteps); "
+                  "nothing to do (to train it further: --resume --env-steps N --extend)")
+            return 0
         return _report(result)
+    if args.extend:
+        parser.error("--extend goes with --resume (it trains a finished run further)")
 
     # ---- every option validated before any work starts ----
     hp_over: dict = {}
@@ -83,17 +114,20 @@ def main(argv: list[str] | None = None) -> int:
         if "=" not in item:
             parser.error(f"--hp {item!r}: expected KEY=VALUE, e.g. --hp n_epochs=10")
         k, v = item.split("=", 1)
-        hp_over[k.strip()] = yaml.safe_load(v)
+        try:
+            hp_over[k.strip()] = yaml.safe_load(v)
+        except yaml.YAMLError:
+            parser.error(f"--hp {item!r}: the value is not a YAML scalar or list, e.g. --hp actor_net=[64,64]")
     try:
         cfg = settings_from(TrainConfig, args, env_overrides=env_overrides_from_args(ns), hyperparams=hp_over,
                             progress_bar=not args.no_progress_bar)
-        validate_config(cfg)
+        cfg, _ = resolve(cfg)
+        check_new_run(str(cfg.run_dir))
     except (ValueError, ConfigError, FileNotFoundError) as exc:
         parser.error(str(exc))
 
     # ---- train ----
-    result = train(cfg, command=command)
-    return _report(result)
+    return _report(train(cfg, command=command))
 
 
 def _report(result: dict) -> int:

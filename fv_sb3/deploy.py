@@ -17,14 +17,16 @@ episode's seed), so evaluation never touches torch's global random state.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch as th
 
-from fv_sb3.env.layout import LOCAL_OBS_DIM
-from fv_sb3.models import load_model, policies_method
+from fv_sb3.env import make_config
+from fv_sb3.env.layout import LOCAL_OBS_DIM, ctde_obs_dim
+from fv_sb3.models import ModelEnv, evaluation_overrides, load_model, policies_method
 
 
 class DroneActor:
@@ -89,9 +91,9 @@ class ModelPolicy:
         self.obs_layout = "local" if self.decentralized else "ctde"
         self._actors: list[DroneActor] = []
         self.rng = np.random.default_rng()
-        self._env = None
-        self._lstm = None
-        self._starts = None
+        self._env: Any = None
+        self._lstm: Any = None
+        self._starts: Any = None
 
     def reset(self, env: Any, seed: int | None = None) -> None:
         self._env = env
@@ -151,3 +153,61 @@ def policy_from_model(path_or_model: str | Path | Any, deterministic: bool = Fal
     if isinstance(path_or_model, (str, Path)):
         path_or_model = load_model(path_or_model)
     return ModelPolicy(path_or_model, deterministic=deterministic)
+
+
+class ModelEnvMismatch(ValueError):
+    """An evaluation env that a saved model cannot act in (its observation would have another size)."""
+
+
+def evaluation_env(
+    models: Mapping[str, ModelEnv], scenario: str | None = None, overrides: Mapping[str, Any] | None = None
+) -> tuple[str, dict[str, Any], list[str]]:
+    """The env to evaluate saved models on: the scenario and env options they were trained with (the
+    reward's coefficients dropped, :func:`fv_sb3.models.evaluation_overrides`), then ``scenario`` and
+    ``overrides`` where given (the command line's).
+
+    A decentralized actor (MAPPO, IPPO) reads each drone's 16 local features, so it runs on any fleet
+    size (a note says it generalizes); a policy reading the CTDE observation (CPPO, masked, LSTM)
+    needs the fleet size it was trained on.
+
+    :param models: name -> :func:`fv_sb3.models.model_env` of each model evaluated
+    :param scenario: the scenario asked for (None: the models')
+    :param overrides: env options asked for (they win over the models')
+    :return: ``(scenario, env_overrides, notes)``
+    :raises ModelEnvMismatch: the models disagree on a setting not given, or one cannot act in the env
+    """
+    overrides = dict(overrides or {})
+    if not models:
+        return scenario or "network_aware", overrides, []
+    if scenario is None:
+        scenarios = {name: m.scenario for name, m in models.items()}
+        if len(set(scenarios.values())) > 1:
+            raise ModelEnvMismatch(f"the models were trained on different scenarios ({_listing(scenarios)}): "
+                                   "choose one with --scenario")
+        scenario = next(iter(scenarios.values()))
+    trained = {name: evaluation_overrides(m.env_overrides) for name, m in models.items()}
+    first = next(iter(trained.values()))
+    differ = sorted({k for opts in trained.values() for k in {*opts, *first} if k not in overrides
+                     and opts.get(k) != first.get(k)})
+    if differ:
+        raise ModelEnvMismatch(f"the models were trained with different env options ({', '.join(differ)}): "
+                               "give them on the command line (--set KEY=VALUE)")
+    env_overrides = {**first, **overrides}
+    n = make_config(scenario, **env_overrides).n_drones
+    notes = []
+    for name, m in models.items():
+        if m.n_drones == n:
+            continue
+        if m.obs_layout == "local":
+            notes.append(f"{name}: the {m.method} actor trained on {m.n_drones} drones generalizes to {n} drones "
+                         "(each drone acts on its own 16 local features)")
+        else:
+            raise ModelEnvMismatch(
+                f"--policy {name}: a {m.method} model reads the CTDE observation of {m.n_drones} drones "
+                f"({ctde_obs_dim(m.n_drones)} features); this env has {n} drones ({ctde_obs_dim(n)} features): "
+                f"evaluate it with n_drones={m.n_drones} (drop the --set n_drones / --env.n_drones override)")
+    return scenario, env_overrides, notes
+
+
+def _listing(d: Mapping[str, Any]) -> str:
+    return ", ".join(f"{k}: {v}" for k, v in d.items())

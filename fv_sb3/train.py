@@ -30,22 +30,44 @@ steps trained on), ``best_model.zip`` (best held-out reward), ``final_model.zip`
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import json
 import math
-import re
 import sys
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
-from stable_baselines3.common.logger import TensorBoardOutputFormat, configure
+from stable_baselines3.common.callbacks import CallbackList
+from stable_baselines3.common.logger import TensorBoardOutputFormat
 from stable_baselines3.common.utils import LinearSchedule
 
-from fv_sb3.callbacks import EnvStepsProgressBar, HeldOutEvalCallback, KPICallback
+from fv_sb3.callbacks import (
+    BEST_MODEL,
+    BEST_MODEL_JSON,
+    EnvStepsProgressBar,
+    HeldOutEvalCallback,
+    KPICallback,
+)
+from fv_sb3.checkpoints import (
+    CheckpointWarning,
+    DeferredInterrupt,
+    RolloutCheckpoints,
+    StopAtCheckpoint,
+    checkpoint_name,
+    has_state,
+    list_checkpoints,
+    model_state,
+    newest_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_model_state,
+    set_rng_state,
+)
 from fv_sb3.deploy import policy_from_model
 from fv_sb3.env import make_config
 from fv_sb3.evaluation import evaluate
@@ -59,8 +81,9 @@ from fv_sb3.hyperparams import (
     _validate_hyperparams,
     load_env_overrides,
     load_hyperparams,
+    read_yaml,
 )
-from fv_sb3.io import atomic_path
+from fv_sb3.io import atomic_write_bytes, atomic_write_text
 from fv_sb3.models import (
     METHOD_CLASSES,
     METHODS,
@@ -69,17 +92,26 @@ from fv_sb3.models import (
     load_model,
     obs_layout_of,
 )
-from fv_sb3.run_folder import append_command, write_config, write_result, write_versions
+from fv_sb3.run_folder import (
+    CONFIG,
+    EVAL_CSV,
+    RESULT,
+    VERSIONS,
+    append_command,
+    keep_csv_rows,
+    make_logger,
+    prepare_run_dir,
+    versions,
+    write_config,
+    write_result,
+    write_versions,
+)
 from fv_sb3.runtime import torch_threads
-from fv_sb3.vec_env import BACKENDS, make_vec_env
+from fv_sb3.vec_env import BACKENDS, get_vec_env_state, make_vec_env, set_vec_env_state
 
 FINAL_MODEL = "final_model.zip"
-CHECKPOINT_RE = re.compile(r"^model_(\d+)_env_steps\.zip$")
-
-
-def checkpoint_name(env_steps: int) -> str:
-    """File name of the checkpoint taken after ``env_steps`` simulator steps: ``model_<env_steps>_env_steps.zip``."""
-    return f"model_{int(env_steps)}_env_steps.zip"
+RESUME_CHANGES = ("env_steps", "progress_bar", "verbose")
+"""TrainConfig fields :func:`resume` may change (the others would make the continuation another run)."""
 
 
 # ---- the training config -----------------------------------------------------------------------
@@ -138,6 +170,14 @@ class TrainConfig:
 
 def validate_config(cfg: TrainConfig) -> None:
     """Check every option before any work starts; messages name the option, the value and what is allowed."""
+    _validate_options(cfg)
+    load_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams)
+    # raises ConfigError naming scenario / option
+    make_config(cfg.scenario, **{**load_env_overrides(cfg.hyperparams_file), **dict(cfg.env_overrides)})
+
+
+def _validate_options(cfg: TrainConfig) -> None:
+    """The options' types and ranges (not the files they name)."""
     if cfg.method not in METHODS:
         raise _bad("method", cfg.method, ", ".join(METHODS))
     if cfg.reward_mode is not None and cfg.reward_mode not in REWARD_MODES:
@@ -169,9 +209,8 @@ def validate_config(cfg: TrainConfig) -> None:
         raise _bad("env_overrides", cfg.env_overrides, "a mapping of env option -> value")
     if not isinstance(cfg.hyperparams, Mapping):
         raise _bad("hyperparams", cfg.hyperparams, "a mapping of hyperparameter -> value")
-    load_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams)
-    # raises ConfigError naming scenario / option
-    make_config(cfg.scenario, **{**load_env_overrides(cfg.hyperparams_file), **dict(cfg.env_overrides)})
+    if cfg.run_dir is not None and not isinstance(cfg.run_dir, str):
+        raise _bad("run_dir", cfg.run_dir, "a folder path (str) or None")
 
 
 def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
@@ -259,7 +298,7 @@ def evaluate_model(
     Reward coefficients in ``env_overrides`` are dropped (:func:`evaluation_overrides`): the KPIs are
     measured under the scenario's default reward, whatever reward the model was trained on.
     """
-    scenario = scenario or getattr(model, "fv_scenario", "network_aware")
+    scenario = str(scenario or getattr(model, "fv_scenario", "network_aware"))
     if env_overrides is None:
         env_overrides = getattr(model, "fv_env_overrides", {})
     env_overrides = evaluation_overrides(env_overrides)
@@ -272,70 +311,6 @@ def evaluate_model(
 # ---- the run folder ----------------------------------------------------------------------------
 
 
-def _write_run_files(run_dir: Path, cfg: TrainConfig, hp: Hyperparams, command: Sequence[str] | None) -> None:
-    run_dir.mkdir(parents=True, exist_ok=True)
-    write_config(run_dir, dataclasses.asdict(cfg), dataclasses.asdict(hp))
-    append_command(run_dir, list(command) if command is not None else [sys.executable, *sys.argv])
-    write_versions(run_dir)
-
-
-def _latest_checkpoint(run_dir: Path) -> Path | None:
-    found = [(int(m.group(1)), p) for p in (run_dir / "checkpoints").glob("model_*_env_steps.zip")
-             if (m := CHECKPOINT_RE.match(p.name))]
-    return max(found)[1] if found else None
-
-
-class RolloutCheckpoints(BaseCallback):
-    """Checkpoints ``checkpoints/model_<env_steps>_env_steps.zip`` taken between two PPO iterations.
-
-    A checkpoint is saved at the start of the first rollout at or past each multiple of
-    ``every_timesteps``: its ``num_timesteps`` counts exactly the steps its parameters were trained
-    on, so a resume runs the same iterations as an uninterrupted run. SB3's own
-    ``CheckpointCallback`` saves mid-rollout, counting steps whose rollout is then thrown away.
-
-    :param run_dir: the run folder
-    :param every_timesteps: SB3 timesteps between checkpoints (0: none)
-    :param n_agents: drones per copy (env steps = timesteps / N)
-    """
-
-    def __init__(self, run_dir: Path, every_timesteps: int, n_agents: int) -> None:
-        super().__init__()
-        self.run_dir, self.every, self.n_agents = Path(run_dir), int(every_timesteps), int(n_agents)
-        self.rollout_start = 0
-        self.collecting = False
-        self._next = 0  # the step count of the next periodic checkpoint (set at the start of learn())
-
-    def _schedule(self) -> None:
-        if self.every:
-            self._next = (self.model.num_timesteps // self.every + 1) * self.every
-
-    def _init_callback(self) -> None:
-        self._schedule()
-
-    def _on_rollout_start(self) -> None:
-        self.collecting = True
-        self.rollout_start = self.model.num_timesteps
-        if self.every and self.model.num_timesteps >= self._next:
-            self.save()
-            self._schedule()
-
-    def _on_rollout_end(self) -> None:
-        self.collecting = False
-
-    def _on_step(self) -> bool:
-        return True
-
-    def save(self, model=None) -> Path:
-        """Save ``model`` (default: the one trained); during a rollout (Ctrl-C), as of the rollout's start."""
-        model = self.model if model is None else model
-        if self.collecting:  # the rollout's steps are lost: not trained on
-            model.num_timesteps = self.rollout_start
-        path = self.run_dir / "checkpoints" / checkpoint_name(model.num_timesteps // self.n_agents)
-        with atomic_path(path) as tmp:
-            model.save(tmp)
-        return path
-
-
 def planned_env_steps(done_timesteps: int, total_timesteps: int, rollout_timesteps: int, n_agents: int) -> int:
     """Simulator steps a run will have done at its end: SB3 stops at the first whole rollout at or past
     ``total_timesteps``."""
@@ -345,67 +320,260 @@ def planned_env_steps(done_timesteps: int, total_timesteps: int, rollout_timeste
     return (done_timesteps + rollouts * rollout_timesteps) // n_agents
 
 
+def read_run_config(run_dir: str | Path) -> tuple[TrainConfig, Hyperparams]:
+    """The run's options and resolved hyperparameters from ``run_dir/config.yml``, fully checked.
+
+    :raises ValueError: naming the file and what is wrong (missing, not UTF-8, not YAML, a section or a
+        field missing or unknown, a value not allowed); never a silent default
+    """
+    path = Path(run_dir) / CONFIG
+    if not path.is_file():
+        raise FileNotFoundError(f"{run_dir} is not a run folder: {path} does not exist")
+    data = read_yaml(path, "run config")
+    if not isinstance(data, dict):
+        raise ValueError(f"run config {path}: expected a mapping with 'train:' and 'hyperparams:' sections")
+    sections = {}
+    for section, cls in (("train", TrainConfig), ("hyperparams", Hyperparams)):
+        block = data.get(section)
+        if not isinstance(block, dict):
+            raise ValueError(f"run config {path}: no '{section}:' section" if block is None
+                             else f"run config {path}: '{section}:' must be a mapping of field: value")
+        names = [f.name for f in dataclasses.fields(cls)]
+        missing = [k for k in names if k not in block]
+        unknown = [k for k in block if k not in names]
+        if missing or unknown:
+            what = "; ".join(x for x in (f"missing {', '.join(missing)}" if missing else "",
+                                         f"unknown {', '.join(map(str, unknown))}" if unknown else "") if x)
+            raise ValueError(f"run config {path}: '{section}:' fields do not match this version's ({what})")
+        sections[section] = block
+    try:
+        cfg = TrainConfig(**sections["train"])
+        hp = Hyperparams(**sections["hyperparams"])
+        for k in ("env_steps", "n_envs", "reward_mode", "run_dir"):
+            if getattr(cfg, k) is None:
+                raise ValueError(f"train.{k} is null (a run's config holds resolved values)")
+        _validate_options(cfg)
+        _validate_hyperparams(hp, str(path))
+        make_config(cfg.scenario, **dict(cfg.env_overrides))
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"run config {path}: {exc}") from None
+    return cfg, hp
+
+
+def _is_finished(run_dir: Path) -> dict[str, Any] | None:
+    """The saved result of a finished run (``result.json`` says so and ``final_model.zip`` exists), else None."""
+    try:
+        result = json.loads((run_dir / RESULT).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if isinstance(result, dict) and result.get("status") == "finished" and (run_dir / FINAL_MODEL).is_file():
+        return result
+    return None
+
+
+def _session_command(command: Sequence[str] | None) -> list[str]:
+    return list(command) if command is not None else [sys.executable, *sys.argv]
+
+
 # ---- train / resume ----------------------------------------------------------------------------
 
 
-def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Sequence[str] | None = None,
-          _resume_from: Path | None = None) -> dict[str, Any]:
+def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Sequence[str] | None = None) -> dict[str, Any]:
     """Train ``cfg.method`` and save everything in ``cfg.run_dir``; return the result dict.
 
     :param cfg: the run (see :class:`TrainConfig`)
     :param callbacks: extra SB3 callbacks, called after the KPI and evaluation callbacks (so that
         ``self.model.last_eval`` holds the newest held-out evaluation, with its ``env_steps``)
     :param command: the command line to record (default ``sys.argv``)
-    :return: ``{"run_dir", "model_path", "env_steps", "timesteps", "wall_s", "status", "final_eval"}``;
-        the result also goes to ``run_dir/result.json``. ``status`` is ``finished`` or ``interrupted``
-        (Ctrl-C: a checkpoint is saved first).
+    :return: ``{"run_dir", "model_path", "env_steps", "timesteps", "wall_s", "status", "final_eval", "model"}``;
+        the result (but the model) also goes to ``run_dir/result.json``. ``status`` is ``finished`` or
+        ``interrupted`` (Ctrl-C: training stops at the next rollout start with a checkpoint, or at once
+        on a second Ctrl-C, the newest checkpoint staying the run's state).
+    :raises ValueError: a bad option, or ``run_dir`` already holds a run's checkpoints (continue it with
+        :func:`resume`), before any work
     """
     cfg, hp = resolve(cfg)
+    check_new_run(str(cfg.run_dir))
     with torch_threads(cfg.torch_threads):  # restored on return
-        return _train(cfg, hp, callbacks, command, _resume_from)
+        return _session(cfg, hp, None, callbacks, _session_command(command))
 
 
-def _train(cfg: TrainConfig, hp: Hyperparams, callbacks: Sequence[Any] | None, command: Sequence[str] | None,
-           _resume_from: Path | None) -> dict[str, Any]:
-    run_dir = Path(cfg.run_dir)
-    _write_run_files(run_dir, cfg, hp, command)
+def check_new_run(run_dir: str | Path) -> Path:
+    """Make ``run_dir`` and check it can take a new run: writable, and holding no run's checkpoints.
 
-    env = make_vec_env(cfg.scenario, n_envs=cfg.n_envs, seed=cfg.seed, reward_mode=cfg.reward_mode,
+    :raises ValueError: naming the folder and what to do instead
+    """
+    path = prepare_run_dir(run_dir)
+    if list_checkpoints(path):
+        raise ValueError(f"run_dir={str(path)!r} already holds a run with checkpoints: continue it with resume "
+                         "(train.py --resume --run-dir), or choose another run_dir")
+    return path
+
+
+@dataclass
+class ResumePlan:
+    """What :func:`resume` will do, decided (and every input checked) before any work."""
+
+    cfg: TrainConfig
+    hp: Hyperparams
+    start: tuple[Path, dict[str, Any]] | None
+    """the checkpoint to continue from and its state; None: the run is finished, nothing to do"""
+    finished: dict[str, Any] | None = None
+    """the finished run's ``result.json`` when there is nothing to do"""
+
+
+def plan_resume(run_dir: str | Path, extend: bool = False, **changes: Any) -> ResumePlan:
+    """Check the run folder and choose what :func:`resume` continues from, before any work.
+
+    :raises ValueError: the folder's config or every checkpoint is unusable, a change not allowed, or a larger
+        budget for a finished run without ``extend``
+    """
+    run_dir = Path(run_dir)
+    bad = [k for k in changes if k not in RESUME_CHANGES]
+    if bad:
+        raise ValueError(f"resume can change only {', '.join(RESUME_CHANGES)}; not {', '.join(bad)} "
+                         f"(the run's options are in {run_dir / CONFIG})")
+    cfg, hp = read_run_config(run_dir)
+    cfg = dataclasses.replace(cfg, **changes, run_dir=str(run_dir))
+    _validate_options(cfg)
+    budget = int(cfg.env_steps or 0)
+    final = run_dir / FINAL_MODEL
+    finished = _is_finished(run_dir)
+    if finished is not None:
+        done = int(finished.get("env_steps", 0))
+        if budget <= done:
+            return ResumePlan(cfg, hp, None, finished)
+        if not extend:
+            raise ValueError(f"{run_dir} is finished ({done} env steps); env_steps={budget} trains it further: "
+                             "add --extend (extend=True) to continue it")
+        if not has_state(final):
+            raise ValueError(f"{final} carries no training state, so the run cannot be continued exactly; "
+                             "train a new run with the larger budget")
+    start = newest_checkpoint(run_dir, extra=[final] if has_state(final) else [])
+    done_steps = int(start[1]["env_steps"])
+    if budget < done_steps:
+        raise ValueError(f"env_steps={budget} is below the {done_steps} env steps the checkpoint {start[0]} "
+                         "trained: a run cannot be shortened")
+    prepare_run_dir(run_dir)
+    return ResumePlan(cfg, hp, start)
+
+
+def resume(run_dir: str | Path, callbacks: Sequence[Any] | None = None, extend: bool = False,
+           command: Sequence[str] | None = None, **changes: Any) -> dict[str, Any]:
+    """Continue the run in ``run_dir`` exactly from its newest checkpoint, up to its ``env_steps``.
+
+    The resumed run learns what the uninterrupted run would have: the same parameters, ``eval.csv`` and
+    ``progress.csv`` (but its wall-clock columns). A finished run is returned as it is, nothing written,
+    unless ``env_steps`` is above what it trained and ``extend`` is True: then it continues from its
+    final model (which carries the run's state).
+
+    :param extend: train a finished run further, to ``changes["env_steps"]``
+    :param command: the command line to add to ``command.txt`` (default ``sys.argv``)
+    :param changes: TrainConfig fields to change, among :data:`RESUME_CHANGES` (``env_steps``, ``progress_bar``,
+        ``verbose``)
+    :return: :func:`train`'s result; for a finished run left as it is, its ``result.json`` with
+        ``"resumed": False``
+    :raises ValueError: see :func:`plan_resume` (before any work)
+    """
+    return run_resume(plan_resume(run_dir, extend, **changes), callbacks, command)
+
+
+def run_resume(plan: ResumePlan, callbacks: Sequence[Any] | None = None, command: Sequence[str] | None = None) -> dict[str, Any]:
+    """Carry out a :func:`plan_resume`."""
+    if plan.start is None:
+        return {**(plan.finished or {}), "resumed": False}
+    with torch_threads(plan.cfg.torch_threads):
+        return _session(plan.cfg, plan.hp, plan.start, callbacks, _session_command(command))
+
+
+def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any]] | None,
+             callbacks: Sequence[Any] | None, command: list[str]) -> dict[str, Any]:
+    """One training session: from scratch (``start`` None) or from a checkpoint ``(path, state)``."""
+    run_dir = Path(str(cfg.run_dir))
+    n_envs = int(cfg.n_envs or hp.n_envs)
+    state = start[1] if start is not None else None
+    if state is None:
+        write_config(run_dir, dataclasses.asdict(cfg), dataclasses.asdict(hp))
+        append_command(run_dir, command)
+        write_versions(run_dir)
+        for name in (EVAL_CSV, BEST_MODEL, BEST_MODEL_JSON):  # a previous attempt's, if any
+            with contextlib.suppress(FileNotFoundError):
+                (run_dir / name).unlink()
+    else:
+        _check_versions(run_dir)
+        write_config(run_dir, dataclasses.asdict(cfg), dataclasses.asdict(hp))
+        append_command(run_dir, command)
+        _restore_run_files(run_dir, state, cfg.eval_freq > 0)
+
+    env = make_vec_env(cfg.scenario, n_envs=n_envs, seed=cfg.seed, reward_mode=str(cfg.reward_mode),
                        env_overrides=cfg.env_overrides, backend=cfg.backend)
     t0 = time.perf_counter()
-    status = "finished"
     try:
-        n_agents = env.num_envs // cfg.n_envs
-        total = cfg.env_steps * n_agents
-        if _resume_from is not None:
-            model = load_model(_resume_from, env=env, device=cfg.device, fast=cfg.fast)
-            reset = False
-        else:
-            model = build_model(cfg, hp, env)
-            reset = True
-        fmt = ["csv"] + (["tensorboard"] if cfg.tensorboard else []) + (["stdout"] if cfg.verbose else [])
-        model.set_logger(configure(str(run_dir), fmt))
-        if cfg.tensorboard:
+        n_agents = env.num_envs // n_envs
+        total = int(cfg.env_steps or hp.env_steps) * n_agents
+        model = build_model(cfg, hp, env) if start is None else load_model(start[0], env=env, device=cfg.device, fast=cfg.fast)
+        logger = make_logger(run_dir, cfg.tensorboard, bool(cfg.verbose), resume=state["logger"] if state else None,
+                             timesteps=state["timesteps"] if state else 0)
+        model.set_logger(logger)
+        if cfg.tensorboard and state is None:
             _log_hparams(model, cfg, hp)
-        cbs: list[Any] = [KPICallback()]
+        kpi = KPICallback()
+        held_out = None
         if cfg.eval_freq > 0:
-            cbs.append(HeldOutEvalCallback(
+            held_out = HeldOutEvalCallback(
                 lambda m: evaluate_model(m, cfg.scenario, cfg.eval_episodes, cfg.eval_seed_base, cfg.env_overrides),
-                cfg.eval_freq, cfg.n_envs, n_agents, run_dir))
-        checkpoints = RolloutCheckpoints(run_dir, cfg.checkpoint_freq * n_agents, n_agents)
-        cbs.append(checkpoints)
-        done = 0 if reset else model.num_timesteps
+                cfg.eval_freq, n_envs, n_agents, run_dir)
+        wall_before = float(state.get("wall_s", 0.0)) if state else 0.0
+        interrupt = DeferredInterrupt()
+
+        def run_state() -> dict[str, Any]:
+            best = run_dir / BEST_MODEL
+            return {
+                "env_steps": model.num_timesteps // n_agents,
+                "timesteps": model.num_timesteps,
+                "model": model_state(model),
+                "rng": rng_state(model),
+                "vec_env": get_vec_env_state(env),
+                "logger": logger.get_state(),
+                "callbacks": {"kpi": kpi.get_state(), "eval": held_out.get_state() if held_out else None,
+                              "checkpoints": checkpoints.get_state()},
+                "eval_rows": len(held_out.history) if held_out else 0,
+                "best_model": best.read_bytes() if held_out and best.is_file() else None,
+                "best_model_json": (run_dir / BEST_MODEL_JSON).read_text(encoding="utf-8")
+                if held_out and (run_dir / BEST_MODEL_JSON).is_file() else None,
+                "wall_s": wall_before + time.perf_counter() - t0,
+            }
+
+        checkpoints = RolloutCheckpoints(run_dir, cfg.checkpoint_freq * n_agents, n_agents, run_state, interrupt)
+        if state is not None:
+            set_model_state(model, state["model"])
+            set_vec_env_state(env, state["vec_env"])
+            kpi.set_state(state["callbacks"]["kpi"])
+            if held_out is not None and state["callbacks"]["eval"] is not None:
+                held_out.set_state(state["callbacks"]["eval"])
+            checkpoints.set_state(state["callbacks"]["checkpoints"])
+            logger.iteration_offset = checkpoints.iterations
+        cbs: list[Any] = [kpi, *([held_out] if held_out else []), checkpoints]
+        done = int(model.num_timesteps) if state is not None else 0
         if cfg.progress_bar:
             end = planned_env_steps(done, total, model.n_steps * env.num_envs, n_agents)
-            cbs.append(EnvStepsProgressBar(done // n_agents, end, env.num_envs // n_agents))
+            cbs.append(EnvStepsProgressBar(done // n_agents, end, n_envs))
         cbs.extend(callbacks or [])
-        remaining = max(0, total - done)
+        status = "finished"
+        if state is not None:
+            set_rng_state(state["rng"], model)  # last: loading the model reseeded every generator
         try:
-            model.learn(remaining, callback=CallbackList(cbs), reset_num_timesteps=reset, tb_log_name="tb")
+            with interrupt.installed():
+                model.learn(max(0, total - done), callback=CallbackList(cbs), reset_num_timesteps=state is None)
+        except StopAtCheckpoint as stop:
+            status = "interrupted"
+            print(f"interrupted: checkpoint {stop.path} ({model.num_timesteps // n_agents} env steps); "
+                  f"continue with: python experiments/train.py --resume --run-dir {run_dir}", file=sys.stderr)
         except KeyboardInterrupt:
             status = "interrupted"
-            path = checkpoints.save(model)  # a rollout cut short is not counted (a Ctrl-C in the update is)
-            print(f"\ninterrupted: checkpoint saved to {path}; continue with --resume", file=sys.stderr)
+            newest = list_checkpoints(run_dir)
+            where = f"its newest checkpoint is {newest[-1][1]}" if newest else "it has no checkpoint yet"
+            print(f"\ninterrupted at once: {where}", file=sys.stderr)
         wall = time.perf_counter() - t0
         result: dict[str, Any] = {
             "run_dir": str(run_dir),
@@ -417,18 +585,52 @@ def _train(cfg: TrainConfig, hp: Hyperparams, callbacks: Sequence[Any] | None, c
             "env_steps": int(model.num_timesteps // n_agents),
             "wall_s": wall,
         }
+        if start is not None:
+            result["resumed_from"] = int(state["env_steps"]) if state else 0
         if status == "finished":
-            with atomic_path(run_dir / FINAL_MODEL) as tmp:
-                model.save(tmp)
+            save_checkpoint(run_dir / FINAL_MODEL, model, run_state())  # carries the run's state: extendable
             result["model_path"] = str(run_dir / FINAL_MODEL)
             if cfg.final_eval:
                 fe = evaluate_model(model, cfg.scenario, cfg.eval_episodes, cfg.eval_seed_base, cfg.env_overrides)
                 result["final_eval"] = {k: v for k, v in fe.items() if not isinstance(v, (list, dict)) or k in ("actions", "decision_actions")}
+        else:
+            result["env_steps"] = int(model.num_timesteps // n_agents)
         write_result(run_dir, result)
+        logger.close()
         result["model"] = model
         return result
     finally:
         env.close()
+
+
+def _restore_run_files(run_dir: Path, state: Mapping[str, Any], evaluating: bool) -> None:
+    """The run folder as it was at the checkpoint: ``eval.csv``'s rows, ``best_model.zip`` / ``.json``."""
+    keep_csv_rows(run_dir / EVAL_CSV, int(state["eval_rows"]))
+    if not evaluating:
+        return
+    for name, key in ((BEST_MODEL, "best_model"), (BEST_MODEL_JSON, "best_model_json")):
+        value = state.get(key)
+        if value is None:
+            with contextlib.suppress(FileNotFoundError):
+                (run_dir / name).unlink()
+        elif isinstance(value, bytes):
+            atomic_write_bytes(run_dir / name, value)
+        else:
+            atomic_write_text(run_dir / name, value)
+
+
+def _check_versions(run_dir: Path) -> None:
+    """Warn when the packages that decide what is learned differ from the run's first session's."""
+    try:
+        first = json.loads((run_dir / VERSIONS).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return
+    now = versions()
+    changed = [f"{k} {first.get(k)} -> {now[k]}" for k in ("torch", "stable-baselines3", "sb3-contrib", "numpy", "git_commit")
+               if k in first and first.get(k) != now.get(k)]
+    if changed:
+        warnings.warn(f"{run_dir} was started with other versions ({'; '.join(changed)}): the resumed run may not "
+                      "learn exactly what the uninterrupted one would have", CheckpointWarning, stacklevel=3)
 
 
 def _log_hparams(model, cfg: TrainConfig, hp: Hyperparams) -> None:
@@ -441,26 +643,9 @@ def _log_hparams(model, cfg: TrainConfig, hp: Hyperparams) -> None:
             fmt.writer.flush()
 
 
-def resume(run_dir: str | Path, callbacks: Sequence[Any] | None = None, **changes: Any) -> dict[str, Any]:
-    """Continue the run in ``run_dir`` from its newest checkpoint up to its ``env_steps``.
-
-    :param changes: TrainConfig fields to change (e.g. ``env_steps`` to extend, ``progress_bar``)
-    """
-    run_dir = Path(run_dir)
-    cfg_path = run_dir / "config.yml"
-    if not cfg_path.exists():
-        raise FileNotFoundError(f"{run_dir} is not a run folder (no config.yml)")
-    saved = yaml.safe_load(cfg_path.read_text())["train"]
-    cfg = TrainConfig(**{**saved, **changes, "run_dir": str(run_dir)})
-    ckpt = _latest_checkpoint(run_dir)
-    if ckpt is None:
-        raise FileNotFoundError(f"{run_dir}/checkpoints has no model_<env_steps>_env_steps.zip to resume from")
-    return train(cfg, callbacks=callbacks, _resume_from=ckpt)
-
-
 __all__ = [
-    "FINAL_MODEL", "HYPERPARAMS_DIR", "HYPERPARAM_KEYS", "LR_SCHEDULES", "METHODS", "REWARD_MODES", "Hyperparams",
-    "TrainConfig", "build_model", "checkpoint_name", "evaluate_model", "evaluation_overrides", "load_env_overrides",
-    "load_hyperparams", "load_model", "planned_env_steps", "resolve", "resume", "train", "validate_config",
-    "_validate_hyperparams",
+    "FINAL_MODEL", "HYPERPARAMS_DIR", "HYPERPARAM_KEYS", "LR_SCHEDULES", "METHODS", "REWARD_MODES", "RESUME_CHANGES",
+    "Hyperparams", "ResumePlan", "TrainConfig", "build_model", "check_new_run", "checkpoint_name", "evaluate_model", "evaluation_overrides",
+    "load_env_overrides", "load_hyperparams", "load_model", "plan_resume", "planned_env_steps", "read_run_config", "resolve", "resume", "run_resume",
+    "train", "validate_config", "_validate_hyperparams",
 ]

@@ -80,12 +80,12 @@ def _slot_info(info: Mapping[str, Any], k: int, team: float, copy: bool = True) 
 
     :param copy: False where nothing else holds ``info`` (FieldVision's fresh dicts): changed in place
     """
-    d = dict(info) if copy else info
+    d: dict[str, Any] = dict(info) if copy else info  # type: ignore[assignment]
     if "episode" in d:
         d["kpi"] = d.pop("episode")
     d["team_reward"] = team
     d["agent_index"] = k
-    return d  # type: ignore[return-value]
+    return d
 
 
 class FieldVisionVecEnv(VecEnv):

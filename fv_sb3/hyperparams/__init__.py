@@ -102,6 +102,9 @@ def read_yaml(path: str | Path, what: str) -> Any:
         mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         where = f" line {mark.line + 1}, column {mark.column + 1}:" if mark is not None else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        context, cmark = getattr(exc, "context", None), getattr(exc, "context_mark", None)
+        if context and cmark is not None and cmark is not mark:  # e.g. where an unclosed bracket opened
+            problem += f"; {context} at line {cmark.line + 1}, column {cmark.column + 1}"
         raise ValueError(f"{what} {path}:{where} not valid YAML ({problem})") from None
 
 
