@@ -7,6 +7,11 @@ Episode ``i`` runs on env seed ``seed + i``; KPIs come from the env's infos only
     python experiments/evaluate.py --policy runs/mappo/model.zip --deterministic
     python experiments/evaluate.py --policy onboard --set edge_busy_prob=0.3 --env.n_drones 8
 
+A saved model is evaluated on the env it was trained on (its scenario and env options, its fleet
+size; not its reward coefficients: KPIs use the default reward) unless ``--scenario`` / ``--set`` /
+``--env.*`` say otherwise; a MAPPO or IPPO actor runs on any fleet size (a line says so), a model
+reading the CTDE observation (CPPO, masked, LSTM) only on its own (else exit 2 before any episode).
+
 ``--json`` writes the KPI dict of :func:`fv_sb3.evaluation.evaluate` for one policy, or a mapping
 ``{policy name: KPI dict}`` when several are evaluated (``all`` or a comma-separated list).
 """

@@ -99,7 +99,10 @@ def main(argv: list[str] | None = None) -> int:
             plan = plan_resume(args.run_dir, extend=args.extend, **changes)
         except (ValueError, FileNotFoundError) as exc:
             parser.error(str(exc))
-        result = run_resume(plan, command=command)
+        try:
+            result = run_resume(plan, command=command)
+        except KeyboardInterrupt:
+            return _interrupted(args.run_dir)
         if result.get("resumed") is False:
             print(f"{args.run_dir} is finished: {result['env_steps']} env steps ({result['timesteps']} SB3 timesteps); "
                   "nothing to do (to train it further: --resume --env-steps N --extend)")
@@ -127,7 +130,16 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
 
     # ---- train ----
-    return _report(train(cfg, command=command))
+    try:
+        return _report(train(cfg, command=command))
+    except KeyboardInterrupt:
+        return _interrupted(str(cfg.run_dir))
+
+
+def _interrupted(run_dir: str) -> int:
+    print(f"interrupted; the run continues from its newest checkpoint with: python experiments/train.py --resume "
+          f"--run-dir {run_dir}", file=sys.stderr)
+    return 130
 
 
 def _report(result: dict) -> int:

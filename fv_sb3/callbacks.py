@@ -212,9 +212,13 @@ class EnvStepsProgressBar(BaseCallback):
         return True
 
     def _on_training_end(self) -> None:
+        self.close()
+
+    def close(self) -> None:
         if self.pbar is not None:
             self.pbar.refresh()
             self.pbar.close()
+            self.pbar = None
 
 
 __all__ = [

@@ -215,7 +215,7 @@ class DeferredInterrupt:
     """Ctrl-C (SIGINT) deferred to the next rollout start while the block runs (main thread only).
 
     The first Ctrl-C sets :attr:`requested` and prints what happens; a second one raises
-    ``KeyboardInterrupt`` at once. Outside the main thread nothing is installed (a Ctrl-C raises as usual).
+    ``KeyboardInterrupt`` at once. Outside the main thread, or where SIGINT is ignored, nothing is installed.
     """
 
     def __init__(self) -> None:
@@ -224,12 +224,15 @@ class DeferredInterrupt:
 
     def _handler(self, signum: int, frame: types.FrameType | None) -> None:
         self.requested = True
-        signal.signal(signal.SIGINT, self._previous)
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # a second Ctrl-C: KeyboardInterrupt
         print("\nCtrl-C: stopping at the end of this PPO iteration with a checkpoint "
               "(Ctrl-C again to stop now; the run then resumes from its newest checkpoint)", file=sys.stderr)
 
     @contextlib.contextmanager
     def installed(self) -> Iterator[DeferredInterrupt]:
+        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:  # the process ignores Ctrl-C (a pool worker): so do we
+            yield self
+            return
         try:
             self._previous = signal.signal(signal.SIGINT, self._handler)
         except ValueError:  # not the main thread
@@ -238,7 +241,7 @@ class DeferredInterrupt:
         try:
             yield self
         finally:
-            signal.signal(signal.SIGINT, self._previous)
+            signal.signal(signal.SIGINT, self._previous if self._previous is not None else signal.SIG_DFL)
 
 
 class RolloutCheckpoints(BaseCallback):

@@ -22,10 +22,19 @@ Held-out evaluation uses env seeds ``eval_seed_base + i`` (default 10_000 + i), 
 protocol ``42 + i``: both below 1e9, so never a training episode. ``eval_seed_base`` must be below
 1e9 - ``eval_episodes`` (checked).
 
-Run folder (``run_dir``): ``config.yml`` (this config and the resolved hyperparameters),
-``command.txt``, ``versions.json``, ``progress.csv`` and TensorBoard events, ``eval.csv``,
-``checkpoints/model_<env_steps>_env_steps.zip`` (periodic and on Ctrl-C, named by the simulator
-steps trained on), ``best_model.zip`` (best held-out reward), ``final_model.zip`` and ``result.json``. :func:`resume` continues from the newest checkpoint.
+Run folder (``run_dir``, :mod:`fv_sb3.run_folder`): ``config.yml`` (this config and the resolved
+hyperparameters), ``command.txt`` (one line per session), ``versions.json``, ``progress.csv`` and
+TensorBoard events, ``eval.csv``, ``checkpoints/model_<env_steps>_env_steps.zip`` (every
+``checkpoint_freq`` simulator steps and at a Ctrl-C, named by the simulator steps trained on),
+``best_model.zip`` (best held-out reward), ``final_model.zip`` and ``result.json``; each written so
+that a kill at any moment leaves a usable folder.
+
+Resume. :func:`resume` continues a run killed or stopped at any point from its newest checkpoint,
+exactly: the resumed run learns the parameters, ``eval.csv`` and ``progress.csv`` (but its wall-clock
+columns) of the uninterrupted run (:mod:`fv_sb3.checkpoints` says what a checkpoint holds). Ctrl-C
+stops at the next rollout start with a checkpoint (a second Ctrl-C at once). A finished run stays
+finished; ``resume(..., env_steps=N, extend=True)`` trains it further from its final model, which
+carries the run's state too.
 """
 
 from __future__ import annotations
@@ -54,6 +63,7 @@ from fv_sb3.callbacks import (
     KPICallback,
 )
 from fv_sb3.checkpoints import (
+    CHECKPOINTS,
     CheckpointWarning,
     DeferredInterrupt,
     RolloutCheckpoints,
@@ -97,6 +107,7 @@ from fv_sb3.run_folder import (
     EVAL_CSV,
     RESULT,
     VERSIONS,
+    RunLogger,
     append_command,
     keep_csv_rows,
     make_logger,
@@ -150,7 +161,7 @@ class TrainConfig:
     final_eval: bool = True
     """evaluate the final model on the held-out seeds (result['final_eval'])"""
     checkpoint_freq: int = 50_000
-    """simulator steps between checkpoints (0: only on Ctrl-C and at the end)"""
+    """simulator steps between checkpoints (0: only at a Ctrl-C; final_model.zip carries the run's state too)"""
     backend: str = "native"
     """VecEnv backend: native (thin loop, faster) | supersuit"""
     device: str = "cpu"
@@ -161,7 +172,7 @@ class TrainConfig:
     """train with the fast path (fv_sb3.fast: the same math, random draws and floats as SB3, in about half the
     time); False: SB3's own rollout and update loops, and no process setting changed"""
     progress_bar: bool = True
-    """show SB3's progress bar"""
+    """show a progress bar in simulator steps (it ends at the steps done: whole rollouts)"""
     tensorboard: bool = True
     """write TensorBoard events in run_dir"""
     verbose: int = 0
@@ -508,13 +519,15 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
     env = make_vec_env(cfg.scenario, n_envs=n_envs, seed=cfg.seed, reward_mode=str(cfg.reward_mode),
                        env_overrides=cfg.env_overrides, backend=cfg.backend)
     t0 = time.perf_counter()
+    logger: RunLogger | None = None
     try:
         n_agents = env.num_envs // n_envs
         total = int(cfg.env_steps or hp.env_steps) * n_agents
         model = build_model(cfg, hp, env) if start is None else load_model(start[0], env=env, device=cfg.device, fast=cfg.fast)
-        logger = make_logger(run_dir, cfg.tensorboard, bool(cfg.verbose), resume=state["logger"] if state else None,
-                             timesteps=state["timesteps"] if state else 0)
-        model.set_logger(logger)
+        logger = run_logger = make_logger(run_dir, cfg.tensorboard, bool(cfg.verbose),
+                                          resume=state["logger"] if state else None,
+                                          timesteps=state["timesteps"] if state else 0)
+        model.set_logger(run_logger)
         if cfg.tensorboard and state is None:
             _log_hparams(model, cfg, hp)
         kpi = KPICallback()
@@ -534,7 +547,7 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
                 "model": model_state(model),
                 "rng": rng_state(model),
                 "vec_env": get_vec_env_state(env),
-                "logger": logger.get_state(),
+                "logger": run_logger.get_state(),
                 "callbacks": {"kpi": kpi.get_state(), "eval": held_out.get_state() if held_out else None,
                               "checkpoints": checkpoints.get_state()},
                 "eval_rows": len(held_out.history) if held_out else 0,
@@ -552,7 +565,7 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
             if held_out is not None and state["callbacks"]["eval"] is not None:
                 held_out.set_state(state["callbacks"]["eval"])
             checkpoints.set_state(state["callbacks"]["checkpoints"])
-            logger.iteration_offset = checkpoints.iterations
+            run_logger.iteration_offset = checkpoints.iterations
         cbs: list[Any] = [kpi, *([held_out] if held_out else []), checkpoints]
         done = int(model.num_timesteps) if state is not None else 0
         if cfg.progress_bar:
@@ -563,8 +576,13 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
         if state is not None:
             set_rng_state(state["rng"], model)  # last: loading the model reseeded every generator
         try:
-            with interrupt.installed():
-                model.learn(max(0, total - done), callback=CallbackList(cbs), reset_num_timesteps=state is None)
+            try:
+                with interrupt.installed():
+                    model.learn(max(0, total - done), callback=CallbackList(cbs), reset_num_timesteps=state is None)
+            finally:
+                for cb in cbs:  # after an interruption learn() has not ended its callbacks
+                    if isinstance(cb, EnvStepsProgressBar):
+                        cb.close()
         except StopAtCheckpoint as stop:
             status = "interrupted"
             print(f"interrupted: checkpoint {stop.path} ({model.num_timesteps // n_agents} env steps); "
@@ -596,15 +614,19 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
         else:
             result["env_steps"] = int(model.num_timesteps // n_agents)
         write_result(run_dir, result)
-        logger.close()
         result["model"] = model
         return result
     finally:
+        if logger is not None:
+            logger.close()
         env.close()
 
 
 def _restore_run_files(run_dir: Path, state: Mapping[str, Any], evaluating: bool) -> None:
-    """The run folder as it was at the checkpoint: ``eval.csv``'s rows, ``best_model.zip`` / ``.json``."""
+    """The run folder as it was at the checkpoint: ``eval.csv``'s rows, ``best_model.zip`` / ``.json``; the
+    temporary files of writes a kill cut short are removed."""
+    for tmp in [*run_dir.glob(".*.tmp"), *(run_dir / CHECKPOINTS).glob(".*.tmp")]:
+        tmp.unlink(missing_ok=True)
     keep_csv_rows(run_dir / EVAL_CSV, int(state["eval_rows"]))
     if not evaluating:
         return

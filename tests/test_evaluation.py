@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_models import save_models
 
 from fv_sb3.evaluation import KPI_KEYS, evaluate, summarize
 
@@ -127,3 +128,62 @@ def test_cli_evaluates_a_saved_model(tmp_path):
     assert proc.returncode == 0, proc.stderr
     data = json.loads(out.read_text())
     assert set(KPI_KEYS) <= set(data) and data["policy"] == run["model_path"]
+
+
+@pytest.fixture(scope="module")
+def saved_models(tmp_path_factory) -> dict[str, Path]:
+    return save_models(tmp_path_factory.mktemp("models"))
+
+
+def _evaluate_cli(capsys, *argv: str) -> tuple[int, str, str]:
+    """experiments/evaluate.py's exit code, stdout and stderr, in this process."""
+    from test_resume import _script
+
+    try:
+        code = _script("evaluate").main(list(argv))
+    except SystemExit as exc:
+        code = exc.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_evaluation_follows_the_model_env(saved_models, tmp_path, capsys):
+    """A model trained on `easy` with 3 drones and 20-step episodes is evaluated there without flags (its reward
+    coefficient dropped: KPIs are scored under the default reward)."""
+    out = tmp_path / "kpis.json"
+    code, stdout, err = _evaluate_cli(capsys, "--policy", str(saved_models["cppo"]), "--episodes", "2", "--json", str(out))
+    assert code == 0, err
+    data = json.loads(out.read_text())
+    assert data["scenario"] == "easy" and data["env_overrides"] == {"n_drones": 3, "max_steps": 20}
+    for episode in data["per_episode"]:
+        assert sum(episode["action_counts"].values()) == 3 * episode["episode_length"] <= 3 * 20
+    assert "easy: 2 episodes" in stdout
+
+
+@pytest.mark.parametrize("method", ["mappo", "ippo"])
+def test_a_decentralized_actor_runs_on_another_fleet_size_and_says_so(saved_models, capsys, method):
+    code, stdout, err = _evaluate_cli(capsys, "--policy", str(saved_models[method]), "--episodes", "1",
+                                      "--set", "n_drones=5")
+    assert code == 0, err
+    assert f"the {method} actor trained on 3 drones generalizes to 5 drones" in stdout
+
+
+@pytest.mark.parametrize("method", ["cppo", "mappo_masked", "mappo_lstm"])
+def test_a_model_reading_the_ctde_observation_is_refused_another_fleet_size(saved_models, capsys, method):
+    code, stdout, err = _evaluate_cli(capsys, "--policy", str(saved_models[method]), "--episodes", "1",
+                                      "--env.n_drones", "5")
+    assert code == 2 and "Traceback" not in err
+    assert f"a {method} model reads the CTDE observation of 3 drones (74 features); this env has 5 drones" in err
+    assert "episodes" not in stdout  # refused before any episode
+
+
+@pytest.mark.parametrize("content,why", [
+    (b"", "is empty (0 bytes)"),
+    (b"PK\x03\x04 cut short", "is not a zip archive"),
+    (b"hello", "is not a zip archive"),
+])
+def test_cli_names_a_bad_model_file(tmp_path, capsys, content, why):
+    bad = tmp_path / "bad.zip"
+    bad.write_bytes(content)
+    code, _, err = _evaluate_cli(capsys, "--policy", str(bad), "--episodes", "1")
+    assert code == 2 and f"model file {bad} {why}" in err and "Traceback" not in err

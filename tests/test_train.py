@@ -13,6 +13,7 @@ import pytest
 import torch as th
 
 from fv_sb3 import load_model
+from fv_sb3.checkpoints import list_checkpoints
 from fv_sb3.deploy import DroneActor, policy_from_model
 from fv_sb3.train import TrainConfig, resume, train, validate_config
 
@@ -73,8 +74,7 @@ def test_resume_continues_to_the_budget(tmp_path):
 
     # a run "interrupted" half way: train half, keep only its checkpoint
     half = train(tiny(tmp_path, env_steps=4 * 4 * 16 * 2, checkpoint_freq=4 * 16))
-    ckpts = sorted((Path(half["run_dir"]) / "checkpoints").glob("model_*_env_steps.zip"))
-    assert ckpts
+    assert list_checkpoints(half["run_dir"])
     (Path(half["run_dir"]) / T.FINAL_MODEL).unlink()
     res = resume(half["run_dir"], env_steps=cfg.env_steps)
     assert res["status"] == "finished" and res["env_steps"] >= cfg.env_steps
@@ -82,38 +82,40 @@ def test_resume_continues_to_the_budget(tmp_path):
     assert res["model"].policy.optimizer.param_groups[1]["lr"] == pytest.approx(5e-4)
 
 
-def _interrupt_at(at: int):
-    """A callback raising KeyboardInterrupt (Ctrl-C) at its ``at``-th step."""
+def _ctrl_c_at(at: int):
+    """A callback pressing Ctrl-C (SIGINT to this process) at its ``at``-th step."""
+    import os
+    import signal
+
     from stable_baselines3.common.callbacks import BaseCallback
 
-    class Interrupt(BaseCallback):
+    class CtrlC(BaseCallback):
         def _on_step(self):
             if self.n_calls == at:
-                raise KeyboardInterrupt
+                os.kill(os.getpid(), signal.SIGINT)
             return True
 
-    return Interrupt()
+    return CtrlC()
 
 
 @pytest.mark.parametrize("checkpoint_freq", [0, 4 * 16])
-def test_ctrl_c_checkpoint_resumes_to_the_uninterrupted_run(tmp_path, checkpoint_freq):
+def test_ctrl_c_checkpoints_at_the_next_iteration_and_resumes_to_the_uninterrupted_run(tmp_path, checkpoint_freq):
     rollout = 4 * 4 * 16  # timesteps per PPO iteration: 4 copies x 4 drones x 16 steps
     cfg = dict(env_steps=4 * 16 * 5, checkpoint_freq=checkpoint_freq)
     whole = train(tiny(tmp_path, "whole", **cfg))
-    # Ctrl-C in the middle of the third rollout
-    res = train(tiny(tmp_path, "cut", **cfg), callbacks=[_interrupt_at(2 * 16 + 5)])
-    assert res["status"] == "interrupted"
-    ckpts = sorted((Path(res["run_dir"]) / "checkpoints").glob("model_*_env_steps.zip"), key=lambda p: int(p.name.split("_")[1]))
-    assert ckpts
+    # Ctrl-C in the middle of the third rollout: training stops at the start of the fourth, with a checkpoint
+    res = train(tiny(tmp_path, "cut", **cfg), callbacks=[_ctrl_c_at(2 * 16 + 5)])
+    assert res["status"] == "interrupted" and res["env_steps"] == 3 * 64
+    ckpts = [p for _, p in list_checkpoints(res["run_dir"])]
     for p in ckpts:  # named by the simulator steps, as the CLI counts them: SB3 timesteps / 4 drones
         assert p.name == f"model_{load_model(p).num_timesteps // 4}_env_steps.zip"
-    # the checkpoint counts the two rollouts trained on, not the one cut short
-    assert load_model(ckpts[-1]).num_timesteps == 2 * rollout
-    if checkpoint_freq:  # periodic checkpoints fall between iterations too
-        assert all(load_model(p).num_timesteps % rollout == 0 for p in ckpts)
+        assert load_model(p).num_timesteps % rollout == 0  # between two iterations
+    assert load_model(ckpts[-1]).num_timesteps == 3 * rollout
+    assert len(ckpts) == (3 if checkpoint_freq else 1)
     done = resume(res["run_dir"])
-    assert done["status"] == "finished"
-    assert done["timesteps"] == whole["timesteps"]  # the same iterations as the uninterrupted run
+    assert done["status"] == "finished" and done["timesteps"] == whole["timesteps"]
+    for a, b in zip(done["model"].policy.parameters(), whole["model"].policy.parameters(), strict=True):
+        assert th.equal(a, b)
 
 
 @pytest.mark.parametrize("env_steps", [100, 128])
