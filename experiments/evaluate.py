@@ -93,7 +93,14 @@ def resolve_policies(spec: str) -> list[str]:
 
 
 def load_policy(name: str, args: Args, models: dict[str, Any] | None = None) -> Any:
-    """A heuristic by name, or a saved model through ``fv_sb3.deploy.policy_from_model`` (``models``: loaded ones)."""
+    """A heuristic by name, or a saved model / exported actor (``models``: those loaded by :func:`load_models`)."""
+    if models and name in models:
+        loaded = models[name]
+        if name.endswith(".onnx"):
+            return loaded
+        from fv_sb3.deploy import policy_from_model
+
+        return policy_from_model(loaded, deterministic=args.deterministic)
     if name.endswith(".onnx"):
         from fv_sb3.onnx_policy import OnnxPolicy
 
@@ -107,14 +114,29 @@ def load_policy(name: str, args: Args, models: dict[str, Any] | None = None) -> 
             f"--policy {name!r}: loading saved models needs fv_sb3.deploy.policy_from_model, "
             f"which is not available ({exc})"
         ) from exc
-    return policy_from_model((models or {}).get(name, name), deterministic=args.deterministic)
+    return policy_from_model(name, deterministic=args.deterministic)
 
 
-def load_models(policies: list[str]) -> dict[str, Any]:
-    """The saved models among ``policies``, loaded (a bad file raises ValueError naming it)."""
-    from fv_sb3.models import load_model
+def load_models(policies: list[str], args: Args) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The saved models (``.zip``) and exported actors (``.onnx``) among ``policies``, loaded, and the env
+    settings each carries (:class:`fv_sb3.models.ModelEnv`); a bad file raises ValueError naming it."""
+    loaded: dict[str, Any] = {}
+    envs: dict[str, Any] = {}
+    for name in policies:
+        if name.endswith(".zip"):
+            from fv_sb3.models import load_model, model_env
 
-    return {name: load_model(name) for name in policies if name.endswith(".zip")}
+            loaded[name] = load_model(name)
+            envs[name] = model_env(loaded[name])
+        elif name.endswith(".onnx"):  # an exported actor reads the drone's local features: any fleet size
+            from fv_sb3.models import ModelEnv
+            from fv_sb3.onnx_policy import OnnxPolicy
+
+            actor = loaded[name] = OnnxPolicy(name, deterministic=args.deterministic)
+            scenario = actor.scenario or args.scenario
+            envs[name] = ModelEnv(actor.method, scenario, dict(actor.env_overrides),
+                                  make_config(scenario, **actor.env_overrides).n_drones, "local")
+    return loaded, envs
 
 
 def _fmt_actions(shares: dict[str, float]) -> str:
@@ -173,14 +195,20 @@ def main(argv: list[str] | None = None) -> int:
     try:
         overrides = env_overrides_from_args(ns)
         make_config(args.scenario, **overrides)
-        # saved models carry the env they were trained on: it is the evaluation's unless the command line says
-        from fv_sb3.deploy import evaluation_env
-        from fv_sb3.models import model_env
+        # a saved model is evaluated on the env it was trained on, unless the command line says otherwise
+        models, model_envs = load_models(policies, args)
+        envs: dict[str, tuple[str, dict[str, Any]]] = {}
+        notes = []
+        if model_envs:
+            from fv_sb3.deploy import evaluation_env
 
-        models = load_models(policies)
-        explicit_scenario = args.scenario if "scenario" in explicit_dests(parser, argv) else None
-        args.scenario, overrides, notes = evaluation_env({n: model_env(m) for n, m in models.items()},
-                                                         explicit_scenario if models else args.scenario, overrides)
+            explicit_scenario = args.scenario if "scenario" in explicit_dests(parser, argv) else None
+            for name, menv in model_envs.items():
+                scenario, env_overrides, note = evaluation_env(menv, explicit_scenario, overrides, name=name)
+                envs[name] = (scenario, env_overrides)
+                notes += [note] if note else []
+            if len({repr(e) for e in envs.values()}) == 1:  # the heuristics beside them on the models' env
+                args.scenario, overrides = next(iter(envs.values()))
     except (ConfigError, ValueError) as exc:
         parser.error(str(exc))
     for note in notes:
@@ -189,14 +217,16 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, dict[str, Any]] = {}
     for name in policies:
         policy = load_policy(name, args, models)
+        scenario, env_overrides = envs.get(name, (args.scenario, overrides))
         start = time.perf_counter()
         results[name] = evaluate(
-            policy, scenario=args.scenario, episodes=args.episodes, seed=args.seed,
-            env_overrides=overrides, progress=args.progress,
+            policy, scenario=scenario, episodes=args.episodes, seed=args.seed,
+            env_overrides=env_overrides, progress=args.progress,
         )
         results[name]["policy"] = name
         results[name]["wall_time_s"] = round(time.perf_counter() - start, 3)
-    print_table(results, args.scenario, args.episodes, args.seed)
+    scenarios = sorted({r.get("scenario", args.scenario) for r in results.values()})
+    print_table(results, ", ".join(scenarios), args.episodes, args.seed)
     if args.json:
         path = Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -196,8 +196,9 @@ def newest_checkpoint(run_dir: str | Path, extra: list[Path] | None = None) -> t
             warnings.warn(f"checkpoint {bad} is unusable ({why}); resuming from {path} instead",
                           CheckpointWarning, stacklevel=2)
         return path, state
-    reasons = "; ".join(f"{p.name}: {why}" for p, why in skipped)
-    raise CheckpointError(f"no usable checkpoint in {run_dir / CHECKPOINTS} ({reasons}); start the run again")
+    newest, why = skipped[0]
+    raise CheckpointError(f"no usable checkpoint in {run_dir / CHECKPOINTS} ({len(skipped)} checked, all unusable; "
+                          f"the newest: {why}); start the run again")
 
 
 # ---- taking checkpoints ----------------------------------------------------------------------------

@@ -159,55 +159,32 @@ class ModelEnvMismatch(ValueError):
     """An evaluation env that a saved model cannot act in (its observation would have another size)."""
 
 
-def evaluation_env(
-    models: Mapping[str, ModelEnv], scenario: str | None = None, overrides: Mapping[str, Any] | None = None
-) -> tuple[str, dict[str, Any], list[str]]:
-    """The env to evaluate saved models on: the scenario and env options they were trained with (the
-    reward's coefficients dropped, :func:`fv_sb3.models.evaluation_overrides`), then ``scenario`` and
-    ``overrides`` where given (the command line's).
+def evaluation_env(model: ModelEnv, scenario: str | None = None, overrides: Mapping[str, Any] | None = None,
+                   name: str = "the model") -> tuple[str, dict[str, Any], str | None]:
+    """The env to evaluate a saved model on: the scenario and env options it was trained with (the reward's
+    coefficients dropped, :func:`fv_sb3.models.evaluation_overrides`), then ``scenario`` and ``overrides``
+    where given (the command line's).
 
-    A decentralized actor (MAPPO, IPPO) reads each drone's 16 local features, so it runs on any fleet
-    size (a note says it generalizes); a policy reading the CTDE observation (CPPO, masked, LSTM)
-    needs the fleet size it was trained on.
+    A decentralized actor (MAPPO, IPPO, or any exported actor) reads each drone's 16 local features, so it
+    runs on any fleet size (a note says it generalizes); a policy reading the CTDE observation (CPPO,
+    masked, LSTM ``.zip``) needs the fleet size it was trained on.
 
-    :param models: name -> :func:`fv_sb3.models.model_env` of each model evaluated
-    :param scenario: the scenario asked for (None: the models')
-    :param overrides: env options asked for (they win over the models')
-    :return: ``(scenario, env_overrides, notes)``
-    :raises ModelEnvMismatch: the models disagree on a setting not given, or one cannot act in the env
+    :param model: :func:`fv_sb3.models.model_env` of the model
+    :param scenario: the scenario asked for (None: the model's)
+    :param overrides: env options asked for (they win over the model's)
+    :param name: the model's name in the messages (its ``--policy``)
+    :return: ``(scenario, env_overrides, note)``; ``note`` is None unless the fleet size changes
+    :raises ModelEnvMismatch: the model cannot act in that env (the message says why and what to change)
     """
-    overrides = dict(overrides or {})
-    if not models:
-        return scenario or "network_aware", overrides, []
-    if scenario is None:
-        scenarios = {name: m.scenario for name, m in models.items()}
-        if len(set(scenarios.values())) > 1:
-            raise ModelEnvMismatch(f"the models were trained on different scenarios ({_listing(scenarios)}): "
-                                   "choose one with --scenario")
-        scenario = next(iter(scenarios.values()))
-    trained = {name: evaluation_overrides(m.env_overrides) for name, m in models.items()}
-    first = next(iter(trained.values()))
-    differ = sorted({k for opts in trained.values() for k in {*opts, *first} if k not in overrides
-                     and opts.get(k) != first.get(k)})
-    if differ:
-        raise ModelEnvMismatch(f"the models were trained with different env options ({', '.join(differ)}): "
-                               "give them on the command line (--set KEY=VALUE)")
-    env_overrides = {**first, **overrides}
+    scenario = scenario or model.scenario
+    env_overrides = {**evaluation_overrides(model.env_overrides), **dict(overrides or {})}
     n = make_config(scenario, **env_overrides).n_drones
-    notes = []
-    for name, m in models.items():
-        if m.n_drones == n:
-            continue
-        if m.obs_layout == "local":
-            notes.append(f"{name}: the {m.method} actor trained on {m.n_drones} drones generalizes to {n} drones "
-                         "(each drone acts on its own 16 local features)")
-        else:
-            raise ModelEnvMismatch(
-                f"--policy {name}: a {m.method} model reads the CTDE observation of {m.n_drones} drones "
-                f"({ctde_obs_dim(m.n_drones)} features); this env has {n} drones ({ctde_obs_dim(n)} features): "
-                f"evaluate it with n_drones={m.n_drones} (drop the --set n_drones / --env.n_drones override)")
-    return scenario, env_overrides, notes
-
-
-def _listing(d: Mapping[str, Any]) -> str:
-    return ", ".join(f"{k}: {v}" for k, v in d.items())
+    if n == model.n_drones:
+        return scenario, env_overrides, None
+    if model.obs_layout == "local":
+        return scenario, env_overrides, (f"{name}: the {model.method} actor trained on {model.n_drones} drones "
+                                         f"generalizes to {n} drones (each drone acts on its own 16 local features)")
+    raise ModelEnvMismatch(
+        f"--policy {name}: a {model.method} model reads the CTDE observation of {model.n_drones} drones "
+        f"({ctde_obs_dim(model.n_drones)} features); this env has {n} drones ({ctde_obs_dim(n)} features): "
+        f"evaluate it with n_drones={model.n_drones} (drop the --set n_drones / --env.n_drones override)")

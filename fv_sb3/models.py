@@ -78,7 +78,7 @@ def read_model_data(path: str | Path) -> dict[str, Any]:
         raise ModelFileError(f"model file {path} is not a file")
     size = path.stat().st_size
     if size == 0:
-        raise ModelFileError(f"model file {path} is empty (0 bytes): the save was interrupted; use another checkpoint")
+        raise ModelFileError(f"model file {path} is empty (0 bytes): its save was cut short")
     if not zipfile.is_zipfile(path):
         raise ModelFileError(f"model file {path} is not a zip archive ({size} bytes): truncated, or not a model "
                              "saved by Stable-Baselines3 (model.save writes a .zip)")

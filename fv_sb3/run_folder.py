@@ -71,7 +71,8 @@ def prepare_run_dir(run_dir: str | Path, option: str = "run_dir") -> Path:
         with tempfile.NamedTemporaryFile(dir=path, prefix=".write-check-"):
             pass
     except OSError as exc:
-        raise RunDirError(f"{option}={str(path)!r} cannot be written ({exc.strerror or exc}); choose a writable folder") from None
+        raise RunDirError(f"{option}={str(path)!r}: the folder cannot be made or written there ({exc.strerror or exc}); "
+                          "choose a writable folder") from None
     return path
 
 

@@ -295,7 +295,7 @@ def test_resume_refuses_a_bad_config_yml_naming_the_file(reference, tmp_path, ca
     (["--resume", "--run-dir", "RUN", "--method", "ippo"], "--method, --n-envs cannot be given with it"),
     (["--extend", "--run-dir", "RUN"], "--extend goes with --resume"),
     (["--run-dir", "FILE/run"], "is a file, not a folder"),
-    (["--run-dir", "/proc/fv_sb3_run"], "cannot be written"),
+    (["--run-dir", "/proc/fv_sb3_run"], "the folder cannot be made or written there"),
     (["--run-dir", "RUN"], "already holds a run with checkpoints"),
     (["--hyperparams", "BADYAML"], "flow sequence at line 2, column 13"),
     (["--hyperparams", "LATIN1"], "not UTF-8 text (byte 0xe9 on line 2)"),
