@@ -13,6 +13,11 @@ called with no arguments, building an object with ``obs_layout``, ``reset(env, s
 ``act(observations)`` (the protocol of :mod:`fv_sb3.baselines`). Every option is checked before the
 first episode, ``--json`` included.
 
+A saved model is evaluated on the env it was trained on (its scenario and env options, its fleet
+size; not its reward coefficients: KPIs use the default reward) unless ``--scenario`` / ``--set`` /
+``--env.*`` say otherwise; a MAPPO or IPPO actor runs on any fleet size (a line says so), a model
+reading the CTDE observation (CPPO, masked, LSTM) only on its own (else exit 2 before any episode).
+
 ``--json`` writes the KPI dict of :func:`fv_sb3.evaluation.evaluate` for one policy, or a mapping
 ``{policy name: KPI dict}`` when several are evaluated (``all`` or a comma-separated list).
 """
@@ -27,12 +32,20 @@ from pathlib import Path
 from typing import Any
 
 from fv_sb3.baselines import HEURISTICS, make_policy
-from fv_sb3.cli import ShortUsageParser, add_dataclass_args, dataclass_from_namespace, output_file_problem
+from fv_sb3.cli import (
+    ShortUsageParser,
+    add_dataclass_args,
+    dataclass_from_namespace,
+    explicit_dests,
+    output_file_problem,
+)
+from fv_sb3.deploy import evaluation_env, policy_from_model
 from fv_sb3.env import list_presets, make_config
 from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
 from fv_sb3.env.layout import ACTIONS, HEURISTIC_SEED_BASE
 from fv_sb3.evaluation import evaluate
 from fv_sb3.io import atomic_write_json
+from fv_sb3.models import ModelEnv, load_model, model_env
 from fv_sb3.onnx_policy import OnnxPolicy, check_actor_file
 from fv_sb3.policy_spec import is_policy_spec, load_policy_spec
 
@@ -97,23 +110,38 @@ def resolve_policies(spec: str) -> list[str]:
     return list(dict.fromkeys(names))
 
 
-def load_policy(name: str, args: Args) -> Any:
+def load_policy(name: str, args: Args, models: dict[str, Any] | None = None) -> Any:
     """A heuristic by name, a policy of the user's own, an exported actor, or a saved model through
-    ``fv_sb3.deploy.policy_from_model``."""
+    ``fv_sb3.deploy.policy_from_model`` (``models``: those loaded by :func:`load_models`)."""
+    if models and name in models:
+        loaded = models[name]
+        if name.endswith(".onnx"):
+            return loaded
+        return policy_from_model(loaded, deterministic=args.deterministic)
     if name.endswith(".onnx"):
         return OnnxPolicy(name, deterministic=args.deterministic)
     if is_policy_spec(name) and not name.endswith(".zip"):
         return load_policy_spec(name).build()
     if not name.endswith(".zip"):
         return make_policy(name, seed=args.seed)
-    try:
-        from fv_sb3.deploy import policy_from_model
-    except ImportError as exc:
-        raise SystemExit(
-            f"--policy {name!r}: loading saved models needs fv_sb3.deploy.policy_from_model, "
-            f"which is not available ({exc})"
-        ) from exc
     return policy_from_model(name, deterministic=args.deterministic)
+
+
+def load_models(policies: list[str], args: Args) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The saved models (``.zip``) and exported actors (``.onnx``) among ``policies``, loaded, and the env
+    settings each carries (:class:`fv_sb3.models.ModelEnv`); a bad file raises ValueError naming it."""
+    loaded: dict[str, Any] = {}
+    envs: dict[str, Any] = {}
+    for name in policies:
+        if name.endswith(".zip"):
+            loaded[name] = load_model(name)
+            envs[name] = model_env(loaded[name])
+        elif name.endswith(".onnx"):  # an exported actor reads the drone's local features: any fleet size
+            actor = loaded[name] = OnnxPolicy(name, deterministic=args.deterministic)
+            scenario = actor.scenario or args.scenario
+            envs[name] = ModelEnv(actor.method, scenario, dict(actor.env_overrides),
+                                  make_config(scenario, **actor.env_overrides).n_drones, "local")
+    return loaded, envs
 
 
 def _fmt_actions(shares: dict[str, float]) -> str:
@@ -172,23 +200,39 @@ def main(argv: list[str] | None = None) -> int:
     try:
         overrides = env_overrides_from_args(ns)
         make_config(args.scenario, **overrides)
-    except ConfigError as exc:
+        # a saved model is evaluated on the env it was trained on, unless the command line says otherwise
+        models, model_envs = load_models(policies, args)
+        envs: dict[str, tuple[str, dict[str, Any]]] = {}
+        notes = []
+        if model_envs:
+            explicit_scenario = args.scenario if "scenario" in explicit_dests(parser, argv) else None
+            for name, menv in model_envs.items():
+                scenario, env_overrides, note = evaluation_env(menv, explicit_scenario, overrides, name=name)
+                envs[name] = (scenario, env_overrides)
+                notes += [note] if note else []
+            if len({repr(e) for e in envs.values()}) == 1:  # the heuristics beside them on the models' env
+                args.scenario, overrides = next(iter(envs.values()))
+    except (ConfigError, ValueError) as exc:
         parser.error(str(exc))
     problem = output_file_problem(args.json) if args.json else None
     if problem:
         parser.error(f"--json {args.json!r} {problem}; allowed: a file path in a folder this user can write in")
+    for note in notes:
+        print(note)
 
     results: dict[str, dict[str, Any]] = {}
     for name in policies:
-        policy = load_policy(name, args)
+        policy = load_policy(name, args, models)
+        scenario, env_overrides = envs.get(name, (args.scenario, overrides))
         start = time.perf_counter()
         results[name] = evaluate(
-            policy, scenario=args.scenario, episodes=args.episodes, seed=args.seed,
-            env_overrides=overrides, progress=args.progress,
+            policy, scenario=scenario, episodes=args.episodes, seed=args.seed,
+            env_overrides=env_overrides, progress=args.progress,
         )
         results[name]["policy"] = name
         results[name]["wall_time_s"] = round(time.perf_counter() - start, 3)
-    print_table(results, args.scenario, args.episodes, args.seed)
+    scenarios = sorted({r.get("scenario", args.scenario) for r in results.values()})
+    print_table(results, ", ".join(scenarios), args.episodes, args.seed)
     if args.json:
         payload = next(iter(results.values())) if len(results) == 1 else results
         atomic_write_json(args.json, payload)

@@ -17,13 +17,16 @@ episode's seed), so evaluation never touches torch's global random state.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch as th
 
-from fv_sb3.policies import LOCAL_OBS_DIM
+from fv_sb3.env import make_config
+from fv_sb3.env.layout import LOCAL_OBS_DIM, ctde_obs_dim
+from fv_sb3.models import ModelEnv, evaluation_overrides, load_model, policies_method
 
 
 class DroneActor:
@@ -82,15 +85,15 @@ class ModelPolicy:
         self.model = model
         self.policy = model.policy
         self.deterministic = deterministic
-        self.method = getattr(model, "fv_method", None) or _method_of_policy(model.policy)
+        self.method = getattr(model, "fv_method", None) or policies_method(model.policy)
         self.name = self.method
         self.decentralized = self.method in ("mappo", "ippo")
         self.obs_layout = "local" if self.decentralized else "ctde"
         self._actors: list[DroneActor] = []
         self.rng = np.random.default_rng()
-        self._env = None
-        self._lstm = None
-        self._starts = None
+        self._env: Any = None
+        self._lstm: Any = None
+        self._starts: Any = None
 
     def reset(self, env: Any, seed: int | None = None) -> None:
         self._env = env
@@ -141,16 +144,6 @@ def mask_from_local(local: np.ndarray, battery_min: float = 0.01) -> np.ndarray:
     return m
 
 
-def _method_of_policy(policy: Any) -> str:
-    from fv_sb3.policies import CTDEMaskablePolicy, CTDERecurrentPolicy
-
-    if isinstance(policy, CTDEMaskablePolicy):
-        return "mappo_masked"
-    if isinstance(policy, CTDERecurrentPolicy):
-        return "mappo_lstm"
-    return getattr(policy, "ctde_mode", "mappo")
-
-
 def policy_from_model(path_or_model: str | Path | Any, deterministic: bool = False) -> ModelPolicy:
     """A saved model (``.zip`` path or loaded model) as an evaluation-protocol policy object.
 
@@ -158,7 +151,40 @@ def policy_from_model(path_or_model: str | Path | Any, deterministic: bool = Fal
     :param deterministic: take the most likely action (default: sample, as the paper)
     """
     if isinstance(path_or_model, (str, Path)):
-        from fv_sb3.train import load_model
-
         path_or_model = load_model(path_or_model)
     return ModelPolicy(path_or_model, deterministic=deterministic)
+
+
+class ModelEnvMismatch(ValueError):
+    """An evaluation env that a saved model cannot act in (its observation would have another size)."""
+
+
+def evaluation_env(model: ModelEnv, scenario: str | None = None, overrides: Mapping[str, Any] | None = None,
+                   name: str = "the model") -> tuple[str, dict[str, Any], str | None]:
+    """The env to evaluate a saved model on: the scenario and env options it was trained with (the reward's
+    coefficients dropped, :func:`fv_sb3.models.evaluation_overrides`), then ``scenario`` and ``overrides``
+    where given (the command line's).
+
+    A decentralized actor (MAPPO, IPPO, or any exported actor) reads each drone's 16 local features, so it
+    runs on any fleet size (a note says it generalizes); a policy reading the CTDE observation (CPPO,
+    masked, LSTM ``.zip``) needs the fleet size it was trained on.
+
+    :param model: :func:`fv_sb3.models.model_env` of the model
+    :param scenario: the scenario asked for (None: the model's)
+    :param overrides: env options asked for (they win over the model's)
+    :param name: the model's name in the messages (its ``--policy``)
+    :return: ``(scenario, env_overrides, note)``; ``note`` is None unless the fleet size changes
+    :raises ModelEnvMismatch: the model cannot act in that env (the message says why and what to change)
+    """
+    scenario = scenario or model.scenario
+    env_overrides = {**evaluation_overrides(model.env_overrides), **dict(overrides or {})}
+    n = make_config(scenario, **env_overrides).n_drones
+    if n == model.n_drones:
+        return scenario, env_overrides, None
+    if model.obs_layout == "local":
+        return scenario, env_overrides, (f"{name}: the {model.method} actor trained on {model.n_drones} drones "
+                                         f"generalizes to {n} drones (each drone acts on its own 16 local features)")
+    raise ModelEnvMismatch(
+        f"--policy {name}: a {model.method} model reads the CTDE observation of {model.n_drones} drones "
+        f"({ctde_obs_dim(model.n_drones)} features); this env has {n} drones ({ctde_obs_dim(n)} features): "
+        f"evaluate it with n_drones={model.n_drones} (drop the --set n_drones / --env.n_drones override)")

@@ -7,183 +7,122 @@
 Methods (:data:`METHODS`): ``mappo``, ``ippo``, ``cppo`` (:class:`~fv_sb3.algorithms.CTDEPPO`),
 ``mappo_masked`` (``MaskablePPO``), ``mappo_lstm`` (``RecurrentPPO``); hyperparameters come from
 ``fv_sb3/hyperparams/<method>.yml`` (a ``default:`` block and optional per-scenario blocks), which a
-``hyperparams_file`` replaces and ``hyperparams`` overrides key by key.
+``hyperparams_file`` replaces and ``hyperparams`` overrides key by key; the schema is
+:mod:`fv_sb3.hyperparams` (its names are importable from here too).
 
 Counting. ``env_steps`` counts simulator steps (all drones of one env copy act once), summed over the
 ``n_envs`` copies. SB3 counts one timestep per drone slot, so ``total_timesteps = env_steps * N``
-(N drones), rounded up by SB3 to whole rollouts of ``n_envs * N * n_steps``. The paper's budget,
+(N drones), rounded up by SB3 to whole rollouts of ``n_envs * N * n_steps`` (the progress bar's
+total and ``result['env_steps']`` are the steps done, :func:`planned_env_steps`). The paper's budget,
 200k env steps with 4 drones, is 800k SB3 timesteps, 196 rollouts of 8 x 4 x 128.
 
 Seeds. Training episodes of a run with seed ``s`` use env seeds ``1e9 * (s + 1) + 1e6 * copy + k``
-(:func:`fv_sb3.vec_env.train_episode_seed`); torch and the SB3 sampler are seeded with ``s``.
+(:func:`fv_sb3.env.layout.train_episode_seed`); torch and the SB3 sampler are seeded with ``s``.
 Held-out evaluation uses env seeds ``eval_seed_base + i`` (default 10_000 + i), the heuristics'
 protocol ``42 + i``: both below 1e9, so never a training episode. ``eval_seed_base`` must be below
 1e9 - ``eval_episodes`` (checked).
 
-Run folder (``run_dir``): ``config.yml`` (this config and the resolved hyperparameters),
-``command.txt``, ``versions.json``, ``progress.csv`` and TensorBoard events under ``tb/``,
-``eval.csv``, ``checkpoints/`` (periodic and on Ctrl-C), ``best_model.zip`` (best held-out reward),
-``final_model.zip`` and ``result.json``. :func:`resume` continues from the newest checkpoint.
+Run folder (``run_dir``, :mod:`fv_sb3.run_folder`): ``config.yml`` (this config and the resolved
+hyperparameters), ``command.txt`` (one line per session), ``versions.json``, ``progress.csv`` and
+TensorBoard events, ``eval.csv``, ``checkpoints/model_<env_steps>_env_steps.zip`` (every
+``checkpoint_freq`` simulator steps and at a Ctrl-C, named by the simulator steps trained on),
+``best_model.zip`` (best held-out reward), ``final_model.zip`` and ``result.json``; each written so
+that a kill at any moment leaves a usable folder.
+
+Resume. :func:`resume` continues a run killed or stopped at any point from its newest checkpoint,
+exactly: the resumed run learns the parameters, ``eval.csv`` and ``progress.csv`` (but its wall-clock
+columns) of the uninterrupted run (:mod:`fv_sb3.checkpoints` says what a checkpoint holds). Ctrl-C
+stops at the next rollout start with a checkpoint (a second Ctrl-C at once). A finished run stays
+finished; ``resume(..., env_steps=N, extend=True)`` trains it further from its final model, which
+carries the run's state too.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
-import platform
-import re
+import math
 import sys
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
+from stable_baselines3.common.callbacks import CallbackList
+from stable_baselines3.common.logger import TensorBoardOutputFormat
+from stable_baselines3.common.utils import LinearSchedule
 
+from fv_sb3.callbacks import (
+    BEST_MODEL,
+    BEST_MODEL_JSON,
+    EnvStepsProgressBar,
+    HeldOutEvalCallback,
+    KPICallback,
+)
+from fv_sb3.checkpoints import (
+    CHECKPOINTS,
+    CheckpointWarning,
+    DeferredInterrupt,
+    RolloutCheckpoints,
+    StopAtCheckpoint,
+    checkpoint_name,
+    has_state,
+    list_checkpoints,
+    model_state,
+    newest_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_model_state,
+    set_rng_state,
+)
+from fv_sb3.deploy import policy_from_model
+from fv_sb3.env import make_config
+from fv_sb3.evaluation import evaluate
+from fv_sb3.hyperparams import (
+    HYPERPARAM_KEYS,
+    HYPERPARAMS_DIR,
+    LR_SCHEDULES,
+    REWARD_MODES,
+    Hyperparams,
+    _bad,
+    _validate_hyperparams,
+    load_env_overrides,
+    load_hyperparams,
+    read_yaml,
+)
+from fv_sb3.io import atomic_write_bytes, atomic_write_text
+from fv_sb3.models import (
+    METHOD_CLASSES,
+    METHODS,
+    algorithm_class,
+    evaluation_overrides,
+    load_model,
+    obs_layout_of,
+)
+from fv_sb3.run_folder import (
+    CONFIG,
+    EVAL_CSV,
+    RESULT,
+    VERSIONS,
+    RunLogger,
+    append_command,
+    keep_csv_rows,
+    make_logger,
+    prepare_run_dir,
+    versions,
+    write_config,
+    write_result,
+    write_versions,
+)
 from fv_sb3.runtime import torch_threads
+from fv_sb3.vec_env import BACKENDS, get_vec_env_state, make_vec_env, set_vec_env_state
 
-METHODS = ("mappo", "ippo", "cppo", "mappo_masked", "mappo_lstm")
-REWARD_MODES = ("team", "own")
-HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
 FINAL_MODEL = "final_model.zip"
-
-
-# ---- hyperparameters: one definition per key ---------------------------------------------------
-
-
-@dataclass
-class Hyperparams:
-    """Hyperparameters of one method (the keys of ``fv_sb3/hyperparams/<method>.yml``)."""
-
-    n_envs: int = 8
-    """env copies; each gives N drone slots to SB3"""
-    n_steps: int = 128
-    """simulator steps per env copy per rollout"""
-    batch_size: int = 256
-    """minibatch size in agent-steps (slots)"""
-    n_epochs: int = 4
-    """passes over each rollout"""
-    gamma: float = 0.99
-    """discount factor"""
-    gae_lambda: float = 0.95
-    """GAE lambda"""
-    clip_range: float = 0.2
-    """PPO clip range"""
-    ent_coef: float = 0.02
-    """entropy coefficient"""
-    vf_coef: float = 0.5
-    """value-loss coefficient"""
-    max_grad_norm: float = 0.5
-    """gradient clipping norm"""
-    actor_lr: float = 3e-4
-    """actor learning rate (SB3's learning_rate)"""
-    critic_lr: float = 5e-4
-    """critic learning rate (applied as a scale critic_lr / actor_lr on the critic's parameter group)"""
-    lr_schedule: str = "constant"
-    """constant or linear (to 0 at the end); both rates follow it"""
-    normalize_advantage: bool = True
-    """normalise advantages per minibatch (SB3 default)"""
-    normalize_value: bool = False
-    """the critic learns normalised returns (the MAPPO paper's value normalisation)"""
-    actor_net: list[int] = field(default_factory=lambda: [128, 128])
-    """hidden sizes of the actor MLP (ReLU)"""
-    critic_net: list[int] = field(default_factory=lambda: [256, 256])
-    """hidden sizes of the critic MLP (ReLU)"""
-    ortho_init: bool = True
-    """SB3's orthogonal initialisation"""
-    target_kl: float | None = None
-    """early-stop an update when the approximate KL exceeds 1.5 x this (None: never)"""
-    lstm_hidden_size: int = 64
-    """mappo_lstm only: hidden size of the actor's and the critic's LSTM"""
-    env_steps: int = 200_000
-    """default training budget in simulator steps (TrainConfig.env_steps overrides)"""
-    reward_mode: str = "team"
-    """team (shared reward, eq. 3) or own (each drone's reward); TrainConfig.reward_mode overrides"""
-
-
-HYPERPARAM_KEYS = tuple(f.name for f in dataclasses.fields(Hyperparams))
-LR_SCHEDULES = ("constant", "linear")
-
-
-def _bad(option: str, value: Any, allowed: str, where: str = "") -> ValueError:
-    return ValueError(f"{option}={value!r} is not allowed; allowed: {allowed}{where}")
-
-
-def load_hyperparams(
-    method: str, scenario: str = "network_aware", file: str | Path | None = None, overrides: Mapping[str, Any] | None = None
-) -> Hyperparams:
-    """Hyperparameters of ``method``: the YAML's ``default`` block, then its ``scenario`` block, then ``overrides``.
-
-    :param file: a YAML replacing ``fv_sb3/hyperparams/<method>.yml`` (same format)
-    """
-    path = Path(file) if file is not None else HYPERPARAMS_DIR / f"{method}.yml"
-    if not path.exists():
-        raise FileNotFoundError(f"hyperparameter file {path} does not exist")
-    data = yaml.safe_load(path.read_text()) or {}
-    if not isinstance(data, dict) or "default" not in data:
-        raise ValueError(f"{path}: expected a mapping with a 'default:' block (and optional per-scenario blocks)")
-    merged: dict[str, Any] = {}
-    for block in (data.get("default") or {}, data.get(scenario) or {}, overrides or {}):
-        for k, v in block.items():
-            if k not in HYPERPARAM_KEYS:
-                import difflib
-
-                close = difflib.get_close_matches(k, HYPERPARAM_KEYS, n=1)
-                hint = f" Did you mean {close[0]!r}?" if close else ""
-                raise ValueError(f"unknown hyperparameter {k!r} (in {path} or overrides); allowed: {', '.join(HYPERPARAM_KEYS)}.{hint}")
-            merged[k] = v
-    hp = Hyperparams(**merged)
-    _validate_hyperparams(hp, str(path))
-    return hp
-
-
-def load_env_overrides(file: str | Path | None) -> dict[str, Any]:
-    """The ``env_overrides:`` block of a hyperparameter YAML (e.g. the tuned reward weights of
-    ``hpo/tune_reward.py``'s ``best.yaml``): env options applied to training, ``{}`` if absent."""
-    if file is None:
-        return {}
-    data = yaml.safe_load(Path(file).read_text()) or {}
-    block = data.get("env_overrides") or {}
-    if not isinstance(block, Mapping):
-        raise ValueError(f"{file}: 'env_overrides:' must be a mapping of env option -> value")
-    return dict(block)
-
-
-def evaluation_overrides(env_overrides: Mapping[str, Any]) -> dict[str, Any]:
-    """The env options an evaluation keeps: all but the reward coefficients, so that KPIs (episode
-    reward included) are always measured under the scenario's default (Table II) reward."""
-    from fv_sb3.env.config import FIELDS
-
-    return {k: v for k, v in env_overrides.items() if FIELDS[k].metadata["section"] != "reward"}
-
-
-def _validate_hyperparams(hp: Hyperparams, where: str) -> None:
-    w = f" (in {where} or the hyperparams overrides)"
-    for k in ("n_envs", "n_steps", "batch_size", "n_epochs", "env_steps", "lstm_hidden_size"):
-        v = getattr(hp, k)
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-            raise _bad(k, v, "an integer >= 1", w)
-    for k in ("actor_lr", "critic_lr", "clip_range", "max_grad_norm"):
-        v = getattr(hp, k)
-        if not isinstance(v, (int, float)) or not v > 0:
-            raise _bad(k, v, "a number > 0", w)
-    for k in ("gamma", "gae_lambda"):
-        v = getattr(hp, k)
-        if not isinstance(v, (int, float)) or not 0 <= v <= 1:
-            raise _bad(k, v, "a number in [0, 1]", w)
-    for k in ("ent_coef", "vf_coef"):
-        v = getattr(hp, k)
-        if not isinstance(v, (int, float)) or v < 0:
-            raise _bad(k, v, "a number >= 0", w)
-    if hp.lr_schedule not in LR_SCHEDULES:
-        raise _bad("lr_schedule", hp.lr_schedule, ", ".join(LR_SCHEDULES), w)
-    if hp.reward_mode not in REWARD_MODES:
-        raise _bad("reward_mode", hp.reward_mode, ", ".join(REWARD_MODES), w)
-    for k in ("actor_net", "critic_net"):
-        v = getattr(hp, k)
-        if not isinstance(v, (list, tuple)) or not all(isinstance(x, int) and x > 0 for x in v):
-            raise _bad(k, v, "a list of positive integers", w)
+RESUME_CHANGES = ("env_steps", "progress_bar", "verbose")
+"""TrainConfig fields :func:`resume` may change (the others would make the continuation another run)."""
 
 
 # ---- the training config -----------------------------------------------------------------------
@@ -222,7 +161,7 @@ class TrainConfig:
     final_eval: bool = True
     """evaluate the final model on the held-out seeds (result['final_eval'])"""
     checkpoint_freq: int = 50_000
-    """simulator steps between checkpoints (0: only on Ctrl-C and at the end)"""
+    """simulator steps between checkpoints (0: only at a Ctrl-C; final_model.zip carries the run's state too)"""
     backend: str = "native"
     """VecEnv backend: native (thin loop, faster) | supersuit"""
     device: str = "cpu"
@@ -233,48 +172,56 @@ class TrainConfig:
     """train with the fast path (fv_sb3.fast: the same math, random draws and floats as SB3, in about half the
     time); False: SB3's own rollout and update loops, and no process setting changed"""
     progress_bar: bool = True
-    """show SB3's progress bar"""
+    """show a progress bar in simulator steps (it ends at the steps done: whole rollouts)"""
     tensorboard: bool = True
-    """write TensorBoard events under run_dir/tb"""
+    """write TensorBoard events in run_dir"""
     verbose: int = 0
     """SB3 verbosity (1: print the logger's tables)"""
 
 
 def validate_config(cfg: TrainConfig) -> None:
     """Check every option before any work starts; messages name the option, the value and what is allowed."""
+    _validate_options(cfg)
+    load_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams)
+    # raises ConfigError naming scenario / option
+    make_config(cfg.scenario, **{**load_env_overrides(cfg.hyperparams_file), **dict(cfg.env_overrides)})
+
+
+def _validate_options(cfg: TrainConfig) -> None:
+    """The options' types and ranges (not the files they name)."""
     if cfg.method not in METHODS:
         raise _bad("method", cfg.method, ", ".join(METHODS))
     if cfg.reward_mode is not None and cfg.reward_mode not in REWARD_MODES:
         raise _bad("reward_mode", cfg.reward_mode, ", ".join(REWARD_MODES) + " or None (method default)")
-    from fv_sb3.vec_env import BACKENDS
-
     if cfg.backend not in BACKENDS:
         raise _bad("backend", cfg.backend, ", ".join(BACKENDS))
     for k in ("env_steps", "n_envs"):
         v = getattr(cfg, k)
         if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
             raise _bad(k, v, "an integer >= 1 or None (YAML default)")
-    if not isinstance(cfg.seed, int) or cfg.seed < 0:
+    if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool) or cfg.seed < 0:
         raise _bad("seed", cfg.seed, "an integer >= 0")
     for k in ("eval_freq", "checkpoint_freq"):
         v = getattr(cfg, k)
-        if not isinstance(v, int) or v < 0:
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
             raise _bad(k, v, "an integer >= 0 (0 disables)")
-    if not isinstance(cfg.eval_episodes, int) or cfg.eval_episodes < 1:
+    if not isinstance(cfg.eval_episodes, int) or isinstance(cfg.eval_episodes, bool) or cfg.eval_episodes < 1:
         raise _bad("eval_episodes", cfg.eval_episodes, "an integer >= 1")
-    if not 0 <= cfg.eval_seed_base <= 1_000_000_000 - cfg.eval_episodes:
+    if not isinstance(cfg.eval_seed_base, int) or not 0 <= cfg.eval_seed_base <= 1_000_000_000 - cfg.eval_episodes:
         raise _bad("eval_seed_base", cfg.eval_seed_base, "0 .. 1e9 - eval_episodes (training seeds start at 1e9)")
-    if not isinstance(cfg.fast, bool):
-        raise _bad("fast", cfg.fast, "True or False")
-    if not isinstance(cfg.torch_threads, int) or cfg.torch_threads < 1:
+    for k in ("fast", "final_eval", "progress_bar", "tensorboard"):
+        if not isinstance(getattr(cfg, k), bool):
+            raise _bad(k, getattr(cfg, k), "True or False")
+    if not isinstance(cfg.torch_threads, int) or isinstance(cfg.torch_threads, bool) or cfg.torch_threads < 1:
         raise _bad("torch_threads", cfg.torch_threads, "an integer >= 1")
+    if not isinstance(cfg.verbose, int) or isinstance(cfg.verbose, bool) or cfg.verbose < 0:
+        raise _bad("verbose", cfg.verbose, "an integer >= 0")
     if not isinstance(cfg.env_overrides, Mapping):
         raise _bad("env_overrides", cfg.env_overrides, "a mapping of env option -> value")
-    from fv_sb3.env import make_config
-
-    load_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams)
-    # raises ConfigError naming scenario / option
-    make_config(cfg.scenario, **{**load_env_overrides(cfg.hyperparams_file), **dict(cfg.env_overrides)})
+    if not isinstance(cfg.hyperparams, Mapping):
+        raise _bad("hyperparams", cfg.hyperparams, "a mapping of hyperparameter -> value")
+    if cfg.run_dir is not None and not isinstance(cfg.run_dir, str):
+        raise _bad("run_dir", cfg.run_dir, "a folder path (str) or None")
 
 
 def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
@@ -298,26 +245,14 @@ def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
 # ---- building the model ------------------------------------------------------------------------
 
 
-def _classes(method: str, fast: bool = True):
-    from fv_sb3 import algorithms, policies
-    from fv_sb3 import fast as fast_path
-
-    if method == "mappo_masked":
-        algo = fast_path.FastCTDEMaskablePPO if fast else algorithms.CTDEMaskablePPO
-        return algo, policies.CTDEMaskablePolicy, "mappo"
-    if method == "mappo_lstm":
-        algo = fast_path.FastCTDERecurrentPPO if fast else algorithms.CTDERecurrentPPO
-        return algo, policies.CTDERecurrentPolicy, "mappo"
-    return (fast_path.FastCTDEPPO if fast else algorithms.CTDEPPO), policies.CTDEActorCriticPolicy, method
-
-
-def build_model(cfg: TrainConfig, hp: Hyperparams, env, tensorboard_log: str | None = None):
-    """The SB3 algorithm for ``cfg.method`` on ``env`` with ``hp``."""
-    algo_cls, policy_cls, mode = _classes(cfg.method, cfg.fast)
+def build_model(cfg: TrainConfig, hp: Hyperparams, env):
+    """The SB3 algorithm for ``cfg.method`` on ``env`` with ``hp`` (the fast path's class unless
+    ``cfg.fast`` is False); it carries the env settings it is trained on (``fv_*`` attributes, see
+    :mod:`fv_sb3.models`), saved with it."""
+    algo_cls = algorithm_class(cfg.method, cfg.fast)
+    _, policy_cls, mode = METHOD_CLASSES[cfg.method]
     lr: Any = hp.actor_lr
     if hp.lr_schedule == "linear":
-        from stable_baselines3.common.utils import LinearSchedule
-
         lr = LinearSchedule(hp.actor_lr, 0.0, 1.0)
     policy_kwargs: dict[str, Any] = dict(
         ctde_mode=mode,
@@ -353,27 +288,9 @@ def build_model(cfg: TrainConfig, hp: Hyperparams, env, tensorboard_log: str | N
     model.fv_method = cfg.method
     model.fv_scenario = cfg.scenario
     model.fv_env_overrides = dict(cfg.env_overrides)
+    model.fv_n_drones = int(env.num_envs // cfg.n_envs)
+    model.fv_obs_layout = obs_layout_of(cfg.method)
     return model
-
-
-def load_model(path: str | Path, env=None, device: str = "cpu", fast: bool = False):
-    """Load any model saved by :func:`train` (``.zip``), whatever its method.
-
-    :param fast: load it into the fast path's class (to train on), else SB3's plain one
-    """
-    import zipfile
-
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"no saved model at {path}")
-    with zipfile.ZipFile(path) as zf:
-        data = json.loads(zf.read("data"))
-    method = data.get("fv_method")
-    if method not in METHODS:
-        doc = str(data.get("policy_class", {}).get("__doc__", ""))
-        method = "mappo_masked" if "MaskablePPO" in doc else "mappo_lstm" if "RecurrentPPO" in doc else "mappo"
-    algo_cls, _, _ = _classes(method, fast)
-    return algo_cls.load(path, env=env, device=device)
 
 
 # ---- evaluation on held-out seeds --------------------------------------------------------------
@@ -392,10 +309,7 @@ def evaluate_model(
     Reward coefficients in ``env_overrides`` are dropped (:func:`evaluation_overrides`): the KPIs are
     measured under the scenario's default reward, whatever reward the model was trained on.
     """
-    from fv_sb3.deploy import policy_from_model
-    from fv_sb3.evaluation import evaluate
-
-    scenario = scenario or getattr(model, "fv_scenario", "network_aware")
+    scenario = str(scenario or getattr(model, "fv_scenario", "network_aware"))
     if env_overrides is None:
         env_overrides = getattr(model, "fv_env_overrides", {})
     env_overrides = evaluation_overrides(env_overrides)
@@ -408,166 +322,276 @@ def evaluate_model(
 # ---- the run folder ----------------------------------------------------------------------------
 
 
-def _versions() -> dict[str, str]:
-    import importlib.metadata as md
-    import subprocess
+def planned_env_steps(done_timesteps: int, total_timesteps: int, rollout_timesteps: int, n_agents: int) -> int:
+    """Simulator steps a run will have done at its end: SB3 stops at the first whole rollout at or past
+    ``total_timesteps``."""
+    if done_timesteps >= total_timesteps:
+        return done_timesteps // n_agents
+    rollouts = math.ceil((total_timesteps - done_timesteps) / rollout_timesteps)
+    return (done_timesteps + rollouts * rollout_timesteps) // n_agents
 
-    out = {"python": platform.python_version(), "platform": platform.platform()}
-    for pkg in ("fv_sb3", "torch", "stable-baselines3", "sb3-contrib", "gymnasium", "pettingzoo", "supersuit", "numpy"):
-        try:
-            out[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:
-            out[pkg] = "not installed"
+
+def read_run_config(run_dir: str | Path) -> tuple[TrainConfig, Hyperparams]:
+    """The run's options and resolved hyperparameters from ``run_dir/config.yml``, fully checked.
+
+    :raises ValueError: naming the file and what is wrong (missing, not UTF-8, not YAML, a section or a
+        field missing or unknown, a value not allowed); never a silent default
+    """
+    path = Path(run_dir) / CONFIG
+    if not path.is_file():
+        raise FileNotFoundError(f"{run_dir} is not a run folder: {path} does not exist")
+    data = read_yaml(path, "run config")
+    if not isinstance(data, dict):
+        raise ValueError(f"run config {path}: expected a mapping with 'train:' and 'hyperparams:' sections")
+    sections = {}
+    for section, cls in (("train", TrainConfig), ("hyperparams", Hyperparams)):
+        block = data.get(section)
+        if not isinstance(block, dict):
+            raise ValueError(f"run config {path}: no '{section}:' section" if block is None
+                             else f"run config {path}: '{section}:' must be a mapping of field: value")
+        names = [f.name for f in dataclasses.fields(cls)]
+        missing = [k for k in names if k not in block]
+        unknown = [k for k in block if k not in names]
+        if missing or unknown:
+            what = "; ".join(x for x in (f"missing {', '.join(missing)}" if missing else "",
+                                         f"unknown {', '.join(map(str, unknown))}" if unknown else "") if x)
+            raise ValueError(f"run config {path}: '{section}:' fields do not match this version's ({what})")
+        sections[section] = block
     try:
-        out["git_commit"] = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=5
-        ).stdout.strip()
-    except Exception:  # noqa: BLE001
-        out["git_commit"] = "unknown"
-    return out
+        cfg = TrainConfig(**sections["train"])
+        hp = Hyperparams(**sections["hyperparams"])
+        for k in ("env_steps", "n_envs", "reward_mode", "run_dir"):
+            if getattr(cfg, k) is None:
+                raise ValueError(f"train.{k} is null (a run's config holds resolved values)")
+        _validate_options(cfg)
+        _validate_hyperparams(hp, str(path))
+        make_config(cfg.scenario, **dict(cfg.env_overrides))
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"run config {path}: {exc}") from None
+    return cfg, hp
 
 
-def _write_run_files(run_dir: Path, cfg: TrainConfig, hp: Hyperparams, command: Sequence[str] | None) -> None:
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.yml").write_text(
-        yaml.safe_dump({"train": dataclasses.asdict(cfg), "hyperparams": dataclasses.asdict(hp)}, sort_keys=False)
-    )
-    cmd = list(command) if command is not None else [sys.executable, *sys.argv]
-    with (run_dir / "command.txt").open("a") as f:
-        f.write(" ".join(cmd) + "\n")
-    (run_dir / "versions.json").write_text(json.dumps(_versions(), indent=2))
-
-
-def _latest_checkpoint(run_dir: Path) -> Path | None:
-    ckpts = list((run_dir / "checkpoints").glob("model_*_steps.zip"))
-    if not ckpts:
+def _is_finished(run_dir: Path) -> dict[str, Any] | None:
+    """The saved result of a finished run (``result.json`` says so and ``final_model.zip`` exists), else None."""
+    try:
+        result = json.loads((run_dir / RESULT).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
         return None
-
-    def steps(p: Path) -> int:
-        m = re.search(r"_(\d+)_steps\.zip$", p.name)
-        return int(m.group(1)) if m else -1
-
-    return max(ckpts, key=steps)
+    if isinstance(result, dict) and result.get("status") == "finished" and (run_dir / FINAL_MODEL).is_file():
+        return result
+    return None
 
 
-def _rollout_checkpoints(run_dir: Path, every_timesteps: int):
-    """A callback saving ``model_<timesteps>_steps.zip`` at rollout boundaries (see :class:`_RolloutCheckpoints`)."""
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class _RolloutCheckpoints(BaseCallback):
-        """Checkpoints taken between two PPO iterations, and the step count to save at Ctrl-C.
-
-        A checkpoint is saved at the start of the first rollout at or past each multiple of
-        ``every_timesteps``: its ``num_timesteps`` counts exactly the steps its parameters were trained
-        on, so a resume runs the same iterations as an uninterrupted run. SB3's own
-        ``CheckpointCallback`` saves mid-rollout, counting steps whose rollout is then thrown away.
-        """
-
-        def __init__(self) -> None:
-            super().__init__()
-            self.rollout_start = 0
-            self.collecting = False
-            self._next = 0  # the step count of the next periodic checkpoint (set at the start of learn())
-
-        def _schedule(self) -> None:
-            if every_timesteps:
-                self._next = (self.model.num_timesteps // every_timesteps + 1) * every_timesteps
-
-        def _init_callback(self) -> None:
-            self._schedule()
-
-        def _on_rollout_start(self) -> None:
-            self.collecting = True
-            self.rollout_start = self.model.num_timesteps
-            if every_timesteps and self.model.num_timesteps >= self._next:
-                self.save()
-                self._schedule()
-
-        def _on_rollout_end(self) -> None:
-            self.collecting = False
-
-        def _on_step(self) -> bool:
-            return True
-
-        def save(self, model=None) -> Path:
-            """Save ``model`` (default: the one trained); during a rollout (Ctrl-C), as of the rollout's start."""
-            model = self.model if model is None else model
-            if self.collecting:  # the rollout's steps are lost: not trained on
-                model.num_timesteps = self.rollout_start
-            path = run_dir / "checkpoints" / f"model_{model.num_timesteps}_steps.zip"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            model.save(path)
-            return path
-
-    return _RolloutCheckpoints()
+def _session_command(command: Sequence[str] | None) -> list[str]:
+    return list(command) if command is not None else [sys.executable, *sys.argv]
 
 
 # ---- train / resume ----------------------------------------------------------------------------
 
 
-def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Sequence[str] | None = None,
-          _resume_from: Path | None = None) -> dict[str, Any]:
+def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Sequence[str] | None = None) -> dict[str, Any]:
     """Train ``cfg.method`` and save everything in ``cfg.run_dir``; return the result dict.
 
     :param cfg: the run (see :class:`TrainConfig`)
     :param callbacks: extra SB3 callbacks, called after the KPI and evaluation callbacks (so that
         ``self.model.last_eval`` holds the newest held-out evaluation, with its ``env_steps``)
     :param command: the command line to record (default ``sys.argv``)
-    :return: ``{"run_dir", "model_path", "env_steps", "timesteps", "wall_s", "status", "final_eval"}``;
-        the result also goes to ``run_dir/result.json``. ``status`` is ``finished`` or ``interrupted``
-        (Ctrl-C: a checkpoint is saved first).
+    :return: ``{"run_dir", "model_path", "env_steps", "timesteps", "wall_s", "status", "final_eval", "model"}``;
+        the result (but the model) also goes to ``run_dir/result.json``. ``status`` is ``finished`` or
+        ``interrupted`` (Ctrl-C: training stops at the next rollout start with a checkpoint, or at once
+        on a second Ctrl-C, the newest checkpoint staying the run's state).
+    :raises ValueError: a bad option, or ``run_dir`` already holds a run's checkpoints (continue it with
+        :func:`resume`), before any work
     """
     cfg, hp = resolve(cfg)
+    check_new_run(str(cfg.run_dir))
     with torch_threads(cfg.torch_threads):  # restored on return
-        return _train(cfg, hp, callbacks, command, _resume_from)
+        return _session(cfg, hp, None, callbacks, _session_command(command))
 
 
-def _train(cfg: TrainConfig, hp: Hyperparams, callbacks: Sequence[Any] | None, command: Sequence[str] | None,
-           _resume_from: Path | None) -> dict[str, Any]:
-    from stable_baselines3.common.callbacks import CallbackList
-    from stable_baselines3.common.logger import configure
+def check_new_run(run_dir: str | Path) -> Path:
+    """Make ``run_dir`` and check it can take a new run: writable, and holding no run's checkpoints.
 
-    from fv_sb3.callbacks import HeldOutEvalCallback, KPICallback
-    from fv_sb3.vec_env import make_vec_env
+    :raises ValueError: naming the folder and what to do instead
+    """
+    path = prepare_run_dir(run_dir)
+    if list_checkpoints(path):
+        raise ValueError(f"run_dir={str(path)!r} already holds a run with checkpoints: continue it with resume "
+                         "(train.py --resume --run-dir), or choose another run_dir")
+    return path
 
-    run_dir = Path(cfg.run_dir)
-    _write_run_files(run_dir, cfg, hp, command)
 
-    env = make_vec_env(cfg.scenario, n_envs=cfg.n_envs, seed=cfg.seed, reward_mode=cfg.reward_mode,
+@dataclass
+class ResumePlan:
+    """What :func:`resume` will do, decided (and every input checked) before any work."""
+
+    cfg: TrainConfig
+    hp: Hyperparams
+    start: tuple[Path, dict[str, Any]] | None
+    """the checkpoint to continue from and its state; None: the run is finished, nothing to do"""
+    finished: dict[str, Any] | None = None
+    """the finished run's ``result.json`` when there is nothing to do"""
+
+
+def plan_resume(run_dir: str | Path, extend: bool = False, **changes: Any) -> ResumePlan:
+    """Check the run folder and choose what :func:`resume` continues from, before any work.
+
+    :raises ValueError: the folder's config or every checkpoint is unusable, a change not allowed, or a larger
+        budget for a finished run without ``extend``
+    """
+    run_dir = Path(run_dir)
+    bad = [k for k in changes if k not in RESUME_CHANGES]
+    if bad:
+        raise ValueError(f"resume can change only {', '.join(RESUME_CHANGES)}; not {', '.join(bad)} "
+                         f"(the run's options are in {run_dir / CONFIG})")
+    cfg, hp = read_run_config(run_dir)
+    cfg = dataclasses.replace(cfg, **changes, run_dir=str(run_dir))
+    _validate_options(cfg)
+    budget = int(cfg.env_steps or 0)
+    final = run_dir / FINAL_MODEL
+    finished = _is_finished(run_dir)
+    if finished is not None:
+        done = int(finished.get("env_steps", 0))
+        if budget <= done:
+            return ResumePlan(cfg, hp, None, finished)
+        if not extend:
+            raise ValueError(f"{run_dir} is finished ({done} env steps); env_steps={budget} trains it further: "
+                             "add --extend (extend=True) to continue it")
+        if not has_state(final):
+            raise ValueError(f"{final} carries no training state, so the run cannot be continued exactly; "
+                             "train a new run with the larger budget")
+    start = newest_checkpoint(run_dir, extra=[final] if has_state(final) else [])
+    done_steps = int(start[1]["env_steps"])
+    if budget < done_steps:
+        raise ValueError(f"env_steps={budget} is below the {done_steps} env steps the checkpoint {start[0]} "
+                         "trained: a run cannot be shortened")
+    prepare_run_dir(run_dir)
+    return ResumePlan(cfg, hp, start)
+
+
+def resume(run_dir: str | Path, callbacks: Sequence[Any] | None = None, extend: bool = False,
+           command: Sequence[str] | None = None, **changes: Any) -> dict[str, Any]:
+    """Continue the run in ``run_dir`` exactly from its newest checkpoint, up to its ``env_steps``.
+
+    The resumed run learns what the uninterrupted run would have: the same parameters, ``eval.csv`` and
+    ``progress.csv`` (but its wall-clock columns). A finished run is returned as it is, nothing written,
+    unless ``env_steps`` is above what it trained and ``extend`` is True: then it continues from its
+    final model (which carries the run's state).
+
+    :param extend: train a finished run further, to ``changes["env_steps"]``
+    :param command: the command line to add to ``command.txt`` (default ``sys.argv``)
+    :param changes: TrainConfig fields to change, among :data:`RESUME_CHANGES` (``env_steps``, ``progress_bar``,
+        ``verbose``)
+    :return: :func:`train`'s result; for a finished run left as it is, its ``result.json`` with
+        ``"resumed": False``
+    :raises ValueError: see :func:`plan_resume` (before any work)
+    """
+    return run_resume(plan_resume(run_dir, extend, **changes), callbacks, command)
+
+
+def run_resume(plan: ResumePlan, callbacks: Sequence[Any] | None = None, command: Sequence[str] | None = None) -> dict[str, Any]:
+    """Carry out a :func:`plan_resume`."""
+    if plan.start is None:
+        return {**(plan.finished or {}), "resumed": False}
+    with torch_threads(plan.cfg.torch_threads):
+        return _session(plan.cfg, plan.hp, plan.start, callbacks, _session_command(command))
+
+
+def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any]] | None,
+             callbacks: Sequence[Any] | None, command: list[str]) -> dict[str, Any]:
+    """One training session: from scratch (``start`` None) or from a checkpoint ``(path, state)``."""
+    run_dir = Path(str(cfg.run_dir))
+    n_envs = int(cfg.n_envs or hp.n_envs)
+    state = start[1] if start is not None else None
+    if state is None:
+        write_config(run_dir, dataclasses.asdict(cfg), dataclasses.asdict(hp))
+        append_command(run_dir, command)
+        write_versions(run_dir)
+        for name in (EVAL_CSV, BEST_MODEL, BEST_MODEL_JSON):  # a previous attempt's, if any
+            with contextlib.suppress(FileNotFoundError):
+                (run_dir / name).unlink()
+    else:
+        _check_versions(run_dir)
+        write_config(run_dir, dataclasses.asdict(cfg), dataclasses.asdict(hp))
+        append_command(run_dir, command)
+        _restore_run_files(run_dir, state, cfg.eval_freq > 0)
+
+    env = make_vec_env(cfg.scenario, n_envs=n_envs, seed=cfg.seed, reward_mode=str(cfg.reward_mode),
                        env_overrides=cfg.env_overrides, backend=cfg.backend)
     t0 = time.perf_counter()
-    status = "finished"
+    logger: RunLogger | None = None
     try:
-        n_agents = env.num_envs // cfg.n_envs
-        total = cfg.env_steps * n_agents
-        if _resume_from is not None:
-            model = load_model(_resume_from, env=env, device=cfg.device, fast=cfg.fast)
-            # fresh training episodes after a resume: skip every env seed the first part could have used
-            env.venv.episode_offset = model.num_timesteps // env.num_envs + 1
-            reset = False
-        else:
-            model = build_model(cfg, hp, env)
-            reset = True
-        fmt = ["csv"] + (["tensorboard"] if cfg.tensorboard else []) + (["stdout"] if cfg.verbose else [])
-        model.set_logger(configure(str(run_dir), fmt))
-        if cfg.tensorboard:
+        n_agents = env.num_envs // n_envs
+        total = int(cfg.env_steps or hp.env_steps) * n_agents
+        model = build_model(cfg, hp, env) if start is None else load_model(start[0], env=env, device=cfg.device, fast=cfg.fast)
+        logger = run_logger = make_logger(run_dir, cfg.tensorboard, bool(cfg.verbose),
+                                          resume=state["logger"] if state else None,
+                                          timesteps=state["timesteps"] if state else 0)
+        model.set_logger(run_logger)
+        if cfg.tensorboard and state is None:
             _log_hparams(model, cfg, hp)
-        cbs: list[Any] = [KPICallback()]
+        kpi = KPICallback()
+        held_out = None
         if cfg.eval_freq > 0:
-            cbs.append(HeldOutEvalCallback(
+            held_out = HeldOutEvalCallback(
                 lambda m: evaluate_model(m, cfg.scenario, cfg.eval_episodes, cfg.eval_seed_base, cfg.env_overrides),
-                cfg.eval_freq, cfg.n_envs, n_agents, run_dir))
-        checkpoints = _rollout_checkpoints(run_dir, cfg.checkpoint_freq * n_agents)
-        cbs.append(checkpoints)
+                cfg.eval_freq, n_envs, n_agents, run_dir)
+        wall_before = float(state.get("wall_s", 0.0)) if state else 0.0
+        interrupt = DeferredInterrupt()
+
+        def run_state() -> dict[str, Any]:
+            best = run_dir / BEST_MODEL
+            return {
+                "env_steps": model.num_timesteps // n_agents,
+                "timesteps": model.num_timesteps,
+                "model": model_state(model),
+                "rng": rng_state(model),
+                "vec_env": get_vec_env_state(env),
+                "logger": run_logger.get_state(),
+                "callbacks": {"kpi": kpi.get_state(), "eval": held_out.get_state() if held_out else None,
+                              "checkpoints": checkpoints.get_state()},
+                "eval_rows": len(held_out.history) if held_out else 0,
+                "best_model": best.read_bytes() if held_out and best.is_file() else None,
+                "best_model_json": (run_dir / BEST_MODEL_JSON).read_text(encoding="utf-8")
+                if held_out and (run_dir / BEST_MODEL_JSON).is_file() else None,
+                "wall_s": wall_before + time.perf_counter() - t0,
+            }
+
+        checkpoints = RolloutCheckpoints(run_dir, cfg.checkpoint_freq * n_agents, n_agents, run_state, interrupt)
+        if state is not None:
+            set_model_state(model, state["model"])
+            set_vec_env_state(env, state["vec_env"])
+            kpi.set_state(state["callbacks"]["kpi"])
+            if held_out is not None and state["callbacks"]["eval"] is not None:
+                held_out.set_state(state["callbacks"]["eval"])
+            checkpoints.set_state(state["callbacks"]["checkpoints"])
+            run_logger.iteration_offset = checkpoints.iterations
+        cbs: list[Any] = [kpi, *([held_out] if held_out else []), checkpoints]
+        done = int(model.num_timesteps) if state is not None else 0
+        if cfg.progress_bar:
+            end = planned_env_steps(done, total, model.n_steps * env.num_envs, n_agents)
+            cbs.append(EnvStepsProgressBar(done // n_agents, end, n_envs))
         cbs.extend(callbacks or [])
-        remaining = max(0, total - (0 if reset else model.num_timesteps))
+        status = "finished"
+        if state is not None:
+            set_rng_state(state["rng"], model)  # last: loading the model reseeded every generator
         try:
-            model.learn(remaining, callback=CallbackList(cbs), progress_bar=cfg.progress_bar,
-                        reset_num_timesteps=reset, tb_log_name="tb")
+            try:
+                with interrupt.installed():
+                    model.learn(max(0, total - done), callback=CallbackList(cbs), reset_num_timesteps=state is None)
+            finally:
+                for cb in cbs:  # after an interruption learn() has not ended its callbacks
+                    if isinstance(cb, EnvStepsProgressBar):
+                        cb.close()
+        except StopAtCheckpoint as stop:
+            status = "interrupted"
+            print(f"interrupted: checkpoint {stop.path} ({model.num_timesteps // n_agents} env steps); "
+                  f"continue with: python experiments/train.py --resume --run-dir {run_dir}", file=sys.stderr)
         except KeyboardInterrupt:
             status = "interrupted"
-            path = checkpoints.save(model)  # a rollout cut short is not counted (a Ctrl-C in the update is)
-            print(f"\ninterrupted: checkpoint saved to {path}; continue with --resume", file=sys.stderr)
+            newest = list_checkpoints(run_dir)
+            where = f"its newest checkpoint is {newest[-1][1]}" if newest else "it has no checkpoint yet"
+            print(f"\ninterrupted at once: {where}", file=sys.stderr)
         wall = time.perf_counter() - t0
         result: dict[str, Any] = {
             "run_dir": str(run_dir),
@@ -579,30 +603,60 @@ def _train(cfg: TrainConfig, hp: Hyperparams, callbacks: Sequence[Any] | None, c
             "env_steps": int(model.num_timesteps // n_agents),
             "wall_s": wall,
         }
+        if start is not None:
+            result["resumed_from"] = int(state["env_steps"]) if state else 0
         if status == "finished":
-            model.save(run_dir / FINAL_MODEL)
+            save_checkpoint(run_dir / FINAL_MODEL, model, run_state())  # carries the run's state: extendable
             result["model_path"] = str(run_dir / FINAL_MODEL)
             if cfg.final_eval:
                 fe = evaluate_model(model, cfg.scenario, cfg.eval_episodes, cfg.eval_seed_base, cfg.env_overrides)
                 result["final_eval"] = {k: v for k, v in fe.items() if not isinstance(v, (list, dict)) or k in ("actions", "decision_actions")}
-        (run_dir / "result.json").write_text(json.dumps(result, indent=2, default=_json_default))
+        else:
+            result["env_steps"] = int(model.num_timesteps // n_agents)
+        write_result(run_dir, result)
         result["model"] = model
         return result
     finally:
+        if logger is not None:
+            logger.close()
         env.close()
 
 
-def _json_default(o: Any) -> Any:
+def _restore_run_files(run_dir: Path, state: Mapping[str, Any], evaluating: bool) -> None:
+    """The run folder as it was at the checkpoint: ``eval.csv``'s rows, ``best_model.zip`` / ``.json``; the
+    temporary files of writes a kill cut short are removed."""
+    for tmp in [*run_dir.glob(".*.tmp"), *(run_dir / CHECKPOINTS).glob(".*.tmp")]:
+        tmp.unlink(missing_ok=True)
+    keep_csv_rows(run_dir / EVAL_CSV, int(state["eval_rows"]))
+    if not evaluating:
+        return
+    for name, key in ((BEST_MODEL, "best_model"), (BEST_MODEL_JSON, "best_model_json")):
+        value = state.get(key)
+        if value is None:
+            with contextlib.suppress(FileNotFoundError):
+                (run_dir / name).unlink()
+        elif isinstance(value, bytes):
+            atomic_write_bytes(run_dir / name, value)
+        else:
+            atomic_write_text(run_dir / name, value)
+
+
+def _check_versions(run_dir: Path) -> None:
+    """Warn when the packages that decide what is learned differ from the run's first session's."""
     try:
-        return float(o)
-    except Exception:  # noqa: BLE001
-        return str(o)
+        first = json.loads((run_dir / VERSIONS).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return
+    now = versions()
+    changed = [f"{k} {first.get(k)} -> {now[k]}" for k in ("torch", "stable-baselines3", "sb3-contrib", "numpy", "git_commit")
+               if k in first and first.get(k) != now.get(k)]
+    if changed:
+        warnings.warn(f"{run_dir} was started with other versions ({'; '.join(changed)}): the resumed run may not "
+                      "learn exactly what the uninterrupted one would have", CheckpointWarning, stacklevel=3)
 
 
 def _log_hparams(model, cfg: TrainConfig, hp: Hyperparams) -> None:
     """Hyperparameters as a TensorBoard text table (CleanRL style)."""
-    from stable_baselines3.common.logger import TensorBoardOutputFormat
-
     rows = {**{f"train.{k}": v for k, v in dataclasses.asdict(cfg).items()}, **{f"hp.{k}": v for k, v in dataclasses.asdict(hp).items()}}
     table = "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in rows.items())
     for fmt in model.logger.output_formats:
@@ -611,28 +665,9 @@ def _log_hparams(model, cfg: TrainConfig, hp: Hyperparams) -> None:
             fmt.writer.flush()
 
 
-def resume(run_dir: str | Path, callbacks: Sequence[Any] | None = None, **changes: Any) -> dict[str, Any]:
-    """Continue the run in ``run_dir`` from its newest checkpoint up to its ``env_steps``.
-
-    :param changes: TrainConfig fields to change (e.g. ``env_steps`` to extend, ``progress_bar``)
-    """
-    run_dir = Path(run_dir)
-    cfg_path = run_dir / "config.yml"
-    if not cfg_path.exists():
-        raise FileNotFoundError(f"{run_dir} is not a run folder (no config.yml)")
-    saved = yaml.safe_load(cfg_path.read_text())["train"]
-    cfg = TrainConfig(**{**saved, **changes, "run_dir": str(run_dir)})
-    ckpt = _latest_checkpoint(run_dir)
-    if ckpt is None:
-        if (run_dir / FINAL_MODEL).exists():
-            ckpt = run_dir / FINAL_MODEL
-        else:
-            raise FileNotFoundError(f"{run_dir}/checkpoints has no model_<steps>_steps.zip to resume from")
-    return train(cfg, callbacks=callbacks, _resume_from=ckpt)
-
-
 __all__ = [
-    "HYPERPARAM_KEYS", "METHODS", "Hyperparams", "TrainConfig", "build_model", "evaluate_model", "evaluation_overrides",
-    "load_env_overrides", "load_hyperparams",
-    "load_model", "resolve", "resume", "train", "validate_config",
+    "FINAL_MODEL", "HYPERPARAMS_DIR", "HYPERPARAM_KEYS", "LR_SCHEDULES", "METHODS", "REWARD_MODES", "RESUME_CHANGES",
+    "Hyperparams", "ResumePlan", "TrainConfig", "build_model", "check_new_run", "checkpoint_name", "evaluate_model", "evaluation_overrides",
+    "load_env_overrides", "load_hyperparams", "load_model", "plan_resume", "planned_env_steps", "read_run_config", "resolve", "resume", "run_resume",
+    "train", "validate_config", "_validate_hyperparams",
 ]
