@@ -40,6 +40,8 @@ from torch import nn
 
 from fv_sb3.env.layout import ACTIONS, LOCAL_FEATURES, LOCAL_OBS_DIM
 from fv_sb3.io import atomic_write_bytes
+from fv_sb3.models import load_model
+from fv_sb3.policies import CTDEMaskablePolicy, CTDERecurrentPolicy, reads
 
 __all__ = [
     "EXPORTABLE_METHODS",
@@ -99,8 +101,6 @@ def actor_kind(policy: Any) -> str:
 
     :raises ExportError: the actor reads more than the drone's local features (CPPO)
     """
-    from fv_sb3.policies import CTDEMaskablePolicy, CTDERecurrentPolicy, reads
-
     mode = getattr(policy, "ctde_mode", None)
     if mode is None:
         raise ExportError(f"{type(policy).__name__} is not a FieldVision CTDE policy (fv_sb3.policies)")
@@ -210,8 +210,6 @@ def saved_method(path: str | Path) -> str:
 
 
 def _load(path: Path) -> Any:
-    from fv_sb3.train import load_model
-
     method = saved_method(path)
     if method not in EXPORTABLE_METHODS:
         raise ExportError(

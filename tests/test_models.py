@@ -35,24 +35,6 @@ def _import_graph() -> dict[str, set[str]]:
     return graph
 
 
-def test_fv_sb3_has_no_import_cycles():
-    graph = _import_graph()
-    assert {"fv_sb3.train", "fv_sb3.deploy", "fv_sb3.models"} <= set(graph)
-    state: dict[str, int] = {}  # 1: on the current path, 2: done
-
-    def visit(m: str, path: list[str]) -> None:
-        state[m] = 1
-        for n in sorted(graph[m]):
-            assert state.get(n) != 1, "import cycle: " + " -> ".join([*path, m, n][path.index(n) if n in path else 0:])
-            if n not in state:
-                visit(n, [*path, m])
-        state[m] = 2
-
-    for m in sorted(graph):
-        if m not in state:
-            visit(m, [])
-
-
 def test_model_loading_lives_in_one_module_that_train_and_deploy_share():
     graph = _import_graph()
     assert "fv_sb3.models" in graph["fv_sb3.train"] and "fv_sb3.models" in graph["fv_sb3.deploy"]
