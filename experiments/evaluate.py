@@ -99,13 +99,15 @@ def resolve_policies(spec: str) -> list[str]:
                 check_actor_file(item)
             except (ValueError, ImportError) as exc:
                 raise ValueError(f"--policy {item!r}: {exc}") from exc
+            names.append(item)
         elif is_policy_spec(item):
             load_policy_spec(item)  # imported and built once now: a bad spec stops before any episode
             names.append(item)
         else:
             raise ValueError(
                 f"--policy {item!r} is not a known policy; allowed: {', '.join(HEURISTICS)}, all, "
-                "a saved model PATH.zip, an exported actor PATH.onnx, or a policy of your own package.module:Name (comma-separate several)"
+                "a saved model PATH.zip, an exported actor PATH.onnx, or a policy of your own package.module:Name "
+                "(comma-separate several)"
             )
     return list(dict.fromkeys(names))
 

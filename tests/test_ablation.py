@@ -229,7 +229,7 @@ def test_an_unfinished_train_run_of_other_settings_is_a_mismatch(tmp_path):
 def test_the_committed_record_derives_the_default_settings():
     """The committed results predate recorded settings: derived from their files, they match the default grid."""
     out = ROOT / "reports"
-    others = [p for p in list_presets() if p != "network_aware"]
+    others = [p for p in list_presets(network_models=False) if p != "network_aware"]
     jobs = build_grid(out, ["network_aware"], [*ablation.LEARNED, *ablation.VARIANTS, *HEURISTICS], range(5),
                       {"network_aware": others})
     jobs += build_grid(out, ["paper_network_aware"], [*ablation.LEARNED, *HEURISTICS], range(5))

@@ -265,7 +265,8 @@ def test_evaluate_cli_reports_a_bad_env_config_in_one_line_with_exit_2(tmp_path,
     )
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr and str(f) in proc.stderr and proc.stdout == ""
-    assert [line for line in proc.stderr.splitlines() if "error:" in line] == [proc.stderr.splitlines()[-1]]
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert len(errors) == 1 and str(f) in errors[0], proc.stderr  # one error line, naming the file
 
 
 # ---- one observation layout ---------------------------------------------------------------------

@@ -248,8 +248,9 @@ def test_evaluate_cli_reports_a_malformed_trace_in_one_line_with_exit_2(tmp_path
         capture_output=True, text=True, cwd=ROOT, timeout=120,
     )
     assert proc.returncode == 2 and proc.stdout == "" and "Traceback" not in proc.stderr
-    last = proc.stderr.splitlines()[-1]
-    assert str(f) in last and "line 2" in last and "loss=2 is outside [0, 1]" in last
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert len(errors) == 1, proc.stderr
+    assert str(f) in errors[0] and "line 2" in errors[0] and "loss=2 is outside [0, 1]" in errors[0]
 
 
 # ---- pathloss ---------------------------------------------------------------------------------------
