@@ -192,7 +192,7 @@ class EnvStepsProgressBar(BaseCallback):
     SB3's own bar counts to the ``total_timesteps`` asked for, while ``learn`` stops at the first whole
     rollout at or past it; this bar's total is that rollout's end, so a finished run ends at 100%.
 
-    :param done: simulator steps done before this session (a resumed run)
+    :param done: simulator steps done before this invocation (a resumed run)
     :param total: simulator steps done at the end (whole rollouts)
     :param n_copies: env copies (one callback step = ``n_copies`` simulator steps)
     """

@@ -256,7 +256,7 @@ class RolloutCheckpoints(BaseCallback):
     :param every_timesteps: SB3 timesteps between checkpoints (0: only on Ctrl-C)
     :param n_agents: drones per copy (env steps = timesteps / N)
     :param state_fn: the run state to save with the model (see the module docstring)
-    :param interrupt: the deferred Ctrl-C of this session
+    :param interrupt: the deferred Ctrl-C of this invocation
     """
 
     def __init__(self, run_dir: Path, every_timesteps: int, n_agents: int, state_fn: Callable[[], dict[str, Any]],

@@ -231,7 +231,7 @@ def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | 
         "column counts every drone's action at every step, empty queues included, as the paper does.",
         "",
         "Notes: the paper's Latency-Greedy row is the release's bug (it read the wrong feature and always "
-        "offloaded to the cloud, hence its Cloud-Only numbers); ours is the working heuristic of SPEC 8, which "
+        "offloaded to the cloud, hence its Cloud-Only numbers); ours is the working heuristic (docs/simulator.md#heuristics), which "
         "on these slow links stays local almost always. "
         + ("Rows marked (ours) are this project's sb3-contrib additions (MaskablePPO with the env's action mask, "
            "RecurrentPPO), not in the paper. " if any(m in rows for m in VARIANTS) else "")

@@ -230,7 +230,7 @@ class PurgingTensorBoardFormat(TensorBoardOutputFormat):
 
 
 class RunLogger(Logger):
-    """SB3's ``Logger`` whose ``time/iterations`` counts the run's PPO iterations, not this session's
+    """SB3's ``Logger`` whose ``time/iterations`` counts the run's PPO iterations, not this invocation's
     (SB3's ``learn`` counts from 1 in each call)."""
 
     iteration_offset: int = 0

@@ -167,7 +167,7 @@ class TrainConfig:
     device: str = "cpu"
     """torch device"""
     torch_threads: int = 1
-    """torch threads of this process (1: steady timings on small nets, SB3-STACK.md trap 12)"""
+    """torch threads of this process (1: small networks gain nothing from more, and their timings stay steady)"""
     fast: bool = True
     """train with the fast path (fv_sb3.fast: the same math, random draws and floats as SB3, in about half the
     time); False: SB3's own rollout and update loops, and no process setting changed"""

@@ -1,4 +1,4 @@
-"""The evaluation protocol (SPEC 7) and its CLI, experiments/evaluate.py."""
+"""The evaluation protocol (docs/simulator.md#metrics) and its CLI, experiments/evaluate.py."""
 
 from __future__ import annotations
 

@@ -22,4 +22,4 @@ default:
   env_steps: 200000     # simulator steps (all drones act once), summed over env copies
   reward_mode: team     # team | own
   lstm_hidden_size: 64
-  # RecurrentPPO is slow with small minibatches (SB3-STACK.md trap 9): 4 minibatches per epoch
+  # RecurrentPPO is slow with small minibatches (its per-minibatch sequence handling dominates): 4 minibatches per epoch
