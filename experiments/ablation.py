@@ -77,6 +77,7 @@ from fv_sb3.io import atomic_write_text
 from fv_sb3.policy_spec import PolicySpecError, load_policy_spec
 from fv_sb3.record import compare_to_record
 from fv_sb3.reports import build_reports, recorded_bootstrap_reps, table3, write_csv
+from fv_sb3.runtime import configure_process
 from fv_sb3.train import METHODS
 
 DEFAULT_METHODS = "default"
@@ -324,6 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parse_args(argv)
     given = explicit_dests(parser, argv)
+    configure_process()  # this process is the suite's own (fv_sb3.runtime); its workers set it too
     try:
         grid = validate(args, given)
         jobs = select_jobs(args, grid, given)

@@ -38,6 +38,7 @@ from fv_sb3.cli import (
     settings_from,
 )
 from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
+from fv_sb3.runtime import configure_process
 from fv_sb3.train import TrainConfig, check_new_run, plan_resume, resolve, run_resume, train
 
 
@@ -78,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     ns = parser.parse_args(argv)
     args = dataclass_from_namespace(Args, ns)
+    configure_process()  # this process is the suite's own (fv_sb3.runtime)
     warnings.formatwarning = _one_line_warnings  # a skipped checkpoint or a version change: one line each
     warnings.simplefilter("always", CheckpointWarning)
     command = [sys.executable, *sys.argv] if argv is None else ["experiments/train.py", *argv]

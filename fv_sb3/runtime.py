@@ -4,8 +4,10 @@
   networks gain nothing from more, and the timings stay steady).
 - :func:`flush_denormal`: the CPU flushes denormal floats to zero for a block (the fast path's
   ``learn``; see :class:`fv_sb3.fast.FastOnPolicyMixin`).
-- :func:`configure_process`: what a worker process that the suite starts itself (the ablation's and the
-  tuning's pools) sets once, for its whole life.
+- :func:`configure_process`: what the suite's own processes (its command-line entry points, the ablation's
+  and the tuning's worker pools, the benchmarks) set once, for their whole life: torch's threads and
+  :func:`keep_freed_memory`. glibc's allocator settings cannot be read back, so they are never changed
+  in a process the suite does not own.
 
 Library calls such as :func:`fv_sb3.train.train` leave the caller's process as they found it.
 """
@@ -13,6 +15,7 @@ Library calls such as :func:`fv_sb3.train.train` leave the caller's process as t
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 from collections.abc import Iterator
 
@@ -51,11 +54,34 @@ def torch_threads(n: int | None) -> Iterator[None]:
             th.set_num_threads(previous)
 
 
+_MMAP_THRESHOLD_BYTES = 32 << 20  # glibc's documented maximum on 64-bit
+_TRIM_THRESHOLD_BYTES = 1 << 30
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # <malloc.h>
+
+
+def keep_freed_memory() -> bool:
+    """Ask glibc's allocator to keep freed memory in its heap instead of handing it back to the OS.
+
+    A PPO update frees and allocates the same few 100-300 KB tensors thousands of times a second; by
+    default glibc serves blocks above 128 KB with fresh ``mmap`` pages, so each allocation starts with
+    page faults. Process-wide and not restorable: only :func:`configure_process` calls it. Up to 1 GiB of
+    freed memory may stay resident.
+
+    :return: False where the C library is not glibc (nothing is changed)
+    """
+    try:
+        mallopt = ctypes.CDLL("libc.so.6").mallopt
+    except (OSError, AttributeError):
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_BYTES)) and bool(mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD_BYTES))
+
+
 def configure_process(torch_threads: int | None = None) -> None:
-    """What the suite's own worker processes set once at start: torch's threads, if given."""
+    """What the suite's own processes set once at start: :func:`keep_freed_memory`, and torch's threads if given."""
+    keep_freed_memory()
     if torch_threads is not None:
         os.environ.setdefault("OMP_NUM_THREADS", str(torch_threads))
         th.set_num_threads(torch_threads)
 
 
-__all__ = ["configure_process", "denormals_flushed", "flush_denormal", "torch_threads"]
+__all__ = ["configure_process", "denormals_flushed", "flush_denormal", "keep_freed_memory", "torch_threads"]

@@ -2,10 +2,23 @@
 
 from __future__ import annotations
 
+import platform
+
 import pytest
 import torch as th
 
-from fv_sb3.runtime import configure_process, denormals_flushed, flush_denormal, torch_threads
+from fv_sb3.runtime import (
+    configure_process,
+    denormals_flushed,
+    flush_denormal,
+    keep_freed_memory,
+    torch_threads,
+)
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="the allocator setting is glibc's")
+def test_keep_freed_memory_is_taken_by_glibc():
+    assert keep_freed_memory() is True
 
 
 @pytest.mark.parametrize("before", [True, False])
