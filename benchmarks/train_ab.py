@@ -7,9 +7,8 @@
 Pieces (attributes of :class:`fv_sb3.fast.FastOnPolicyMixin`, toggled on the model): ``flat_adam``,
 ``manual_mlp`` (off also turns off ``manual_loss``, ``defer_values`` and ``scripted_update``, which need it),
 ``manual_loss``, ``defer_values``, ``scripted_update``, ``flush_denormal``; and ``fast`` (the whole path).
-``allocator`` is not a piece of the suite: it measures what asking glibc to keep freed memory in its heap
-(``mallopt``: ``M_MMAP_THRESHOLD`` 32 MiB, ``M_TRIM_THRESHOLD`` 1 GiB, against glibc's 128 KiB defaults)
-would save.
+``allocator`` measures what :func:`fv_sb3.runtime.keep_freed_memory` (glibc keeps freed memory in its heap)
+saves against glibc's 128 KiB thresholds set explicitly (which also turns off glibc's adaptive threshold).
 
 Default mode: each run builds the same model (paper defaults, seed 0, one torch thread), sets the piece on
 or off and learns; runs alternate on, off, on, off... so the machine's drift hits both alike. Figures:
@@ -37,13 +36,12 @@ import time
 import torch as th
 from train_throughput import build, timed_learn  # this script's directory is on sys.path
 
-from fv_sb3.runtime import configure_process
+from fv_sb3.runtime import _M_MMAP_THRESHOLD, _M_TRIM_THRESHOLD, configure_process, keep_freed_memory
 
 PIECES = ("fast", "flat_adam", "manual_mlp", "manual_loss", "defer_values", "scripted_update", "flush_denormal")
 SWITCHES = (*PIECES, "allocator")
 
 _GLIBC_DEFAULT_BYTES = 128 * 1024
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # <malloc.h>
 
 
 def emit(name: str, value: float, unit: str, **extra) -> None:
@@ -51,10 +49,13 @@ def emit(name: str, value: float, unit: str, **extra) -> None:
 
 
 def set_allocator(keep_freed: bool) -> None:
-    """glibc's thresholds: freed memory kept in the heap (on) or glibc's defaults (off)."""
+    """glibc's thresholds: :func:`fv_sb3.runtime.keep_freed_memory` (on) or glibc's 128 KiB defaults (off)."""
+    if keep_freed:
+        keep_freed_memory()
+        return
     mallopt = ctypes.CDLL("libc.so.6").mallopt
-    mallopt(_M_MMAP_THRESHOLD, 32 << 20 if keep_freed else _GLIBC_DEFAULT_BYTES)
-    mallopt(_M_TRIM_THRESHOLD, 1 << 30 if keep_freed else _GLIBC_DEFAULT_BYTES)
+    mallopt(_M_MMAP_THRESHOLD, _GLIBC_DEFAULT_BYTES)
+    mallopt(_M_TRIM_THRESHOLD, _GLIBC_DEFAULT_BYTES)
 
 
 def set_switch(model, switch: str, on: bool) -> None:

@@ -66,6 +66,7 @@ from fv_sb3.baselines import HEURISTICS
 from fv_sb3.cli import (
     ShortUsageParser,
     add_dataclass_args,
+    apply_presets,
     dataclass_from_namespace,
     explicit_dests,
     field_docs,
@@ -142,10 +143,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser = build_parser()
     args = dataclass_from_namespace(Args, parser.parse_args(argv))
     if args.quick:
-        given = explicit_dests(parser, argv)
-        for k, v in QUICK.items():
-            if k not in given:
-                setattr(args, k, v)
+        apply_presets(args, parser, argv, QUICK)
     for name in NEGATED:
         setattr(args, name, not getattr(args, f"no_{name}"))
     return args

@@ -165,3 +165,13 @@ def output_file_problem(path: str | Path) -> str | None:
         return f"lies under {parent}, which is a file, not a folder"
     problem = output_dir_problem(parent)
     return None if problem is None else (f"lies under {parent}, which {problem}" if problem.startswith("is ") else problem)
+
+
+def apply_presets(args: Any, parser: argparse.ArgumentParser, argv: Sequence[str] | None,
+                  presets: Mapping[str, Any]) -> None:
+    """Set each of ``presets`` (option dest -> value) on ``args`` unless the command line ``argv`` gave that
+    option explicitly (:func:`explicit_dests`): a preset such as ``--quick`` never overrides the user."""
+    given = explicit_dests(parser, argv)
+    for name, value in presets.items():
+        if name not in given:
+            setattr(args, name, value)

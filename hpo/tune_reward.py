@@ -50,8 +50,8 @@ from fv_sb3 import tuning  # noqa: E402
 from fv_sb3.cli import (  # noqa: E402
     ShortUsageParser,
     add_dataclass_args,
+    apply_presets,
     dataclass_from_namespace,
-    explicit_dests,
     settings_from,
 )
 from fv_sb3.env import list_presets  # noqa: E402
@@ -110,10 +110,7 @@ def parse(argv: Sequence[str] | None = None) -> tuple[argparse.ArgumentParser, A
     argv = list(sys.argv[1:] if argv is None else argv)
     args = dataclass_from_namespace(Args, parser.parse_args(argv))
     if args.quick:
-        given = explicit_dests(parser, argv)
-        for name, value in QUICK.items():
-            if name not in given:
-                setattr(args, name, value)
+        apply_presets(args, parser, argv, QUICK)
     return parser, args
 
 

@@ -311,9 +311,6 @@ class FastOnPolicyMixin(_AlgoBase):
 
     # ---- update ------------------------------------------------------------------------------------
 
-    def _train_masks(self, buf) -> th.Tensor | None:
-        return None
-
     def _normalize_single_minibatch(self) -> bool:
         return True  # PPO skips advantage normalisation for minibatches of one; MaskablePPO does not
 
