@@ -62,10 +62,13 @@ from fv_sb3.ablation import (
     GridPlan,
     GridReport,
     Job,
+    base_method,
     build_grid,
+    config_row,
     load_results,
     mismatch_message,
     plan_grid,
+    recorded_configs,
     recorded_jobs,
     run_grid,
     study_dir,
@@ -103,7 +106,7 @@ class Args(AblationSettings):
     scenario: list[str] = field(default_factory=lambda: ["network_aware"])
     """training scenario(s), each its own study in <out>/<scenario>/ (fv_sb3.env.list_presets())"""
     methods: str = DEFAULT_METHODS
-    """comma-separated methods and groups: mappo, ippo, cppo, mappo_masked, mappo_lstm, any heuristic, or the groups learned (mappo,ippo,cppo), variants (mappo_masked,mappo_lstm), heuristics (all nine), default (learned + heuristics), all"""
+    """comma-separated methods and groups: mappo, ippo, cppo, mappo_masked, mappo_lstm, any heuristic, the groups learned (mappo,ippo,cppo), variants (mappo_masked,mappo_lstm), heuristics (all nine), default (learned + heuristics), all; or a configuration file NAME.yml (a hyperparameter YAML with a top-level method: key), trained as its own row <method>+NAME"""
     policy: list[str] = field(default_factory=list)
     """a policy of your own, package.module:Name (a class or factory called with no arguments, with obs_layout, reset(env, seed=None) and act(observations) as in fv_sb3.baselines), evaluated as a heuristic row named by its name attribute; repeatable"""
     seeds: str = "0-4"
@@ -140,7 +143,7 @@ class Args(AblationSettings):
     """edge and cloud capacity as the fleet grows (env option server_scaling): fixed (contention grows with N) or per_drone (capacity x N / 4); recorded in every job's settings (default: the preset's, fixed)"""
 
 
-NOT_FLAGS = ("eval_seed_base", "heuristic_seed", "eval_episodes_during_training", "n_envs", "env_overrides")
+NOT_FLAGS = ("eval_seed_base", "heuristic_seed", "eval_episodes_during_training", "n_envs", "env_overrides", "configs")
 """AblationSettings fields kept at the protocol's values on the command line."""
 NEGATED = ("fast",)
 """AblationSettings switches on by default, given on the command line as --no-<name> (Args.no_<name>)."""
@@ -182,21 +185,38 @@ def _bad(option: str, value: Any, allowed: str) -> OptionError:
     return OptionError(f"--{option.replace('_', '-')} {value!r} is not allowed; allowed: {allowed}")
 
 
-def expand_methods(spec: str) -> list[str]:
-    """Method names from ``--methods`` (groups expanded, order kept, duplicates dropped)."""
+def parse_methods(spec: str) -> tuple[list[str], dict[str, str]]:
+    """Row names from ``--methods`` (groups expanded, order kept, duplicates dropped), and each configuration
+    file's row ``<method>+<stem>`` -> the file."""
     groups = {"learned": list(LEARNED), "variants": list(VARIANTS), "heuristics": list(HEURISTICS),
               "default": [*LEARNED, *HEURISTICS], "all": [*LEARNED, *VARIANTS, *HEURISTICS]}
     out: list[str] = []
+    configs: dict[str, str] = {}
     for item in (s.strip() for s in spec.split(",") if s.strip()):
         if item in groups:
             out.extend(groups[item])
         elif item in METHODS or item in HEURISTICS:
             out.append(item)
+        elif item.endswith((".yml", ".yaml")):
+            try:
+                row = config_row(item)
+            except (ValueError, FileNotFoundError) as exc:
+                raise OptionError(f"--methods {item!r}: {exc}") from None
+            if configs.get(row, item) != item:
+                raise OptionError(f"--methods: {configs[row]!r} and {item!r} both make the row {row!r}; rename one file")
+            configs[row] = item
+            out.append(row)
         else:
-            raise _bad("methods", item, ", ".join([*METHODS, *HEURISTICS, *groups]) + " (comma-separated)")
+            raise _bad("methods", item, ", ".join([*METHODS, *HEURISTICS, *groups])
+                       + ", or a configuration file NAME.yml with a top-level method: (comma-separated)")
     if not out:
         raise _bad("methods", spec, "at least one method")
-    return list(dict.fromkeys(out))
+    return list(dict.fromkeys(out)), configs
+
+
+def expand_methods(spec: str) -> list[str]:
+    """Row names from ``--methods`` (groups expanded, order kept, duplicates dropped)."""
+    return parse_methods(spec)[0]
 
 
 def parse_seeds(spec: str) -> list[int]:
@@ -334,7 +354,11 @@ def validate(args: Args, given: set[str] | frozenset[str] = frozenset()) -> Grid
     if not args.ray_address.strip():
         raise _bad("ray_address", args.ray_address, "auto or the head node's HOST:PORT, e.g. 10.0.0.1:6379")
     studies = plan_studies(args, given)
-    methods = expand_methods(args.methods)
+    methods, configs = parse_methods(args.methods)
+    if args.report_only and "methods" not in given:  # the configuration rows of the record, with their files
+        for study in studies:
+            for sc in args.scenario:
+                configs = {**recorded_configs(study.out, sc), **configs}
     seeds = parse_seeds(args.seeds)
     cpus = os.cpu_count() or 1
     if not isinstance(args.jobs, int) or not 0 <= args.jobs <= max(cpus, 1) * 4:
@@ -356,13 +380,14 @@ def validate(args: Args, given: set[str] | frozenset[str] = frozenset()) -> Grid
     if args.hyperparams_file is not None and not Path(args.hyperparams_file).is_file():
         raise _bad("hyperparams", args.hyperparams_file, "an existing YAML file (a default: block, optional per-scenario blocks)")
     resolved = str(Path(args.hyperparams_file).resolve()) if args.hyperparams_file else None
-    settings = settings_from(AblationSettings, args, hyperparams_file=resolved)
+    settings = settings_from(AblationSettings, args, hyperparams_file=resolved, configs=configs)
     for m in methods:
-        for sc in args.scenario if m in METHODS else ():
+        for sc in args.scenario if base_method(m) in METHODS else ():
             try:
                 training_settings(m, sc, settings)
             except (ValueError, FileNotFoundError, yaml.YAMLError) as exc:
-                what = f"--hyperparams {args.hyperparams_file!r}" if args.hyperparams_file else f"the {m} hyperparameters"
+                what = (f"--methods {configs[m]!r}" if m in configs else f"--hyperparams {args.hyperparams_file!r}"
+                        if args.hyperparams_file else f"the {m} hyperparameters")
                 raise OptionError(f"{what} for method {m} on {sc}: {' '.join(str(exc).split())}") from None
     policies = load_policies(args.policy)
     transfers = {} if args.fleet_sizes.strip() else transfer_plan(args, args.scenario)

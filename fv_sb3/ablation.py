@@ -20,6 +20,10 @@ Folders, under ``<out>/<scenario>/`` (``scenario`` = the training scenario, i.e.
     runs/<heuristic>/result.json
     generalization/<method>_s<seed>__<eval scenario>/result.json
 
+A **configuration row** ``<method>+<name>`` trains ``method`` with the hyperparameters and env overrides
+of the YAML ``<name>.yml`` (:func:`config_row`, ``AblationSettings.configs``), beside the method's own
+row: a tuned configuration is its own row of the table, never a replacement of the paper's.
+
 **Settings.** :func:`job_settings` lists what defines a job's numbers: kind, method, scenario, seed,
 env overrides, the training budget ``env_steps`` and ``n_envs``, episodes and evaluation seed base,
 the resolved hyperparameters (with the hyperparameter file and its content hash, recorded but not
@@ -63,6 +67,7 @@ from fv_sb3.deploy import policy_from_model
 from fv_sb3.env.layout import EVAL_SEED_BASE, HEURISTIC_SEED_BASE
 from fv_sb3.env.presets import study_name
 from fv_sb3.evaluation import evaluate
+from fv_sb3.hyperparams import read_yaml
 from fv_sb3.io import atomic_write_json
 from fv_sb3.policy_spec import load_policy_spec
 from fv_sb3.runtime import configure_process, exit_with_parent
@@ -79,6 +84,7 @@ from fv_sb3.train import (
 
 __all__ = [
     "AblationSettings",
+    "CONFIG_MARK",
     "CorruptResult",
     "GridPlan",
     "GridReport",
@@ -87,14 +93,18 @@ __all__ = [
     "LEARNED",
     "SettingsMismatch",
     "VARIANTS",
+    "base_method",
     "build_grid",
     "code_version",
+    "config_row",
+    "hyperparams_file_of",
     "is_finished",
     "job_settings",
     "load_results",
     "mismatch_message",
     "plan_grid",
     "read_result",
+    "recorded_configs",
     "recorded_settings",
     "result_record",
     "run_grid",
@@ -150,6 +160,8 @@ class AblationSettings:
     env_overrides: dict[str, Any] = field(default_factory=dict)
     """env options every job trains and evaluates with on top of its scenario's preset (a fleet-size study's
     ``n_drones`` and ``server_scaling``); recorded in each job's settings"""
+    configs: dict[str, str] = field(default_factory=dict)
+    """row name of a configuration (``<method>+<name>``) -> its YAML, which replaces the method's own for that row"""
 
 
 @dataclass(frozen=True)
@@ -177,6 +189,45 @@ class Job:
         return s + (f" -> {self.eval_scenario}" if self.eval_scenario else f" @ {self.scenario}")
 
 
+CONFIG_MARK = "+"
+"""Joins a training method and a configuration's name in a row name: ``mappo+lean_battery``."""
+
+
+def base_method(method: str) -> str:
+    """The training method of a row: ``mappo`` for ``mappo`` and for the configuration row ``mappo+NAME``."""
+    return method.split(CONFIG_MARK, 1)[0]
+
+
+def config_row(path: str | Path) -> str:
+    """The row name of a configuration file, ``<method>+<file stem>``.
+
+    A configuration is a hyperparameter YAML (a ``default:`` block, optional per-scenario blocks and
+    ``env_overrides:``) with a top-level ``method:`` naming the training method.
+
+    :raises ValueError: the file is not YAML or names no training method
+    :raises FileNotFoundError: the file does not exist
+    """
+    data = read_yaml(path, "configuration file")
+    method = data.get("method") if isinstance(data, Mapping) else None
+    if method not in METHODS:
+        raise ValueError(f"configuration file {path}: method: {method!r} is not allowed; allowed: {', '.join(METHODS)} "
+                         "(a top-level key naming the method the file's hyperparameters train)")
+    return f"{method}{CONFIG_MARK}{Path(path).stem}"
+
+
+def hyperparams_file_of(method: str, st: AblationSettings) -> str | None:
+    """The YAML that replaces ``method``'s own: its configuration file for a configuration row, else
+    ``st.hyperparams_file`` (None: ``fv_sb3/hyperparams/<method>.yml``).
+
+    :raises ValueError: a configuration row whose file is not in ``st.configs``
+    """
+    if CONFIG_MARK not in method:
+        return st.hyperparams_file
+    if method not in st.configs:
+        raise ValueError(f"row {method!r} is a configuration: give its YAML file in --methods")
+    return st.configs[method]
+
+
 def study_dir(out: str | Path, scenario: str) -> Path:
     """The folder of one scenario's study under ``out``: the preset's name, ``mix_reference`` for a mixture
     (:func:`fv_sb3.env.presets.study_name`)."""
@@ -197,7 +248,8 @@ def build_grid(
 ) -> list[Job]:
     """Every job of the ablation, heuristics first (cheap), then train jobs seed-major, then transfers.
 
-    :param methods: learned methods (``fv_sb3.train.METHODS``) and heuristics (``HEURISTICS``), mixed
+    :param methods: learned methods (``fv_sb3.train.METHODS``), configuration rows (``mappo+NAME``) and
+        heuristics (``HEURISTICS``), mixed
     :param transfer_scenarios: training scenario -> scenarios its trained models are also evaluated on
     :param policies: the user's policies, table name -> ``package.module:Name`` (heuristic-kind jobs)
     """
@@ -211,7 +263,7 @@ def build_grid(
             jobs.append(Job("heuristic", name, sc, str(study_dir(out, sc) / "runs" / name), policy=spec))
         for s in seeds:
             for m in methods:
-                if m in METHODS:
+                if base_method(m) in METHODS:
                     jobs.append(Job("train", m, sc, str(train_folder(out, sc, m, s)), seed=s))
         for ev in (transfer_scenarios or {}).get(sc, ()):
             for m in methods:
@@ -220,7 +272,7 @@ def build_grid(
                     jobs.append(Job("heuristic", m, sc, str(folder), eval_scenario=ev))
         for s in seeds:
             for m in methods:
-                if m not in METHODS:
+                if base_method(m) not in METHODS:
                     continue
                 for ev in (transfer_scenarios or {}).get(sc, ()):
                     folder = study_dir(out, sc) / "generalization" / f"{m}_s{s}__{ev}"
@@ -253,19 +305,20 @@ def training_settings(method: str, scenario: str, st: AblationSettings) -> dict[
     :raises ValueError: a bad hyperparameter file or value (the message names the file)
     :raises FileNotFoundError: the hyperparameter file does not exist
     """
-    key = (method, scenario, st.env_steps, st.n_envs, st.hyperparams_file, st.fast, st.eval_seed_base,
+    file = hyperparams_file_of(method, st)
+    key = (method, scenario, st.env_steps, st.n_envs, file, st.fast, st.eval_seed_base,
            st.eval_episodes_during_training, json.dumps(st.env_overrides, sort_keys=True, default=str))
     if key not in _TRAINING_CACHE:
         cfg, hp = resolve(TrainConfig(
-            method=method, scenario=scenario, env_steps=st.env_steps, n_envs=st.n_envs,
-            hyperparams_file=st.hyperparams_file, fast=st.fast, eval_seed_base=st.eval_seed_base,
+            method=base_method(method), scenario=scenario, env_steps=st.env_steps, n_envs=st.n_envs,
+            hyperparams_file=file, fast=st.fast, eval_seed_base=st.eval_seed_base,
             eval_episodes=st.eval_episodes_during_training, run_dir="-", env_overrides=dict(st.env_overrides),
         ))
-        source = Path(st.hyperparams_file) if st.hyperparams_file else HYPERPARAMS_DIR / f"{method}.yml"
+        source = Path(file) if file else HYPERPARAMS_DIR / f"{method}.yml"
         _TRAINING_CACHE[key] = _plain({
             "env_overrides": dict(cfg.env_overrides), "env_steps": cfg.env_steps, "n_envs": cfg.n_envs,
             "hyperparams": dataclasses.asdict(hp), "fast": bool(cfg.fast),
-            "hyperparams_file": st.hyperparams_file, "hyperparams_sha256": _sha256(source),
+            "hyperparams_file": file, "hyperparams_sha256": _sha256(source),
         })
     return dict(_TRAINING_CACHE[key])
 
@@ -549,8 +602,8 @@ def _train_job(job: Job, st: AblationSettings) -> dict[str, Any]:
         else:
             how = "trained"
             cfg = TrainConfig(
-                method=job.method, scenario=job.scenario, env_steps=st.env_steps, seed=int(job.seed or 0),
-                run_dir=str(run_dir), n_envs=st.n_envs, hyperparams_file=st.hyperparams_file,
+                method=base_method(job.method), scenario=job.scenario, env_steps=st.env_steps, seed=int(job.seed or 0),
+                run_dir=str(run_dir), n_envs=st.n_envs, hyperparams_file=hyperparams_file_of(job.method, st),
                 eval_freq=st.eval_freq, eval_episodes=st.eval_episodes_during_training,
                 eval_seed_base=st.eval_seed_base, final_eval=False, checkpoint_freq=st.checkpoint_freq,
                 fast=st.fast, progress_bar=False, torch_threads=1, env_overrides=dict(st.env_overrides),
@@ -813,6 +866,22 @@ def load_results(out: str | Path, scenario: str, jobs: Sequence[Job] | None = No
         elif kind == "transfer":
             res["transfer"].setdefault(m, {}).setdefault(job["eval_scenario"], {})[int(job["seed"])] = data
     return res
+
+
+def recorded_configs(out: str | Path, scenario: str) -> dict[str, str]:
+    """Configuration row -> the YAML its recorded train results were made with (what ``--report-only`` reuses)."""
+    found: dict[str, str] = {}
+    for folder in _result_folders(Path(out), scenario, None):
+        try:
+            data = read_result(folder)
+        except CorruptResult:
+            continue
+        if data is None or CONFIG_MARK not in str(data["job"].get("method")):
+            continue
+        file = (data.get("settings") or {}).get("hyperparams_file")
+        if file:
+            found.setdefault(str(data["job"]["method"]), str(file))
+    return found
 
 
 def recorded_jobs(out: str | Path, scenario: str) -> list[dict[str, Any]]:

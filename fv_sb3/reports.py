@@ -73,6 +73,15 @@ DISPLAY = {
     "mappo_masked": "MAPPO + action mask (ours)", "mappo_lstm": "MAPPO + LSTM (ours)",
 }
 
+
+
+def display_name(method: str) -> str:
+    """A row's name in the tables: the paper's for its methods, ``<method's> [NAME]`` for a configuration row
+    ``<method>+NAME``, the row name itself otherwise."""
+    base, _, config = method.partition("+")
+    return DISPLAY.get(base, base) + f" [{config}]" if config else DISPLAY.get(method, method)
+
+
 # completion, reward mean, reward std, "median" latency, deadline violation, battery, local, edge, cloud
 PAPER_TABLE3: dict[str, tuple[float, ...]] = {
     "onboard": (83.3, -6693.2, 0.0, 1.2, 16.7, 92.0, 100, 0, 0),
@@ -196,7 +205,7 @@ def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | 
     md_rows = []
     for m, k in rows.items():
         p = PAPER_TABLE3.get(m)
-        name = DISPLAY.get(m, m) + f" `{m}`"
+        name = display_name(m) + f" `{m}`"
         reward = f"{k['episode_reward_mean']:.1f} ± {k['episode_reward_std']:.1f}"
         if p:
             reward += f" ({p[1]:g} ± {p[2]:g})"
@@ -247,7 +256,7 @@ def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | 
         lines += ["", "Against the release's MAPPO (133.5 reward, 68.5% completion): ours "
                   f"{k['episode_reward_mean']:.1f} reward ({'at least' if ok_r else 'below'} the release) and "
                   f"{k['completion_rate']:.1f}% completion ({'at least' if ok_c else 'below'} the release)"
-                  + (f"; best heuristic by reward: {DISPLAY.get(best_h, best_h)} at {heur[best_h]:.1f}"
+                  + (f"; best heuristic by reward: {display_name(best_h)} at {heur[best_h]:.1f}"
                      f" ({'below' if heur[best_h] < k['episode_reward_mean'] else 'NOT below'} MAPPO)." if best_h else ".")]
     return "\n".join(lines) + "\n", csv_rows
 
@@ -277,7 +286,7 @@ def stats_table(res: Mapping[str, Any], reps: int = 2000) -> tuple[str, list[dic
         rows = []
         for m, v in c["iqm"].items():
             p = c["poi"].get(m)
-            rows.append([DISPLAY.get(m, m) + f" `{m}`", f"{v['iqm']:.1f}", f"[{v['low']:.1f}, {v['high']:.1f}]",
+            rows.append([display_name(m) + f" `{m}`", f"{v['iqm']:.1f}", f"[{v['low']:.1f}, {v['high']:.1f}]",
                          f"{v['mean']:.1f}", f"{v['strata']}×{v['n'] // v['strata']}",
                          f"{p['poi']:.2f} [{p['low']:.2f}, {p['high']:.2f}]" if p else "—"])
             csv_rows.append({"metric": metric, "method": m, "iqm": v["iqm"], "iqm_low": v["low"], "iqm_high": v["high"],
@@ -376,7 +385,7 @@ def generalization_table(res: Mapping[str, Any], scenario: str) -> tuple[str, li
     for m in (*LEARNED, *VARIANTS):
         if m not in tr and m not in res["train"]:
             continue
-        cells = [DISPLAY.get(m, m) + f" `{m}`"]
+        cells = [display_name(m) + f" `{m}`"]
         for ev in cols:
             seeds = res["train"].get(m, {}) if ev == scenario else tr.get(m, {}).get(ev, {})
             if not seeds:
@@ -388,7 +397,7 @@ def generalization_table(res: Mapping[str, Any], scenario: str) -> tuple[str, li
                              **{kk: v for kk, v in _flatten(k).items() if kk not in ("policy", "scenario", "seeds")}})
         md_rows.append(cells)
     for m, by_ev in res.get("transfer_heuristic", {}).items():
-        cells = [DISPLAY.get(m, m) + f" `{m}` (heuristic, reference)"]
+        cells = [display_name(m) + f" `{m}` (heuristic, reference)"]
         for ev in cols:
             k = res["heuristic"].get(m, {}).get("kpis") if ev == scenario else by_ev.get(ev, {}).get("kpis")
             if not k:
@@ -468,7 +477,7 @@ def fig4_learning_curves(out: str | Path, scenario: str, methods: Sequence[str],
         n = data.shape[0]
         for j, ax in enumerate(axes):
             mean = data[:, :, j].mean(axis=0)
-            (line,) = ax.plot(steps, mean, label=f"{DISPLAY.get(m, m)} (n={n} seeds)")
+            (line,) = ax.plot(steps, mean, label=f"{display_name(m)} (n={n} seeds)")
             if n > 1:
                 half = sps.t.ppf(0.975, n - 1) * data[:, :, j].std(axis=0, ddof=1) / math.sqrt(n)
                 ax.fill_between(steps, mean - half, mean + half, alpha=0.2, color=line.get_color(), lw=0)
