@@ -1,0 +1,195 @@
+"""The completion-vs-battery trade-off of one study: every heuristic against every learned row, built from the
+saved results only.
+
+A learned row **dominates** a heuristic when it completes at least as many chunks, on time at least as
+often, on no more battery. :func:`build_tradeoff_report` reads an ablation study's ``result.json`` files
+(``<src>/<scenario>/runs/*``; nothing is trained or evaluated again) and writes into ``<out>/``:
+
+- ``tradeoff.csv``: one row per method: kind, seeds, episodes, and for each KPI of :data:`KPIS` its
+  mean with the 95% bootstrap CI (``<kpi>``, ``<kpi>_low``, ``<kpi>_high``), and whether the row is on
+  the learned Pareto front (completion against battery);
+- ``tradeoff.md``: for each heuristic the learned rows that dominate it, at two strengths:
+  **separated** (every interval clears the heuristic's: completion and on-time low ends above its high
+  ends, battery high end below its low end) and **by the means** only; a heuristic no learned row
+  dominates gets its nearest learned row and the shortfall, the largest gap in points over the three
+  KPIs; then the learned Pareto front;
+- ``tradeoff.png``: completion against battery usage, every row with its two intervals as error bars,
+  the learned Pareto front as a line.
+
+Intervals as in :mod:`fv_sb3.fleet`: a learned row's episodes are resampled by the two-stage
+stratified bootstrap (training seeds, then episodes within a seed), a heuristic's episodes by the
+ordinary bootstrap; the statistic is the mean; every resampling is seeded, so the same results give the
+same files byte for byte.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fv_sb3.ablation import load_results, study_dir
+from fv_sb3.io import atomic_path, atomic_write_text
+from fv_sb3.reports import display_name, method_rows, write_csv
+from fv_sb3.stats import stratified_bootstrap_ci
+
+__all__ = ["KPIS", "TradeoffError", "build_tradeoff_report", "dominance", "learned_front", "tradeoff_figure",
+           "tradeoff_rows", "tradeoff_table"]
+
+KPIS: dict[str, str] = {"completion_rate": "Completion %", "on_time_rate": "On-time %", "battery_usage": "Battery usage %"}
+"""The KPIs of the trade-off (0-100 scale) and their titles."""
+LOWER_IS_BETTER = ("battery_usage",)
+
+
+class TradeoffError(ValueError):
+    """A study folder without the results a trade-off report needs; the message names it."""
+
+
+def tradeoff_rows(src: str | Path, scenario: str, reps: int = 2000) -> list[dict[str, Any]]:
+    """One row per method of the study ``<src>/<scenario>/``, in table order, with means and 95% CIs.
+
+    :raises TradeoffError: the study holds no heuristic or no learned result
+    """
+    res = load_results(src, scenario)
+    if not res["heuristic"] or not res["train"]:
+        raise TradeoffError(f"{study_dir(src, scenario)}: a trade-off needs heuristic and learned results "
+                            f"(found {len(res['heuristic'])} heuristic, {len(res['train'])} learned rows); "
+                            f"run experiments/ablation.py --scenario {scenario} --out {src} first")
+    rows: list[dict[str, Any]] = []
+    for m in method_rows(res):
+        learned = m in res["train"]
+        results = [res["train"][m][s] for s in sorted(res["train"][m])] if learned else [res["heuristic"][m]]
+        row: dict[str, Any] = {"method": m, "kind": "learned" if learned else "heuristic",
+                               "seeds": len(results) if learned else 0,
+                               "episodes": sum(len(d["per_episode"]) for d in results)}
+        for kpi in KPIS:
+            strata = [np.array([float(e[kpi]) for e in d["per_episode"]]) for d in results]
+            lo, hi = stratified_bootstrap_ci(strata, statistic=np.mean, reps=reps, seed=0)
+            row.update({kpi: float(np.concatenate(strata).mean()), f"{kpi}_low": lo, f"{kpi}_high": hi})
+        rows.append(row)
+    front = set(learned_front(rows))
+    for r in rows:
+        r["pareto"] = r["method"] in front
+    return rows
+
+
+def _better(a: Mapping[str, Any], b: Mapping[str, Any], kpi: str) -> bool:
+    """``a``'s mean is at least as good as ``b``'s on ``kpi``."""
+    return a[kpi] <= b[kpi] if kpi in LOWER_IS_BETTER else a[kpi] >= b[kpi]
+
+
+def _separated(a: Mapping[str, Any], b: Mapping[str, Any], kpi: str) -> bool:
+    """``a``'s interval lies wholly on the better side of ``b``'s."""
+    return a[f"{kpi}_high"] < b[f"{kpi}_low"] if kpi in LOWER_IS_BETTER else a[f"{kpi}_low"] > b[f"{kpi}_high"]
+
+
+def shortfall(a: Mapping[str, Any], b: Mapping[str, Any]) -> float:
+    """The largest gap, in points, by which ``a``'s means fall short of ``b``'s over :data:`KPIS` (<= 0: ``a``
+    dominates ``b`` by the means)."""
+    return max((a[k] - b[k]) if k in LOWER_IS_BETTER else (b[k] - a[k]) for k in KPIS)
+
+
+def learned_front(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The learned rows no other learned row dominates on completion (max) and battery (min), by battery."""
+    learned = [r for r in rows if r["kind"] == "learned"]
+    front = [r for r in learned if not any(
+        o is not r and o["completion_rate"] >= r["completion_rate"] and o["battery_usage"] <= r["battery_usage"]
+        and (o["completion_rate"], o["battery_usage"]) != (r["completion_rate"], r["battery_usage"]) for o in learned)]
+    return [r["method"] for r in sorted(front, key=lambda r: r["battery_usage"])]
+
+
+def dominance(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """For each heuristic: the learned rows dominating it with separated intervals, those dominating it by the
+    means only, and the nearest learned row with its :func:`shortfall`."""
+    learned = [r for r in rows if r["kind"] == "learned"]
+    out = []
+    for h in (r for r in rows if r["kind"] == "heuristic"):
+        by_means = [r for r in learned if all(_better(r, h, k) for k in KPIS)]
+        separated = [r["method"] for r in by_means if all(_separated(r, h, k) for k in KPIS)]
+        nearest = min(learned, key=lambda r: shortfall(r, h))
+        out.append({"heuristic": h["method"], "separated": separated,
+                    "by_means": [r["method"] for r in by_means if r["method"] not in separated],
+                    "nearest": nearest["method"], "shortfall": shortfall(nearest, h)})
+    return out
+
+
+def _ci(r: Mapping[str, Any], kpi: str) -> str:
+    return f"{r[kpi]:.1f} [{r[f'{kpi}_low']:.1f}, {r[f'{kpi}_high']:.1f}]"
+
+
+def tradeoff_table(rows: Sequence[Mapping[str, Any]], scenario: str) -> str:
+    """The markdown report: the KPIs of every row, the dominance of each heuristic, the learned front."""
+    lines = [f"# Completion against battery on `{scenario}`", "",
+             "Means with 95% bootstrap intervals (learned rows: seeds x held-out episodes, stratified; heuristics: "
+             "their episodes). A learned row dominates a heuristic when its completion and on-time rates are at "
+             "least the heuristic's and its battery usage at most; *separated* when every interval clears the "
+             "heuristic's.", "",
+             "| Method | Completion % | On-time % | Battery usage % | n | learned front |",
+             "|---|---:|---:|---:|---:|---|"]
+    for r in rows:
+        n = f"{r['seeds']}x{r['episodes'] // max(r['seeds'], 1)}" if r["kind"] == "learned" else str(r["episodes"])
+        lines.append(f"| {display_name(r['method'])} `{r['method']}` | " + " | ".join(_ci(r, k) for k in KPIS)
+                     + f" | {n} | {'yes' if r['pareto'] else ''} |")
+    lines += ["", "## Each heuristic against the learned rows", "",
+              "| Heuristic | dominated, intervals separated | dominated by the means only | nearest learned row, shortfall (points) |",
+              "|---|---|---|---|"]
+    for d in dominance(rows):
+        sep = ", ".join(f"`{m}`" for m in d["separated"]) or "none"
+        means = ", ".join(f"`{m}`" for m in d["by_means"]) or "none"
+        near = "" if d["separated"] or d["by_means"] else f"`{d['nearest']}`, {d['shortfall']:.1f}"
+        lines.append(f"| {display_name(d['heuristic'])} `{d['heuristic']}` | {sep} | {means} | {near} |")
+    lines += ["", "The learned Pareto front (completion against battery, by the means), from least battery: "
+              + ", ".join(f"`{m}`" for m in learned_front(rows)) + "."]
+    return "\n".join(lines) + "\n"
+
+
+def tradeoff_figure(rows: Sequence[Mapping[str, Any]], scenario: str, path: str | Path) -> None:
+    """``path`` (PNG): completion against battery usage, every row with both intervals, the learned front."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(10, 7))
+    markers = "osD^v<>pPX*h"
+    for i, r in enumerate(rows):
+        learned = r["kind"] == "learned"
+        x, y = r["battery_usage"], r["completion_rate"]
+        xerr = [[x - r["battery_usage_low"]], [r["battery_usage_high"] - x]]
+        yerr = [[y - r["completion_rate_low"]], [r["completion_rate_high"] - y]]
+        ax.errorbar(x, y, xerr=xerr, yerr=yerr, fmt=markers[i % len(markers)], ms=8 if learned else 6, capsize=3,
+                    color=f"C{i % 10}", mfc=f"C{i % 10}" if learned else "white", lw=1.2,
+                    label=("" if learned else "heuristic: ") + display_name(r["method"]))
+    front = {r["method"]: r for r in rows}
+    pts = [front[m] for m in learned_front(rows)]
+    ax.plot([r["battery_usage"] for r in pts], [r["completion_rate"] for r in pts], color="black", lw=1, ls=":",
+            label="learned Pareto front")
+    ax.set_xlabel("battery usage % (lower is better)")
+    ax.set_ylabel("completion % (higher is better)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left", ncol=2, frameon=False)
+    ax.set_title(f"Completion against battery on {scenario}: mean and 95% bootstrap CI per row")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png", metadata={"Software": None})
+    plt.close(fig)
+
+
+def build_tradeoff_report(src: str | Path, out: str | Path, scenario: str, reps: int = 2000,
+                          figure: bool = True) -> dict[str, Path]:
+    """Write ``tradeoff.csv``, ``tradeoff.md`` and (``figure``) ``tradeoff.png`` into ``out``; return name -> path.
+
+    :raises TradeoffError: the study lacks heuristic or learned results
+    """
+    rows = tradeoff_rows(src, scenario, reps)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = {"csv": out / "tradeoff.csv", "md": out / "tradeoff.md"}
+    write_csv(written["csv"], rows)
+    atomic_write_text(written["md"], tradeoff_table(rows, scenario))
+    if figure:
+        written["png"] = out / "tradeoff.png"
+        tradeoff_figure(rows, scenario, written["png"])
+    return written

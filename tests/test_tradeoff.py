@@ -1,0 +1,77 @@
+"""The completion-vs-battery report: dominance at its two strengths, the learned front, the files built from a
+study's results byte for byte, and the script's option errors."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+from fv_sb3.tradeoff import KPIS, build_tradeoff_report, dominance, learned_front, shortfall
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "experiments" / "tradeoff.py"
+RECORD = ROOT / "reports"
+
+
+def _row(method: str, kind: str, completion: float, on_time: float, battery: float, half: float = 1.0) -> dict:
+    row = {"method": method, "kind": kind, "seeds": 5 if kind == "learned" else 0, "episodes": 50 if kind == "learned" else 30}
+    for k, v in zip(KPIS, (completion, on_time, battery)):
+        row.update({k: v, f"{k}_low": v - half, f"{k}_high": v + half})
+    return row
+
+
+def test_dominance_separates_clear_wins_from_wins_by_the_means():
+    rows = [
+        _row("mmde", "heuristic", 50, 49, 73),
+        _row("far", "learned", 55, 54, 70),    # every interval clears mmde's
+        _row("near", "learned", 51, 50, 72),   # better means, overlapping intervals
+        _row("hungry", "learned", 60, 60, 90),  # more completion on more battery: not a dominance
+    ]
+    (d,) = dominance(rows)
+    assert d["separated"] == ["far"] and d["by_means"] == ["near"]
+    assert shortfall(rows[3], rows[0]) == pytest.approx(17.0) and shortfall(rows[1], rows[0]) < 0
+    assert learned_front(rows) == ["far", "hungry"]  # near is dominated by far
+
+
+def test_an_undominated_heuristic_gets_its_nearest_learned_row():
+    rows = [_row("onboard", "heuristic", 65.7, 65.7, 99.7), _row("a", "learned", 60.5, 60.3, 91.4),
+            _row("b", "learned", 43.6, 43.1, 65.0)]
+    (d,) = dominance(rows)
+    assert d["separated"] == [] and d["by_means"] == [] and d["nearest"] == "a"
+    assert d["shortfall"] == pytest.approx(5.4)
+
+
+def test_the_report_of_the_record_is_rebuilt_byte_for_byte(tmp_path):
+    a = build_tradeoff_report(RECORD, tmp_path / "a", "paper_network_aware", reps=200)
+    b = build_tradeoff_report(RECORD, tmp_path / "b", "paper_network_aware", reps=200, figure=False)
+    assert a["csv"].read_bytes() == b["csv"].read_bytes() and a["md"].read_text() == b["md"].read_text()
+    text = a["md"].read_text()
+    assert "| Onboard-Only `onboard` | 65.7 [" in text and "The learned Pareto front" in text
+    assert a["png"].stat().st_size > 10_000
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("tradeoff_script", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--scenario", "moon"], "--scenario 'moon' is not allowed"),
+        (["--from", "{t}"], "holds no study of paper_network_aware"),
+        (["--bootstrap-reps", "0"], "--bootstrap-reps 0"),
+        (["--from", "{t}", "--scenario", "easy"], "holds no study of easy"),
+    ],
+)
+def test_bad_options_are_refused(argv, message, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        _script().main([a.format(t=tmp_path) for a in argv])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and message in err and len(err.strip().splitlines()) == 3
