@@ -28,6 +28,7 @@ from optuna.trial import TrialState
 from tuning_fakes import FakeObjective, load_script
 
 from fv_sb3 import tuning
+from fv_sb3.ablation import config_row
 from fv_sb3.env import make_config
 from fv_sb3.train import load_hyperparams
 from fv_sb3.tuning import storage as storage_mod
@@ -106,6 +107,7 @@ def test_rerun_continues_the_study_and_keeps_finished_trials(tmp_path, main):
     assert trials[0].params == tuning.DEFAULT_PARAMS  # trial 0: the paper's defaults
     best = yaml.safe_load((tmp_path / "best.yaml").read_text())
     load_hyperparams("mappo", file=tmp_path / "best.yaml")  # the --hyperparams format
+    assert config_row(tmp_path / "best.yaml") == "mappo+best"  # and a configuration row of the ablation
     make_config("network_aware", **best["env_overrides"])
     assert "Trial 0 is the paper's defaults" in (tmp_path / "summary.md").read_text()
 

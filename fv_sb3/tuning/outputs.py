@@ -29,10 +29,11 @@ __all__ = ["record_invocation", "trial_yaml", "write_outputs"]
 
 
 def trial_yaml(trial: FrozenTrial, method: str, scenario: str, header: str) -> str:
-    """The ``--hyperparams`` YAML of one trial: a full ``default:`` block and an ``env_overrides:`` mapping."""
+    """The ``--hyperparams`` YAML of one trial: the ``method:`` it trains (so that it is also a configuration row
+    of ``experiments/ablation.py --methods FILE``), a full ``default:`` block and an ``env_overrides:`` mapping."""
     hp = load_hyperparams(method, scenario, overrides=trial.user_attrs.get("hyperparams", {}))
     env = dict(trial.user_attrs.get("env_overrides", {}))
-    body = {"default": dataclasses.asdict(hp), "env_overrides": env}
+    body = {"method": method, "default": dataclasses.asdict(hp), "env_overrides": env}
     return header + yaml.safe_dump(body, sort_keys=False)
 
 
@@ -131,7 +132,8 @@ def write_outputs(study: optuna.Study, out: str | Path, settings: TuneSettings, 
 def _header(study: optuna.Study, t: FrozenTrial, names: Sequence[str]) -> str:
     vals = ", ".join(f"{n}={v:.4g}" for n, v in zip(names, t.values, strict=False))
     return (f"# Tuned by hpo/tune_reward.py: study {study.study_name!r}, trial {t.number} ({vals}).\n"
-            "# Use: python experiments/train.py --hyperparams best.yaml   (default: PPO hyperparameters, zoo format)\n"
+            "# Use: python experiments/train.py --hyperparams best.yaml   (default: PPO hyperparameters, zoo format),\n"
+            "# or as its own row: python experiments/ablation.py --methods default,best.yaml\n"
             "# env_overrides: the tuned reward weights (env options); the full-budget evaluation uses the default reward.\n")
 
 
