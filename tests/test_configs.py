@@ -5,18 +5,15 @@ rebuilds it from the record."""
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
+from tuning_fakes import load_script
 
 from fv_sb3.ablation import AblationSettings, base_method, build_grid, config_row, training_settings
 from fv_sb3.reports import display_name
 
-ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "experiments" / "ablation.py"
 CONFIG = """\
 method: mappo
 default:
@@ -26,13 +23,6 @@ env_overrides:
   battery_coef: 1.5
 """
 
-
-def _script():
-    spec = importlib.util.spec_from_file_location("ablation_script_configs", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _rows(path: Path) -> dict[str, dict[str, str]]:
@@ -70,7 +60,7 @@ def test_a_bad_configuration_file_is_refused_naming_it(text, message, tmp_path, 
     cfg = tmp_path / "bad.yml"
     cfg.write_text(text)
     with pytest.raises(SystemExit) as exc:
-        _script().main(["--methods", f"mappo,{cfg}", "--out", str(tmp_path / "o")])
+        load_script("experiments/ablation.py").main(["--methods", f"mappo,{cfg}", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and message in err and str(cfg) in err
     assert not (tmp_path / "o").exists()
@@ -81,7 +71,7 @@ def test_a_configuration_row_trains_beside_its_method_and_rebuilds_from_the_reco
     cfg.write_text(CONFIG)
     out = tmp_path / "r"
     common = ["--quick", "--seeds", "0", "--generalization", "none", "--no-figures", "--no-progress", "--out", str(out)]
-    mod = _script()
+    mod = load_script("experiments/ablation.py")
     assert mod.main(["--methods", f"onboard,mappo,{cfg}", "--jobs", "0", *common]) == 0
     root = out / "network_aware"
     rows = _rows(root / "table3.csv")

@@ -3,16 +3,14 @@ study's results byte for byte, and the script's option errors."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import pytest
+from tuning_fakes import load_script
 
 from fv_sb3.tradeoff import KPIS, build_tradeoff_report, dominance, learned_front, shortfall
 
 ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "experiments" / "tradeoff.py"
 RECORD = ROOT / "reports"
 
 
@@ -53,13 +51,6 @@ def test_the_report_of_the_record_is_rebuilt_byte_for_byte(tmp_path):
     assert a["png"].stat().st_size > 10_000
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location("tradeoff_script", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
 
 @pytest.mark.parametrize(
     ("argv", "message"),
@@ -72,6 +63,6 @@ def _script():
 )
 def test_bad_options_are_refused(argv, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
-        _script().main([a.format(t=tmp_path) for a in argv])
+        load_script("experiments/tradeoff.py").main([a.format(t=tmp_path) for a in argv])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and message in err and len(err.strip().splitlines()) == 3
