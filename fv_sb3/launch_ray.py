@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING, Any
 
 import ray
 
-from fv_sb3.ablation import AblationSettings, Job, has_checkpoint, run_job
+from fv_sb3.ablation import AblationSettings, Job, has_checkpoint, hyperparams_file_of, run_job
 from fv_sb3.io import atomic_write_bytes
 from fv_sb3.launch_files import pack_folder, rewrite_paths, unpack_folder
 from fv_sb3.runtime import configure_process, torch_threads
@@ -114,12 +114,14 @@ _CONFIGURED = False
 
 
 def run_task(job: Job, settings: AblationSettings, command: Sequence[str], folder: bytes | None = None,
-             model: bytes | None = None) -> dict[str, Any]:
+             model: bytes | None = None, hyperparams: tuple[str, bytes] | None = None) -> dict[str, Any]:
     """Run ``job`` in a temporary folder of this node and return its folder packed, paths rewritten.
 
     :param command: the driver's command line (``sys.executable`` first), recorded in ``command.txt``
     :param folder: the job's folder as it is on the driver (a train job's checkpoints, to resume from)
     :param model: a transfer job's trained model (``final_model.zip`` bytes)
+    :param hyperparams: a train job's hyperparameter or configuration file, ``(its path on the driver,
+        its bytes)``: the job reads a copy on this node and records the driver's path
     :return: ``{"status", "folder": bytes or None, "job_s", "task_s", "node", "host", "error", "traceback"}``
     """
     global _CONFIGURED
@@ -138,6 +140,16 @@ def run_task(job: Job, settings: AblationSettings, command: Sequence[str], folde
             atomic_write_bytes(dep / "train" / FINAL_MODEL, model)
         here = dataclasses.replace(job, folder=str(local), depends_on=str(dep) if job.depends_on else None)
         mapping = {str(local): job.folder, **({str(dep): str(job.depends_on)} if job.depends_on else {})}
+        if hyperparams is not None:
+            driver_path, data = hyperparams
+            copy = Path(tmp) / "inputs" / Path(driver_path).name
+            atomic_write_bytes(copy, data)
+            settings = dataclasses.replace(
+                settings, hyperparams_file=str(copy) if settings.hyperparams_file == driver_path else settings.hyperparams_file,
+                configs={row: str(copy) if f == driver_path else f for row, f in settings.configs.items()})
+            if local.is_dir():  # a resumed run's config.yml names the driver's path
+                rewrite_paths(local, {driver_path: str(copy)})
+            mapping[str(copy)] = driver_path
         t1 = time.perf_counter()
         try:
             with _command_line(command):
@@ -216,12 +228,17 @@ class RayLauncher:
         self.stats = RayStats()
         self._task = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(run_task)
 
-    def _inputs(self, j: Job) -> dict[str, bytes | None]:
+    def _inputs(self, j: Job, settings: AblationSettings) -> dict[str, Any]:
         if j.kind == "transfer" and j.depends_on:
             return {"model": (Path(j.depends_on) / "train" / FINAL_MODEL).read_bytes()}
-        if j.kind == "train" and has_checkpoint(Path(j.folder) / "train"):
-            return {"folder": pack_folder(j.folder)}
-        return {}
+        inputs: dict[str, Any] = {}
+        if j.kind == "train":
+            file = hyperparams_file_of(j.method, settings)
+            if file:
+                inputs["hyperparams"] = (file, Path(file).read_bytes())
+            if has_checkpoint(Path(j.folder) / "train"):
+                inputs["folder"] = pack_folder(j.folder)
+        return inputs
 
     def __call__(self, todo: list[Job], settings: AblationSettings, run: _GridRun) -> None:
         self.stats = RayStats(cpus=int(ray.cluster_resources().get("CPU", 0)))
@@ -237,7 +254,7 @@ class RayLauncher:
                         waiting.remove(j)
                         run.start(j)
                         try:
-                            inputs = self._inputs(j)
+                            inputs = self._inputs(j, settings)
                         except OSError as exc:
                             run.fail(j, f"{type(exc).__name__}: {exc}")
                             continue

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import tarfile
 import time
+import types
 from pathlib import Path
 
 import pytest
@@ -304,6 +305,30 @@ def test_a_failing_job_is_reported_with_its_traceback_and_the_others_finish(clus
     assert "grid: 2 ran, 0 skipped (finished before), 1 failed" in p.stdout
     assert (out / "network_aware" / "runs" / "onboard" / "result.json").is_file()
     assert not (out / "network_aware" / "runs" / "raises" / "result.json").exists()
+
+
+def test_a_configuration_file_travels_with_its_training_job(tmp_path, monkeypatch):
+    """The task trains from the file's bytes, not from its path (which does not exist where it runs here), and
+    its results record the driver's path."""
+    launch_ray = pytest.importorskip("fv_sb3.launch_ray")
+    from fv_sb3.ablation import AblationSettings, Job
+
+    fake_ray = types.SimpleNamespace(get_runtime_context=lambda: types.SimpleNamespace(get_node_id=lambda: "n0"),
+                                     util=types.SimpleNamespace(get_node_ip_address=lambda: "127.0.0.1"))
+    monkeypatch.setattr(launch_ray, "ray", fake_ray)
+    driver_path = str(tmp_path / "driver-only" / "lean.yml")  # never created
+    text = b"method: mappo\ndefault:\n  n_steps: 64\nenv_overrides:\n  battery_coef: 1.5\n"
+    job = Job("train", "mappo+lean", "network_aware", str(tmp_path / "out" / "runs" / "mappo+lean_s0"), seed=0)
+    settings = AblationSettings(env_steps=512, episodes=1, eval_freq=0, checkpoint_freq=0, configs={"mappo+lean": driver_path})
+    res = launch_ray.run_task(job, settings, [sys.executable, "ablation.py"], hyperparams=(driver_path, text))
+    assert res["status"] == "finished", res["traceback"]
+    unpack_folder(res["folder"], Path(job.folder))
+    recorded = json.loads((Path(job.folder) / "result.json").read_text())["settings"]
+    assert recorded["hyperparams_file"] == driver_path and recorded["env_overrides"] == {"battery_coef": 1.5}
+    assert recorded["hyperparams"]["n_steps"] == 64
+    assert f"hyperparams_file: {driver_path}" in (Path(job.folder) / "train" / "config.yml").read_text()
+    plain = launch_ray.run_task(job, settings, [sys.executable, "ablation.py"])  # without the bytes: the path is read
+    assert plain["status"] == "error" and "does not exist" in plain["error"]
 
 
 def _wait_for(cond, proc: subprocess.Popen, timeout: float = 240) -> None:
