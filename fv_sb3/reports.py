@@ -244,6 +244,10 @@ def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | 
         "on these slow links stays local almost always. "
         + ("Rows marked (ours) are this project's sb3-contrib additions (MaskablePPO with the env's action mask, "
            "RecurrentPPO), not in the paper. " if any(m in rows for m in VARIANTS) else "")
+        + ("Rows `<method>+NAME` are configuration rows: the method trained with the hyperparameters and env "
+           "overrides of the file NAME.yml its results record (docs/ablation.md#configuration-rows); a tuned reward "
+           "changes the training only, and every row is evaluated under the scenario's default reward. "
+           if any("+" in m for m in rows) else "")
         + ("The release's own MAPPO reference run gave 68.5% completion and 133.5 ± 58.0 reward (5 seeds × 10 "
            "episodes)." if scenario == "network_aware" else ""),
     ]
