@@ -39,6 +39,8 @@ of each run) and each trial run's folder with TensorBoard events under trials/tr
 from __future__ import annotations
 
 import argparse
+import os
+import socket
 import sys
 import time
 from collections.abc import Sequence
@@ -226,7 +228,8 @@ def main(argv: Sequence[str] | None = None, objective_factory: tuning.ObjectiveF
                              tune_ppo=args.tune in ("both", "ppo"), tensorboard=not args.no_tensorboard)
     spec = tuning.StudySpec(storage=storage, study_name=study_name, settings=settings, sampler=args.sampler,
                             pruner=pruner, n_startup_trials=args.n_startup_trials, seed=args.seed,
-                            n_trials_total=args.trials, timeout=args.timeout)
+                            n_trials_total=args.trials, timeout=args.timeout,
+                            invocation=f"{socket.gethostname()}:{os.getpid()}:{time.time():.6f}")
     launcher = None
     if args.launcher == "ray":
         from fv_sb3 import launch_ray  # Ray only with --launcher ray

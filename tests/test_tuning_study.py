@@ -7,7 +7,9 @@ killed. The last test trains for real.
 
 from __future__ import annotations
 
+import collections
 import functools
+import json
 import os
 import pwd
 import shutil
@@ -94,6 +96,21 @@ def test_two_worker_processes_share_one_sqlite_study(tmp_path, main):
     assert main("--trials", "6", "--n-jobs", "2", "--out", str(tmp_path), "--study-name", "s", sleep=0.2) == 0
     _check_all_trials_once(_load(tuning.default_storage(tmp_path), "s"), 6)
     assert (tmp_path / "best.yaml").exists() and (tmp_path / "summary.md").exists()
+
+
+def test_two_runs_sharing_a_study_each_count_their_own_trials(tmp_path):
+    """Two invocations of the script on one study at once: each records the trials it ran, not the study's growth."""
+    storage = tuning.default_storage(tmp_path)
+    args = ["--trials", "10", "--out", str(tmp_path), "--study-name", "s", "--no-tensorboard"]
+    first = subprocess.Popen(_cmd(*args, "--seed", "0", sleep=0.3), cwd=ROOT, stdout=subprocess.DEVNULL)
+    _wait_for(lambda: len(_load(storage, "s").trials) >= 2, "the first run's trials")
+    second = subprocess.run(_cmd(*args, "--seed", "1", sleep=0.3), cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert first.wait(timeout=120) == 0 and second.returncode == 0, second.stderr[-2000:]
+    runs = json.loads((tmp_path / "invocations.json").read_text())
+    trials = [t for t in _load(storage, "s").trials if t.state == TrialState.COMPLETE]
+    own = collections.Counter(t.user_attrs["invocation"] for t in trials)
+    assert len(runs) == 2 and sorted(r["ran"] for r in runs) == sorted(own.values())
+    assert sum(r["ran"] for r in runs) == len(trials) and min(own.values()) >= 1
 
 
 def test_rerun_continues_the_study_and_keeps_finished_trials(tmp_path, main):

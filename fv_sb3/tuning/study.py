@@ -140,12 +140,14 @@ def _worker_gone(owner: Any) -> bool:
 class _Owned:
     """The objective, recording first on each trial which process runs it (user attr ``worker``)."""
 
-    def __init__(self, objective) -> None:
+    def __init__(self, objective, invocation: str = "") -> None:
         self.objective = objective
         self.worker = _this_worker()
+        self.invocation = invocation
 
     def __call__(self, trial: optuna.Trial):
         trial.set_user_attr("worker", self.worker)
+        trial.set_user_attr("invocation", self.invocation)
         return self.objective(trial)
 
 
@@ -192,6 +194,9 @@ class StudySpec:
     n_trials_total: int = 50
     timeout: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    invocation: str = ""
+    """id of the run of the study that owns these workers (user attr ``invocation`` of each trial they run),
+    so that a run counts its own trials when other runs share the study"""
 
 
 def _load_for_worker(spec: StudySpec, worker: int) -> optuna.Study:
@@ -222,7 +227,7 @@ def worker_main(spec: StudySpec, worker: int, n_trials: int, objective_factory: 
     study = _load_for_worker(spec, worker)
     if n_trials <= 0:
         return
-    study.optimize(_Owned(objective_factory(spec.settings)), n_trials=n_trials, timeout=spec.timeout,
+    study.optimize(_Owned(objective_factory(spec.settings), spec.invocation), n_trials=n_trials, timeout=spec.timeout,
                    catch=(Exception,), callbacks=[StopAtTotal(spec.n_trials_total), _Progress(worker, spec.n_trials_total)],
                    gc_after_trial=True)
 
@@ -279,7 +284,7 @@ def run_study(spec: StudySpec, n_jobs: int = 1, objective_factory: ObjectiveFact
     :param objective_factory: builds each worker's objective from ``spec.settings`` (default
         :class:`Objective`); it must be picklable when ``n_jobs > 1``
     :param launcher: runs the ``n_jobs`` worker loops instead of this machine's processes (e.g. as Ray tasks)
-    :return: ``{"ran": trials run now, "finished": finished trials, "wall_s", "interrupted", "shares",
+    :return: ``{"ran": trials this run finished (other runs may share the study), "finished": finished trials, "wall_s", "interrupted", "shares",
         "worker_errors", "lost": numbers of the trials marked FAIL at start}``
     """
     study = _load_for_worker(spec, 0)
@@ -323,5 +328,7 @@ def run_study(spec: StudySpec, n_jobs: int = 1, objective_factory: ObjectiveFact
                 interrupted = True
                 _stop_workers(procs)
     after = count_finished(study)
-    return {"ran": after - before, "finished": after, "wall_s": time.perf_counter() - t0, "interrupted": interrupted,
+    ran = sum(_counts(t) for t in study.get_trials(deepcopy=False)
+              if t.user_attrs.get("invocation") == spec.invocation) if spec.invocation else after - before
+    return {"ran": ran, "finished": after, "wall_s": time.perf_counter() - t0, "interrupted": interrupted,
             "shares": shares, "worker_errors": failed, "lost": lost}
