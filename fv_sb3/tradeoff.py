@@ -14,7 +14,10 @@ often, on no more battery. :func:`build_tradeoff_report` reads an ablation study
   dominates gets its nearest learned row and the shortfall, the largest gap in points over the three
   KPIs; then the learned Pareto front;
 - ``tradeoff.png``: completion against battery usage, every row with its two intervals as error bars,
-  the learned Pareto front as a line.
+  the learned Pareto front as a line;
+- ``tradeoff_curves.png``: each learned row's held-out completion and battery usage during training
+  (``train/eval.csv`` of each seed, mean over seeds) against env steps, so that a budget past the
+  paper's shows whether the row still moves.
 
 Intervals as in :mod:`fv_sb3.fleet`: a learned row's episodes are resampled by the two-stage
 stratified bootstrap (training seeds, then episodes within a seed), a heuristic's episodes by the
@@ -24,6 +27,7 @@ same files byte for byte.
 
 from __future__ import annotations
 
+import csv
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -35,8 +39,8 @@ from fv_sb3.io import atomic_path, atomic_write_text
 from fv_sb3.reports import display_name, method_rows, write_csv
 from fv_sb3.stats import stratified_bootstrap_ci
 
-__all__ = ["KPIS", "TradeoffError", "build_tradeoff_report", "dominance", "learned_front", "tradeoff_figure",
-           "tradeoff_rows", "tradeoff_table"]
+__all__ = ["KPIS", "TradeoffError", "build_tradeoff_report", "curves_figure", "dominance", "learned_front",
+           "training_curves", "tradeoff_figure", "tradeoff_rows", "tradeoff_table"]
 
 KPIS: dict[str, str] = {"completion_rate": "Completion %", "on_time_rate": "On-time %", "battery_usage": "Battery usage %"}
 """The KPIs of the trade-off (0-100 scale) and their titles."""
@@ -119,7 +123,50 @@ def _ci(r: Mapping[str, Any], kpi: str) -> str:
     return f"{r[kpi]:.1f} [{r[f'{kpi}_low']:.1f}, {r[f'{kpi}_high']:.1f}]"
 
 
-def tradeoff_table(rows: Sequence[Mapping[str, Any]], scenario: str) -> str:
+CURVE_STEPS = (200_000, 500_000, 1_000_000, 2_000_000)
+"""Env steps at which ``tradeoff.md`` reads the held-out curves (those a row reached)."""
+
+
+def training_curves(src: str | Path, scenario: str, methods: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """Method -> ``{"steps", "completion_rate", "battery_usage", "seeds"}``: the held-out evaluations during
+    training, mean over the seeds that reached each step, from ``runs/<method>_s<seed>/train/eval.csv``."""
+    out: dict[str, dict[str, Any]] = {}
+    for m in methods:
+        by_step: dict[int, list[tuple[float, float]]] = {}
+        paths = sorted((study_dir(src, scenario) / "runs").glob(f"{m}_s*/train/eval.csv"))
+        paths = [p for p in paths if p.parent.parent.name[len(m) + 2:].isdigit()]  # runs of m itself, not m_<suffix>
+        for path in paths:
+            with path.open() as f:
+                for r in csv.DictReader(f):
+                    by_step.setdefault(int(float(r["env_steps"])), []).append(
+                        (float(r["completion_rate"]), float(r["battery_usage"])))
+        if by_step:
+            steps = sorted(by_step)
+            out[m] = {"steps": steps, "seeds": len(paths),
+                      "completion_rate": [float(np.mean([v[0] for v in by_step[s]])) for s in steps],
+                      "battery_usage": [float(np.mean([v[1] for v in by_step[s]])) for s in steps]}
+    return out
+
+
+def _curve_lines(curves: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    long = {m: c for m, c in curves.items() if c["steps"][-1] > CURVE_STEPS[0]}
+    if not long:
+        return []
+    lines = ["", "## Budgets past the paper's", "",
+             "Held-out completion / battery usage % during training (10 episodes on env seeds 10000 + i at each "
+             "evaluation, mean over seeds), at the env steps each row reached:", "",
+             "| Method | " + " | ".join(f"{s:,}" for s in CURVE_STEPS) + " |", "|---|" + "---:|" * len(CURVE_STEPS)]
+    for m, c in long.items():
+        cells = []
+        for s in CURVE_STEPS:
+            i = c["steps"].index(s) if s in c["steps"] else None
+            cells.append(f"{c['completion_rate'][i]:.1f} / {c['battery_usage'][i]:.1f}" if i is not None else "")
+        lines.append(f"| {display_name(m)} `{m}` | " + " | ".join(cells) + " |")
+    return lines
+
+
+def tradeoff_table(rows: Sequence[Mapping[str, Any]], scenario: str,
+                   curves: Mapping[str, Mapping[str, Any]] | None = None) -> str:
     """The markdown report: the KPIs of every row, the dominance of each heuristic, the learned front."""
     lines = [f"# Completion against battery on `{scenario}`", "",
              "Means with 95% bootstrap intervals (learned rows: seeds x held-out episodes, stratified; heuristics: "
@@ -142,7 +189,32 @@ def tradeoff_table(rows: Sequence[Mapping[str, Any]], scenario: str) -> str:
         lines.append(f"| {display_name(d['heuristic'])} `{d['heuristic']}` | {sep} | {means} | {near} |")
     lines += ["", "The learned Pareto front (completion against battery, by the means), from least battery: "
               + ", ".join(f"`{m}`" for m in learned_front(rows)) + "."]
+    lines += _curve_lines(curves or {})
     return "\n".join(lines) + "\n"
+
+
+def curves_figure(curves: Mapping[str, Mapping[str, Any]], scenario: str, path: str | Path) -> None:
+    """``path`` (PNG): held-out completion and battery usage against env steps (log axis), a line per learned row."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5))
+    for i, (m, c) in enumerate(curves.items()):
+        for ax, kpi in zip(axes, ("completion_rate", "battery_usage")):
+            ax.plot(c["steps"], c[kpi], color=f"C{i % 10}", lw=1.6, label=f"{display_name(m)} (n={c['seeds']})")
+    for ax, title in zip(axes, ("held-out completion %", "held-out battery usage %")):
+        ax.set_xscale("log")
+        ax.set_xlabel("env steps")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, frameon=False)
+    fig.suptitle(f"Learned rows on {scenario} during training (mean over seeds)")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png", metadata={"Software": None})
+    plt.close(fig)
 
 
 def tradeoff_figure(rows: Sequence[Mapping[str, Any]], scenario: str, path: str | Path) -> None:
@@ -186,10 +258,14 @@ def build_tradeoff_report(src: str | Path, out: str | Path, scenario: str, reps:
     rows = tradeoff_rows(src, scenario, reps)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    curves = training_curves(src, scenario, [r["method"] for r in rows if r["kind"] == "learned"])
     written = {"csv": out / "tradeoff.csv", "md": out / "tradeoff.md"}
     write_csv(written["csv"], rows)
-    atomic_write_text(written["md"], tradeoff_table(rows, scenario))
+    atomic_write_text(written["md"], tradeoff_table(rows, scenario, curves))
     if figure:
         written["png"] = out / "tradeoff.png"
         tradeoff_figure(rows, scenario, written["png"])
+        if curves:
+            written["curves_png"] = out / "tradeoff_curves.png"
+            curves_figure(curves, scenario, written["curves_png"])
     return written

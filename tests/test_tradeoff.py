@@ -8,7 +8,15 @@ from pathlib import Path
 import pytest
 from tuning_fakes import load_script
 
-from fv_sb3.tradeoff import KPIS, build_tradeoff_report, dominance, learned_front, shortfall
+from fv_sb3.tradeoff import (
+    KPIS,
+    build_tradeoff_report,
+    dominance,
+    learned_front,
+    shortfall,
+    tradeoff_table,
+    training_curves,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORD = ROOT / "reports"
@@ -66,3 +74,19 @@ def test_bad_options_are_refused(argv, message, tmp_path, capsys):
         load_script("experiments/tradeoff.py").main([a.format(t=tmp_path) for a in argv])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and message in err and len(err.strip().splitlines()) == 3
+
+
+def test_the_held_out_curves_read_each_rows_own_runs_and_report_long_budgets(tmp_path):
+    runs = tmp_path / "paper_network_aware" / "runs"
+    header = "env_steps,completion_rate,battery_usage\n"
+    for folder, rows in {"mappo_s0": [(200_000, 40, 60)], "mappo_s1": [(200_000, 44, 64)],
+                         "mappo+long_s0": [(200_000, 41, 61), (1_000_000, 50, 70), (2_000_000, 52, 71)]}.items():
+        (runs / folder / "train").mkdir(parents=True)
+        (runs / folder / "train" / "eval.csv").write_text(header + "".join(f"{s},{c},{b}\n" for s, c, b in rows))
+    curves = training_curves(tmp_path, "paper_network_aware", ["mappo", "mappo+long"])
+    assert curves["mappo"] == {"steps": [200_000], "seeds": 2, "completion_rate": [42.0], "battery_usage": [62.0]}
+    assert curves["mappo+long"]["steps"] == [200_000, 1_000_000, 2_000_000]
+    rows = [{**_row("mmde", "heuristic", 50, 49, 73), "pareto": False}, {**_row("mappo", "learned", 42, 41, 62), "pareto": True}]
+    text = tradeoff_table(rows, "paper_network_aware", curves)
+    assert "| MARL (FieldVision, MAPPO) [long] `mappo+long` | 41.0 / 61.0 |  | 50.0 / 70.0 | 52.0 / 71.0 |" in text
+    assert "`mappo` | 42.0 / 62.0" not in text  # a row that stopped at the paper's budget has no line there
