@@ -521,6 +521,8 @@ def plan_grid(jobs: Sequence[Job], settings: AblationSettings, overwrite: bool =
             if partial is None:  # a run folder without a readable config: nothing to resume from
                 plan.fresh.add(job.key)
             else:
+                if partial["method"] == base_method(job.method):  # the run records the method a row trains
+                    partial["method"] = job.method
                 diffs = settings_diff(partial, asked, partial=True)
         if diffs:
             plan.mismatched[job.key] = diffs

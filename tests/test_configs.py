@@ -11,7 +11,14 @@ from pathlib import Path
 import pytest
 from tuning_fakes import load_script
 
-from fv_sb3.ablation import AblationSettings, base_method, build_grid, config_row, training_settings
+from fv_sb3.ablation import (
+    AblationSettings,
+    base_method,
+    build_grid,
+    config_row,
+    plan_grid,
+    training_settings,
+)
 from fv_sb3.reports import display_name
 
 CONFIG = """\
@@ -81,6 +88,12 @@ def test_a_configuration_row_trains_beside_its_method_and_rebuilds_from_the_reco
     assert result["settings"]["hyperparams"]["n_steps"] == 64 and result["settings"]["method"] == "mappo+lean_battery"
     assert rows["mappo"]["episode_reward_mean"] != rows["mappo+lean_battery"]["episode_reward_mean"]
     assert "MARL (FieldVision, MAPPO) [lean_battery] `mappo+lean_battery`" in (root / "table3.md").read_text()
+    config_run = root / "runs" / "mappo+lean_battery_s0"
+    (config_run / "result.json").unlink()  # an interrupted configuration run resumes, it is not another method's
+    plan = plan_grid(build_grid(out, ["network_aware"], ["mappo+lean_battery"], [0]), AblationSettings(
+        env_steps=2048, episodes=3, heuristic_episodes=5, eval_freq=1024, checkpoint_freq=1024, configs={"mappo+lean_battery": str(cfg)}))
+    assert plan.mismatched == {} and [j.folder for j in plan.todo] == [str(config_run)]
+    assert mod.main(["--methods", f"onboard,mappo,{cfg}", "--jobs", "0", *common]) == 0
     before = (root / "table3.csv").read_text()
     (root / "table3.csv").unlink()
     assert mod.main(["--report-only", *common]) == 0  # the row's file comes from its recorded settings
