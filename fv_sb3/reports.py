@@ -386,7 +386,8 @@ def generalization_table(res: Mapping[str, Any], scenario: str) -> tuple[str, li
     order = [p for p in list_presets() if p in evals]
     cols = [scenario, *order]
     csv_rows, md_rows = [], []
-    for m in (*LEARNED, *VARIANTS):
+    extras = [m for m in dict.fromkeys([*res["train"], *tr]) if m not in (*LEARNED, *VARIANTS)]  # configuration rows
+    for m in (*LEARNED, *VARIANTS, *extras):
         if m not in tr and m not in res["train"]:
             continue
         cells = [display_name(m) + f" `{m}`"]

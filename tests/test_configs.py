@@ -77,7 +77,7 @@ def test_a_configuration_row_trains_beside_its_method_and_rebuilds_from_the_reco
     cfg = tmp_path / "lean_battery.yml"
     cfg.write_text(CONFIG)
     out = tmp_path / "r"
-    common = ["--quick", "--seeds", "0", "--generalization", "none", "--no-figures", "--no-progress", "--out", str(out)]
+    common = ["--quick", "--seeds", "0", "--generalization", "easy", "--no-figures", "--no-progress", "--out", str(out)]
     mod = load_script("experiments/ablation.py")
     assert mod.main(["--methods", f"onboard,mappo,{cfg}", "--jobs", "0", *common]) == 0
     root = out / "network_aware"
@@ -88,6 +88,8 @@ def test_a_configuration_row_trains_beside_its_method_and_rebuilds_from_the_reco
     assert result["settings"]["hyperparams"]["n_steps"] == 64 and result["settings"]["method"] == "mappo+lean_battery"
     assert rows["mappo"]["episode_reward_mean"] != rows["mappo+lean_battery"]["episode_reward_mean"]
     assert "MARL (FieldVision, MAPPO) [lean_battery] `mappo+lean_battery`" in (root / "table3.md").read_text()
+    assert {("mappo+lean_battery", "easy"), ("mappo", "easy")} <= {
+        (r["method"], r["eval_scenario"]) for r in csv.DictReader((root / "generalization.csv").open())}
     config_run = root / "runs" / "mappo+lean_battery_s0"
     (config_run / "result.json").unlink()  # an interrupted configuration run resumes, it is not another method's
     plan = plan_grid(build_grid(out, ["network_aware"], ["mappo+lean_battery"], [0]), AblationSettings(
