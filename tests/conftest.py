@@ -2,8 +2,17 @@
 
 from __future__ import annotations
 
+import signal
+
 import pytest
 import torch as th
+
+
+def pytest_configure(config):
+    """Let the tests that press Ctrl-C reach their processes: a suite started in the background (a shell's
+    ``cmd &``) inherits SIGINT ignored, and Python, then every process it starts, keeps it ignored."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture
