@@ -1,0 +1,67 @@
+train:
+  method: mappo
+  scenario: paper_network_aware
+  env_steps: 200000
+  seed: 1
+  run_dir: reports/paper_network_aware/runs/mappo+mo_t46_frugal_s1/train
+  n_envs: 8
+  env_overrides:
+    reward_local: 6.406284801657381
+    penalty_slow_drone: 1.8758090612233387
+    delay_coef: 1.2896489720606932
+    delay_cap: 5.2950632462875244
+    reward_offload: 13.440907383871815
+    priority_coef: 1.6903651054577176
+    wait_coef: 0.21308451877311813
+    cloud_cost: 1.8850356819855945
+    penalty_transfer_failed: 5.760593079286113
+    penalty_invalid: 0.21610173939850896
+    queue_coef: 0.4459593684485228
+    battery_coef: 0.18644881553918566
+    penalty_battery_empty: 3.0605618300552417
+    reward_task_complete: 14.700617569730397
+    penalty_deadline_miss: 26.853417002031854
+    w_latency: 0.37325840798605403
+    w_energy: 0.626741592013946
+  reward_mode: team
+  hyperparams: {}
+  hyperparams_file: reports/paper_network_aware/configs/mo_t46_frugal.yml
+  eval_freq: 20000
+  eval_episodes: 10
+  eval_seed_base: 10000
+  final_eval: false
+  checkpoint_freq: 50000
+  backend: native
+  device: cpu
+  torch_threads: 1
+  fast: true
+  progress_bar: false
+  tensorboard: true
+  verbose: 0
+hyperparams:
+  n_envs: 8
+  n_steps: 128
+  batch_size: 256
+  n_epochs: 4
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.02
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  actor_lr: 0.0003
+  critic_lr: 0.0005
+  lr_schedule: constant
+  normalize_advantage: true
+  normalize_value: true
+  actor_net:
+  - 128
+  - 128
+  critic_net:
+  - 256
+  - 256
+  ortho_init: true
+  target_kl: null
+  lstm_hidden_size: 64
+  env_steps: 200000
+  reward_mode: team
