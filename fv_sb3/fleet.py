@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from fv_sb3.ablation import load_results
-from fv_sb3.io import atomic_path, atomic_write_text
+from fv_sb3.io import atomic_write_png, atomic_write_text
 from fv_sb3.reports import DISPLAY, TABLE3_ORDER, learning_curves, write_csv
 from fv_sb3.stats import bootstrap_ci, stratified_bootstrap_ci
 
@@ -255,8 +255,7 @@ def fleet_figure(rows: Sequence[Mapping[str, Any]], scenario: str, path: str | P
     legend_ax.legend(handles, labels, loc="center", fontsize=9, frameon=False, title="learned: solid, heuristics: dashed")
     fig.suptitle(f"Fleet size on {scenario}: mean and 95% bootstrap CI (bands) per method")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100, format="png", metadata={"Software": None})
+    atomic_write_png(path, fig)
     plt.close(fig)
 
 

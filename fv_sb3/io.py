@@ -45,6 +45,13 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         tmp.write_bytes(data)
 
 
+def atomic_write_png(path: str | Path, fig: Any, dpi: int = 100) -> None:
+    """Write the matplotlib figure ``fig`` to ``path`` as a PNG, atomically and without the software tag, so
+    that the same figure gives the same bytes."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png", metadata={"Software": None})
+
+
 def atomic_write_text(path: str | Path, text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     atomic_write_bytes(path, text.encode("utf-8"))
@@ -62,4 +69,4 @@ def atomic_write_json(path: str | Path, data: Any, default: Callable[[Any], Any]
     atomic_write_text(path, json.dumps(data, indent=2, default=default))
 
 
-__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_json", "atomic_write_text"]
+__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_json", "atomic_write_png", "atomic_write_text"]
