@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from fv_sb3.ablation import LEARNED, VARIANTS, Job, load_results, study_dir
+from fv_sb3.ablation import CONFIG_MARK, LEARNED, VARIANTS, Job, base_method, load_results, study_dir
 from fv_sb3.baselines import make_policy
 from fv_sb3.env import list_presets, parallel_env
 from fv_sb3.env.layout import (
@@ -74,12 +74,13 @@ DISPLAY = {
 }
 
 
-
 def display_name(method: str) -> str:
     """A row's name in the tables: the paper's for its methods, ``<method's> [NAME]`` for a configuration row
     ``<method>+NAME``, the row name itself otherwise."""
-    base, _, config = method.partition("+")
-    return DISPLAY.get(base, base) + f" [{config}]" if config else DISPLAY.get(method, method)
+    if CONFIG_MARK not in method:
+        return DISPLAY.get(method, method)
+    base = base_method(method)
+    return DISPLAY.get(base, base) + f" [{method[len(base) + len(CONFIG_MARK):]}]"
 
 
 # completion, reward mean, reward std, "median" latency, deadline violation, battery, local, edge, cloud
@@ -247,7 +248,7 @@ def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | 
         + ("Rows `<method>+NAME` are configuration rows: the method trained with the hyperparameters and env "
            "overrides of the file NAME.yml its results record (docs/ablation.md#configuration-rows); a tuned reward "
            "changes the training only, and every row is evaluated under the scenario's default reward. "
-           if any("+" in m for m in rows) else "")
+           if any(CONFIG_MARK in m for m in rows) else "")
         + ("The release's own MAPPO reference run gave 68.5% completion and 133.5 ± 58.0 reward (5 seeds × 10 "
            "episodes)." if scenario == "network_aware" else ""),
     ]
@@ -436,30 +437,33 @@ def _plt():
     return plt
 
 
-def learning_curves(out: str | Path, scenario: str, method: str,
-                    seeds: Sequence[int] | None = None) -> tuple[np.ndarray, np.ndarray] | None:
-    """(env_steps, [seeds x evals] of reward and completion) from each seed's ``train/eval.csv``; None if absent.
+def learning_curves(out: str | Path, scenario: str, method: str, seeds: Sequence[int] | None = None,
+                    columns: Sequence[str] = ("episode_reward_mean", "completion_rate"),
+                    ) -> tuple[np.ndarray, np.ndarray] | None:
+    """(env_steps, [seeds x evals x columns]) from each seed's ``train/eval.csv``, at the steps every seed
+    reached; None if absent.
 
     :param seeds: the training seeds to read (default: every ``<method>_s<seed>`` folder)
+    :param columns: the ``eval.csv`` columns to read (default: reward and completion)
     """
     curves = []
     runs = study_dir(out, scenario) / "runs"
-    paths = (sorted(runs.glob(f"{method}_s*/train/eval.csv")) if seeds is None
-             else sorted(runs / f"{method}_s{s}" / "train" / "eval.csv" for s in seeds))
+    paths = (sorted(p for p in runs.glob(f"{method}_s*/train/eval.csv")
+                    if p.parent.parent.name[len(method) + 2:].isdigit())  # not the runs of a row <method>_s<suffix>
+             if seeds is None else sorted(runs / f"{method}_s{s}" / "train" / "eval.csv" for s in seeds))
     for path in paths:
         if not path.is_file():
             continue
         with path.open() as f:
             rows = list(csv.DictReader(f))
         if rows:
-            by_step = {int(float(r["env_steps"])): (float(r["episode_reward_mean"]), float(r["completion_rate"])) for r in rows}
-            curves.append(by_step)
+            curves.append({int(float(r["env_steps"])): tuple(float(r[c]) for c in columns) for r in rows})
     if not curves:
         return None
     steps = sorted(set.intersection(*(set(c) for c in curves)))
     if not steps:
         return None
-    data = np.array([[c[s] for s in steps] for c in curves])  # seeds x steps x 2
+    data = np.array([[c[s] for s in steps] for c in curves])  # seeds x steps x columns
     return np.array(steps), data
 
 

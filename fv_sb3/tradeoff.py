@@ -27,7 +27,6 @@ same files byte for byte.
 
 from __future__ import annotations
 
-import csv
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -35,8 +34,8 @@ from typing import Any
 import numpy as np
 
 from fv_sb3.ablation import load_results, study_dir
-from fv_sb3.io import atomic_path, atomic_write_text
-from fv_sb3.reports import display_name, method_rows, write_csv
+from fv_sb3.io import atomic_write_png, atomic_write_text
+from fv_sb3.reports import display_name, learning_curves, method_scores, write_csv
 from fv_sb3.stats import stratified_bootstrap_ci
 
 __all__ = ["KPIS", "TradeoffError", "build_tradeoff_report", "curves_figure", "dominance", "learned_front",
@@ -61,17 +60,15 @@ def tradeoff_rows(src: str | Path, scenario: str, reps: int = 2000) -> list[dict
         raise TradeoffError(f"{study_dir(src, scenario)}: a trade-off needs heuristic and learned results "
                             f"(found {len(res['heuristic'])} heuristic, {len(res['train'])} learned rows); "
                             f"run experiments/ablation.py --scenario {scenario} --out {src} first")
+    scores = {kpi: method_scores(res, kpi) for kpi in KPIS}  # method -> one array of episodes per seed
     rows: list[dict[str, Any]] = []
-    for m in method_rows(res):
+    for m, strata in scores["completion_rate"].items():
         learned = m in res["train"]
-        results = [res["train"][m][s] for s in sorted(res["train"][m])] if learned else [res["heuristic"][m]]
         row: dict[str, Any] = {"method": m, "kind": "learned" if learned else "heuristic",
-                               "seeds": len(results) if learned else 0,
-                               "episodes": sum(len(d["per_episode"]) for d in results)}
+                               "seeds": len(strata) if learned else 0, "episodes": sum(s.size for s in strata)}
         for kpi in KPIS:
-            strata = [np.array([float(e[kpi]) for e in d["per_episode"]]) for d in results]
-            lo, hi = stratified_bootstrap_ci(strata, statistic=np.mean, reps=reps, seed=0)
-            row.update({kpi: float(np.concatenate(strata).mean()), f"{kpi}_low": lo, f"{kpi}_high": hi})
+            lo, hi = stratified_bootstrap_ci(scores[kpi][m], statistic=np.mean, reps=reps, seed=0)
+            row.update({kpi: float(np.concatenate(scores[kpi][m]).mean()), f"{kpi}_low": lo, f"{kpi}_high": hi})
         rows.append(row)
     front = set(learned_front(rows))
     for r in rows:
@@ -129,22 +126,15 @@ CURVE_STEPS = (200_000, 500_000, 1_000_000, 2_000_000)
 
 def training_curves(src: str | Path, scenario: str, methods: Sequence[str]) -> dict[str, dict[str, Any]]:
     """Method -> ``{"steps", "completion_rate", "battery_usage", "seeds"}``: the held-out evaluations during
-    training, mean over the seeds that reached each step, from ``runs/<method>_s<seed>/train/eval.csv``."""
+    training, mean over seeds at the steps every seed reached (:func:`fv_sb3.reports.learning_curves`)."""
     out: dict[str, dict[str, Any]] = {}
     for m in methods:
-        by_step: dict[int, list[tuple[float, float]]] = {}
-        paths = sorted((study_dir(src, scenario) / "runs").glob(f"{m}_s*/train/eval.csv"))
-        paths = [p for p in paths if p.parent.parent.name[len(m) + 2:].isdigit()]  # runs of m itself, not m_<suffix>
-        for path in paths:
-            with path.open() as f:
-                for r in csv.DictReader(f):
-                    by_step.setdefault(int(float(r["env_steps"])), []).append(
-                        (float(r["completion_rate"]), float(r["battery_usage"])))
-        if by_step:
-            steps = sorted(by_step)
-            out[m] = {"steps": steps, "seeds": len(paths),
-                      "completion_rate": [float(np.mean([v[0] for v in by_step[s]])) for s in steps],
-                      "battery_usage": [float(np.mean([v[1] for v in by_step[s]])) for s in steps]}
+        lc = learning_curves(src, scenario, m, columns=("completion_rate", "battery_usage"))
+        if lc is not None:
+            steps, data = lc
+            out[m] = {"steps": [int(x) for x in steps], "seeds": int(data.shape[0]),
+                      "completion_rate": [float(v) for v in data[:, :, 0].mean(axis=0)],
+                      "battery_usage": [float(v) for v in data[:, :, 1].mean(axis=0)]}
     return out
 
 
@@ -212,8 +202,7 @@ def curves_figure(curves: Mapping[str, Mapping[str, Any]], scenario: str, path: 
     axes[0].legend(fontsize=7, frameon=False)
     fig.suptitle(f"Learned rows on {scenario} during training (mean over seeds)")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100, format="png", metadata={"Software": None})
+    atomic_write_png(path, fig)
     plt.close(fig)
 
 
@@ -244,8 +233,7 @@ def tradeoff_figure(rows: Sequence[Mapping[str, Any]], scenario: str, path: str 
     ax.legend(fontsize=7, loc="upper left", ncol=2, frameon=False)
     ax.set_title(f"Completion against battery on {scenario}: mean and 95% bootstrap CI per row")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100, format="png", metadata={"Software": None})
+    atomic_write_png(path, fig)
     plt.close(fig)
 
 
