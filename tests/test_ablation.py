@@ -306,9 +306,9 @@ def test_bad_options_are_refused_before_any_work(argv, message, tmp_path, capsys
 
 def test_method_groups_and_seed_ranges():
     mod = _script()
-    assert mod.expand_methods("default")[:3] == ["mappo", "ippo", "cppo"]
-    assert "mappo_lstm" in mod.expand_methods("all") and "mappo_lstm" not in mod.expand_methods("default")
-    assert mod.expand_methods("mappo,learned") == ["mappo", "ippo", "cppo"]
+    assert mod.parse_methods("default")[0][:3] == ["mappo", "ippo", "cppo"]
+    assert "mappo_lstm" in mod.parse_methods("all")[0] and "mappo_lstm" not in mod.parse_methods("default")[0]
+    assert mod.parse_methods("mappo,learned") == (["mappo", "ippo", "cppo"], {})
     assert mod.parse_seeds("0-2,7,1") == [0, 1, 2, 7]
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch as th
+from tuning_fakes import load_script
 
 pytest.importorskip("onnx", reason="the ONNX export needs onnx: pip install 'fv_sb3[onnx]'")
 pytest.importorskip("onnxruntime", reason="running an exported actor needs onnxruntime: pip install 'fv_sb3[onnx]'")
@@ -208,16 +209,6 @@ def _export_cli(*args: str) -> subprocess.CompletedProcess:
                           timeout=300)
 
 
-def _script_main(name: str):
-    """``experiments/<name>.py``'s ``main``, run in this process (its dataclass needs the module registered)."""
-    key = f"{name}_script"
-    if key not in sys.modules:
-        spec = importlib.util.spec_from_file_location(key, ROOT / "experiments" / f"{name}.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[key] = module
-        spec.loader.exec_module(module)
-    return sys.modules[key].main
-
 
 def test_export_refuses_cppo_with_one_line_and_exit_2(runs, tmp_path):
     res = _export_cli(str(_run_dir(runs, "cppo") / "final_model.zip"), "--out", str(tmp_path / "a.onnx"))
@@ -241,14 +232,14 @@ def test_export_refuses_bad_input_with_one_line_and_exit_2(case, needle, runs, t
             "no_out": [model],
             "bad_out": [model, "--out", str(tmp_path / "a.zip")],
             "runs_without_models": ["--runs", str(tmp_path), "--out", str(tmp_path / "actors")]}[case]
-    assert _script_main("export")(argv) == 2
+    assert load_script("experiments/export.py").main(argv) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and needle in err
     assert not list(tmp_path.glob("**/*.onnx"))
 
 
 def test_export_runs_writes_one_file_per_decentralized_run_and_skips_cppo(runs, actors, tmp_path, capsys):
-    assert _script_main("export")(["--runs", str(runs / SCENARIO), "--out", str(tmp_path / "actors")]) == 0
+    assert load_script("experiments/export.py").main(["--runs", str(runs / SCENARIO), "--out", str(tmp_path / "actors")]) == 0
     out = capsys.readouterr().out
     assert sorted(p.name for p in (tmp_path / "actors").iterdir()) == sorted(f"{m}_s0.onnx" for m in METHODS)
     assert "skipped" in out and "cppo_s0" in out
@@ -273,7 +264,7 @@ def test_evaluate_refuses_an_onnx_file_that_is_not_an_actor(content, needle, tmp
     if content is not None:
         bogus.write_bytes(_identity_graph() if content == "identity" else content)
     with pytest.raises(SystemExit) as exit_info:
-        _script_main("evaluate")(["--policy", str(bogus), "--episodes", "1"])
+        load_script("experiments/evaluate.py").main(["--policy", str(bogus), "--episodes", "1"])
     assert exit_info.value.code == 2 and needle in capsys.readouterr().err
 
 

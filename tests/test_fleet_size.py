@@ -4,7 +4,6 @@ the learners at N = 32, and the report across N (experiments/fleet_size.py, fv_s
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import os
 import subprocess
@@ -13,6 +12,7 @@ from pathlib import Path
 
 import pytest
 from pettingzoo.test import parallel_api_test
+from tuning_fakes import load_script
 
 from fv_sb3.env import ConfigError, list_presets, make_config, parallel_env
 from fv_sb3.env.config import REFERENCE_FLEET
@@ -23,16 +23,6 @@ from fv_sb3.train import TrainConfig, load_model, train
 
 ROOT = Path(__file__).resolve().parents[1]
 
-
-def _script(name: str):
-    """``experiments/<name>.py`` as a module (its dataclasses resolve their annotations through sys.modules)."""
-    key = f"{name}_script"
-    if key not in sys.modules:
-        spec = importlib.util.spec_from_file_location(key, ROOT / "experiments" / f"{name}.py")
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[key] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules[key]
 
 
 def _servers(env) -> dict[str, tuple[int, float]]:
@@ -129,7 +119,7 @@ def test_mappo_and_ippo_train_and_evaluate_at_32_drones(method, obs_dim, tmp_pat
 
 @pytest.mark.parametrize("spec, sizes", [("4,8,16,32", [4, 8, 16, 32]), ("8, 4,8", [8, 4]), ("", []), ("32", [32])])
 def test_fleet_sizes_parse(spec, sizes):
-    assert _script("ablation").parse_fleet_sizes(spec) == sizes
+    assert load_script("experiments/ablation.py").parse_fleet_sizes(spec) == sizes
 
 
 @pytest.mark.parametrize("argv, words", [
@@ -144,7 +134,7 @@ def test_fleet_sizes_parse(spec, sizes):
 def test_bad_fleet_options_are_refused_in_one_line_before_any_work(argv, words, tmp_path, capsys):
     out = tmp_path / "out"
     with pytest.raises(SystemExit) as e:
-        _script("ablation").main([*argv, "--out", str(out), "--methods", "mmde", "--compare-to", "none"])
+        load_script("experiments/ablation.py").main([*argv, "--out", str(out), "--methods", "mmde", "--compare-to", "none"])
     err = capsys.readouterr().err
     line = next(x for x in err.splitlines() if "error:" in x)
     assert e.value.code == 2 and "Traceback" not in err
@@ -162,7 +152,7 @@ TINY = ["--methods", "mappo,ippo,mmde,onboard", "--seeds", "0", "--env-steps", "
 def fleet_out(tmp_path_factory) -> Path:
     """A tiny fleet study, N = 4 and 8, run in this process."""
     out = tmp_path_factory.mktemp("fleet") / "runs"
-    assert _script("ablation").main(["--fleet-sizes", "4,8", *TINY, "--out", str(out)]) == 0
+    assert load_script("experiments/ablation.py").main(["--fleet-sizes", "4,8", *TINY, "--out", str(out)]) == 0
     return out
 
 
@@ -181,7 +171,7 @@ def test_each_fleet_size_is_its_own_study_recording_n(fleet_out):
 
 
 def test_a_rerun_of_the_fleet_study_skips_every_job(fleet_out, capsys):
-    assert _script("ablation").main(["--fleet-sizes", "4,8", *TINY, "--out", str(fleet_out)]) == 0
+    assert load_script("experiments/ablation.py").main(["--fleet-sizes", "4,8", *TINY, "--out", str(fleet_out)]) == 0
     out = capsys.readouterr().out
     assert out.count("grid: 0 ran, 4 skipped") == 2
 
@@ -189,7 +179,7 @@ def test_a_rerun_of_the_fleet_study_skips_every_job(fleet_out, capsys):
 def test_a_study_of_one_fleet_size_is_not_reused_for_another(fleet_out, capsys):
     # the N = 8 folder asked for as a study of the scenario's own fleet (N = 4): refused, naming n_drones
     with pytest.raises(SystemExit) as e:
-        _script("ablation").main([*TINY, "--out", str(fleet_out / "n8"), "--compare-to", "none"])
+        load_script("experiments/ablation.py").main([*TINY, "--out", str(fleet_out / "n8"), "--compare-to", "none"])
     line = next(x for x in capsys.readouterr().err.splitlines() if "error:" in x)
     assert e.value.code == 2 and "env_overrides.n_drones 8 (recorded)" in line
 
@@ -198,13 +188,13 @@ def test_report_only_rebuilds_each_fleet_study(fleet_out, capsys):
     table = fleet_out / "n8" / "network_aware" / "table3.csv"
     before = table.read_bytes()
     table.unlink()
-    assert _script("ablation").main(["--fleet-sizes", "4,8", *TINY, "--report-only", "--out", str(fleet_out)]) == 0
+    assert load_script("experiments/ablation.py").main(["--fleet-sizes", "4,8", *TINY, "--report-only", "--out", str(fleet_out)]) == 0
     assert table.read_bytes() == before
 
 
 def test_the_fleet_report_has_a_row_per_method_and_n_and_rebuilds_byte_for_byte(fleet_out, tmp_path):
     rep = tmp_path / "report"
-    script = _script("fleet_size")
+    script = load_script("experiments/fleet_size.py")
     assert script.main(["--from", str(fleet_out), "--out", str(rep), "--bootstrap-reps", "50"]) == 0
     with (rep / "fleet_size.csv").open() as f:
         rows = list(csv.DictReader(f))
@@ -241,7 +231,7 @@ def test_fleet_rows_take_the_bootstrap_replications_asked_for(fleet_out):
 def test_the_fleet_report_refuses_bad_input_in_one_line(argv, words, tmp_path, capsys):
     argv = [a.replace("{missing}", str(tmp_path / "nothing")) for a in argv]
     with pytest.raises(SystemExit) as e:
-        _script("fleet_size").main([*argv, "--out", str(tmp_path / "r")])
+        load_script("experiments/fleet_size.py").main([*argv, "--out", str(tmp_path / "r")])
     err = capsys.readouterr()
     assert e.value.code == 2 and err.out == ""
     line = next(x for x in err.err.splitlines() if "error:" in x)
