@@ -43,7 +43,7 @@ from fv_sb3.env.layout import (
     LATENCY_SCALE_MS,
 )
 from fv_sb3.evaluation import summarize
-from fv_sb3.io import atomic_write_text
+from fv_sb3.io import atomic_write_png, atomic_write_text
 from fv_sb3.stats import compare
 
 __all__ = [
@@ -502,8 +502,7 @@ def fig4_learning_curves(out: str | Path, scenario: str, methods: Sequence[str],
     axes[0].legend(fontsize=8)
     fig.suptitle(f"Fig. 4 ({scenario}): learning curves, mean and 95% t-interval over seeds ({episodes} held-out episodes per point)")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    atomic_write_png(path, fig, dpi=110)
     plt.close(fig)
     return True
 
@@ -553,8 +552,7 @@ def fig3_network(scenario: str, path: Path, seed: int = HEURISTIC_SEED_BASE) -> 
         a.set_xlabel("env step")
     fig.suptitle(f"Fig. 3 ({scenario}, env seed {seed}): network conditions read from the drones' observations")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    atomic_write_png(path, fig, dpi=110)
     plt.close(fig)
 
 

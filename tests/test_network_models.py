@@ -334,6 +334,9 @@ def test_fig3_draws_the_network_of_each_network_preset(scenario, tmp_path):
 
     tr = network_trace(scenario, seed=3, steps=60)
     assert tr["bandwidth"].shape == (60, 4) and np.isfinite(tr["bandwidth"]).all()
-    path = tmp_path / "fig3.png"
+    path, again = tmp_path / "fig3.png", tmp_path / "again" / "fig3.png"
     fig3_network(scenario, path, seed=3)
+    fig3_network(scenario, again, seed=3)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert again.read_bytes() == path.read_bytes()  # no software tag or timestamp: the same figure, the same bytes
+    assert list(tmp_path.rglob("*.tmp*")) == []
