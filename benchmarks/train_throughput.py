@@ -3,9 +3,11 @@
     python benchmarks/train_throughput.py                 # MAPPO at the paper budget, fast path then stock SB3
     python benchmarks/train_throughput.py --env-steps 40000   # shorter; wall time extrapolated too
     python benchmarks/train_throughput.py --only fast     # one variant (fast or stock)
+    python benchmarks/train_throughput.py --side-by-side  # both variants at once, one per core
 
-Variants, both run in the same process one after the other (the machine is shared and noisy: compare
-them by the ratio of one run):
+Variants, both run in the same process one after the other, or with ``--side-by-side`` at once in two
+processes (the machine is shared and drifts by tens of percent within minutes: compare them by the
+ratio of one run, and prefer the side-by-side one, where the drift hits both variants alike):
 
 - ``fast`` (the default of fv_sb3.train): :class:`fv_sb3.fast.FastCTDEPPO`;
 - ``stock``: ``TrainConfig(fast=False)``, i.e. :class:`fv_sb3.algorithms.CTDEPPO`: SB3's own
@@ -27,7 +29,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 
 def emit(name: str, value: float, unit: str, **extra) -> None:
@@ -109,16 +113,25 @@ def main() -> None:
     p.add_argument("--only", choices=("fast", "stock"), help="run one variant (default: fast, then stock SB3)")
     p.add_argument("--backend", default="native", choices=("native", "supersuit"), help="VecEnv backend of the MAPPO run")
     p.add_argument("--skip-vecenv", action="store_true", help="skip the VecEnv-only measurements")
+    p.add_argument("--side-by-side", action="store_true",
+                   help="run the fast and the stock variant at once, one process per core, so that the machine's "
+                        "drift hits both alike (needs 2 cores; the ratio is then tagged side_by_side)")
     a = p.parse_args()
+    if a.side_by_side and a.only:
+        p.error(f"--side-by-side runs both variants; it cannot be combined with --only {a.only}")
     if not a.skip_vecenv:
         for backend in ("native", "supersuit"):
             bench_vecenv(backend)
-    walls = {}
     variants = [a.only] if a.only else ["fast", "stock"]
-    for variant in variants:
-        walls[variant] = bench_mappo(a.env_steps, variant, a.backend)
+    if a.side_by_side:
+        with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {v: pool.submit(bench_mappo, a.env_steps, v, a.backend) for v in variants}
+            walls = {v: f.result() for v, f in futures.items()}
+    else:
+        walls = {v: bench_mappo(a.env_steps, v, a.backend) for v in variants}
     if "fast" in walls and "stock" in walls:
-        emit("mappo_fast_vs_stock_ratio", walls["fast"] / walls["stock"], "ratio", env_steps=a.env_steps, backend=a.backend)
+        emit("mappo_fast_vs_stock_ratio", walls["fast"] / walls["stock"], "ratio", env_steps=a.env_steps, backend=a.backend,
+             side_by_side=a.side_by_side)
 
 
 if __name__ == "__main__":

@@ -64,3 +64,22 @@ def test_update_profile_splits_the_update_by_op_and_function():
     assert {"mlp_backward", "adam_foreach"} <= functions
     ops = [r for r in rows if r["name"] == "profile_op_ms"]
     assert len(ops) == 3 and ops[0]["op"] in ("aten::mm", "aten::addmm")
+
+
+@pytest.mark.parametrize("mode", [[], ["--side-by-side"]])
+def test_train_throughput_reports_both_variants_and_their_ratio(mode):
+    out = subprocess.run([sys.executable, "benchmarks/train_throughput.py", "--skip-vecenv", "--env-steps", "2048", *mode],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300, check=True).stdout
+    rows = {r["name"]: r for r in map(json.loads, (line for line in out.splitlines() if line.startswith("{")))}
+    fast, stock = rows["mappo_paper_budget_wall_s_extrapolated"], rows["mappo_paper_budget_stock_wall_s_extrapolated"]
+    assert fast["variant"] == "fast" and stock["variant"] == "stock" and fast["agent_steps"] == stock["agent_steps"]
+    ratio = rows["mappo_fast_vs_stock_ratio"]
+    assert ratio["value"] == pytest.approx(fast["value"] / stock["value"], rel=1e-2)
+    assert ratio["side_by_side"] is bool(mode)
+
+
+def test_train_throughput_refuses_side_by_side_with_one_variant():
+    proc = subprocess.run([sys.executable, "benchmarks/train_throughput.py", "--side-by-side", "--only", "fast"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--side-by-side" in proc.stderr and "--only fast" in proc.stderr
+    assert "Traceback" not in proc.stderr
