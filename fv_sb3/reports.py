@@ -44,7 +44,7 @@ from fv_sb3.env.layout import (
 )
 from fv_sb3.evaluation import summarize
 from fv_sb3.io import atomic_write_png, atomic_write_text
-from fv_sb3.stats import compare
+from fv_sb3.stats import bootstrap_diff_ci, compare
 
 __all__ = [
     "DISPLAY",
@@ -376,8 +376,9 @@ def c0_high(c: Mapping[str, Any]) -> float:
     return float(c["iqm"].get("mappo", {}).get("high", math.nan))
 
 
-def generalization_table(res: Mapping[str, Any], scenario: str) -> tuple[str, list[dict[str, Any]]]:
-    """Each learned method trained on ``scenario``, evaluated on the other presets (reward and completion)."""
+def generalization_table(res: Mapping[str, Any], scenario: str, reps: int = 2000) -> tuple[str, list[dict[str, Any]]]:
+    """Each learned method trained on ``scenario``, evaluated on the other presets (reward and completion), then
+    its reward against each reference heuristic's (:func:`reference_gaps`; ``reps`` bootstrap resamples)."""
     tr = res["transfer"]
     if not tr:
         return "", []
@@ -413,6 +414,8 @@ def generalization_table(res: Mapping[str, Any], scenario: str) -> tuple[str, li
             csv_rows.append({"method": m, "train_scenario": "", "eval_scenario": ev, "seeds": 0,
                              **{kk: v for kk, v in _flatten(k).items() if kk not in ("policy", "scenario", "seeds")}})
         md_rows.append(cells)
+    learned_rows = [m for m in (*LEARNED, *VARIANTS, *extras) if m in tr or m in res["train"]]
+    gaps = reference_gaps(res, scenario, cols, learned_rows, reps)
     text = "\n".join([
         f"# Generalization: policies trained on `{scenario}`",
         "",
@@ -421,8 +424,55 @@ def generalization_table(res: Mapping[str, Any], scenario: str) -> tuple[str, li
         f"heuristic reference row (no training) uses its 30-episode protocol (env seeds {HEURISTIC_SEED_BASE} + i) on each preset.",
         "",
         _md_table(["Method (trained on " + scenario + ")", *[f"`{c}`" for c in cols]], md_rows),
+        *gaps,
     ])
     return text + "\n", csv_rows
+
+
+def reference_gaps(res: Mapping[str, Any], scenario: str, cols: Sequence[str], learned: Sequence[str],
+                   reps: int = 2000) -> list[str]:
+    """The generalization table's second part: each learned row's episode reward minus each reference heuristic's, per preset.
+
+    Each cell is the difference of the means with its 95% percentile-bootstrap interval, the training
+    seeds' mean rewards (one value per seed) resampled against the heuristic's episodes
+    (:func:`fv_sb3.stats.bootstrap_diff_ci`, seed 0). The last two columns count the cells (the training
+    scenario's included) where the learned mean is at least the heuristic's, and where the whole interval
+    lies above zero.
+
+    :return: the Markdown lines (none without a reference heuristic)
+    """
+    lines: list[str] = []
+    for h, by_ev in res.get("transfer_heuristic", {}).items():
+        rows = []
+        for m in learned:
+            cells, at_least, above, n = [f"`{m}`"], 0, 0, 0
+            for ev in cols:
+                seeds = res["train"].get(m, {}) if ev == scenario else res["transfer"].get(m, {}).get(ev, {})
+                ref = res["heuristic"].get(h) if ev == scenario else by_ev.get(ev)
+                if not seeds or not ref:
+                    cells.append("—")
+                    continue
+                mine = [float(np.mean([e["episode_reward"] for e in seeds[s]["per_episode"]])) for s in sorted(seeds)]
+                theirs = [float(e["episode_reward"]) for e in ref["per_episode"]]
+                diff = float(np.mean(mine) - np.mean(theirs))
+                low, high = bootstrap_diff_ci(mine, theirs, reps=reps, seed=0)
+                mark = "▲" if low > 0 else "▼" if high < 0 else "·"
+                cells.append(f"{diff:+.0f} [{low:+.0f}, {high:+.0f}] {mark}")
+                n += 1
+                at_least += diff >= 0
+                above += low > 0
+            rows.append([*cells, f"{at_least} of {n}", f"{above} of {n}"])
+        lines += [
+            "",
+            f"## Against {display_name(h)} (`{h}`)",
+            "",
+            f"Episode reward, learned minus `{h}`: difference of the means [95% bootstrap interval: the training "
+            "seeds' mean rewards resampled against the heuristic's episodes]. ▲ the interval lies above zero, "
+            "▼ below, · it contains zero.",
+            "",
+            _md_table(["Method", *[f"`{c}`" for c in cols], "mean ≥", "▲"], rows),
+        ]
+    return lines
 
 
 # ---- figures ------------------------------------------------------------------------------------
@@ -592,7 +642,7 @@ def build_reports(out: str | Path, scenario: str, settings: Mapping[str, Any] | 
         atomic_write_text(root / "stats.md", md)
         write_csv(root / "stats.csv", rows)
         written.update(stats_md=root / "stats.md", stats_csv=root / "stats.csv")
-    md, rows = generalization_table(res, scenario)
+    md, rows = generalization_table(res, scenario, reps)
     if rows:
         atomic_write_text(root / "generalization.md", md)
         write_csv(root / "generalization.csv", rows)
