@@ -214,7 +214,6 @@ def parse_methods(spec: str) -> tuple[list[str], dict[str, str]]:
     return list(dict.fromkeys(out)), configs
 
 
-
 def parse_seeds(spec: str) -> list[int]:
     """Seeds from ``--seeds``: ``0-4``, ``0,1,7`` or a mix ``0-2,9``."""
     seeds: list[int] = []

@@ -389,12 +389,11 @@ def generalization_table(res: Mapping[str, Any], scenario: str, reps: int = 2000
     cols = [scenario, *order]
     csv_rows, md_rows = [], []
     extras = [m for m in dict.fromkeys([*res["train"], *tr]) if m not in (*LEARNED, *VARIANTS)]  # configuration rows
-    for m in (*LEARNED, *VARIANTS, *extras):
-        if m not in tr and m not in res["train"]:
-            continue
+    learned_rows = [m for m in (*LEARNED, *VARIANTS, *extras) if m in tr or m in res["train"]]
+    for m in learned_rows:
         cells = [display_name(m) + f" `{m}`"]
         for ev in cols:
-            seeds = res["train"].get(m, {}) if ev == scenario else tr.get(m, {}).get(ev, {})
+            seeds = _learned_cell(res, m, ev, scenario)
             if not seeds:
                 cells.append("—")
                 continue
@@ -403,18 +402,17 @@ def generalization_table(res: Mapping[str, Any], scenario: str, reps: int = 2000
             csv_rows.append({"method": m, "train_scenario": scenario, "eval_scenario": ev, "seeds": k["seeds"],
                              **{kk: v for kk, v in _flatten(k).items() if kk not in ("policy", "scenario", "seeds")}})
         md_rows.append(cells)
-    for m, by_ev in res.get("transfer_heuristic", {}).items():
+    for m in res.get("transfer_heuristic", {}):
         cells = [display_name(m) + f" `{m}` (heuristic, reference)"]
         for ev in cols:
-            k = res["heuristic"].get(m, {}).get("kpis") if ev == scenario else by_ev.get(ev, {}).get("kpis")
-            if not k:
+            kpis = (_heuristic_cell(res, m, ev, scenario) or {}).get("kpis")
+            if not kpis:
                 cells.append("—")
                 continue
-            cells.append(f"{k['episode_reward_mean']:.0f} ± {k['episode_reward_std']:.0f} / {k['completion_rate']:.1f}%")
+            cells.append(f"{kpis['episode_reward_mean']:.0f} ± {kpis['episode_reward_std']:.0f} / {kpis['completion_rate']:.1f}%")
             csv_rows.append({"method": m, "train_scenario": "", "eval_scenario": ev, "seeds": 0,
-                             **{kk: v for kk, v in _flatten(k).items() if kk not in ("policy", "scenario", "seeds")}})
+                             **{kk: v for kk, v in _flatten(kpis).items() if kk not in ("policy", "scenario", "seeds")}})
         md_rows.append(cells)
-    learned_rows = [m for m in (*LEARNED, *VARIANTS, *extras) if m in tr or m in res["train"]]
     gaps = reference_gaps(res, scenario, cols, learned_rows, reps)
     text = "\n".join([
         f"# Generalization: policies trained on `{scenario}`",
@@ -427,6 +425,16 @@ def generalization_table(res: Mapping[str, Any], scenario: str, reps: int = 2000
         *gaps,
     ])
     return text + "\n", csv_rows
+
+
+def _learned_cell(res: Mapping[str, Any], method: str, ev: str, scenario: str) -> Mapping[int, Any]:
+    """Seed -> result of a learned row on ``ev``: its own evaluation on the training ``scenario``, else its transfer."""
+    return res["train"].get(method, {}) if ev == scenario else res["transfer"].get(method, {}).get(ev, {})
+
+
+def _heuristic_cell(res: Mapping[str, Any], method: str, ev: str, scenario: str) -> Mapping[str, Any] | None:
+    """The result of a reference heuristic on ``ev`` (its own protocol on the training ``scenario``), or None."""
+    return res["heuristic"].get(method) if ev == scenario else res["transfer_heuristic"].get(method, {}).get(ev)
 
 
 def reference_gaps(res: Mapping[str, Any], scenario: str, cols: Sequence[str], learned: Sequence[str],
@@ -442,13 +450,12 @@ def reference_gaps(res: Mapping[str, Any], scenario: str, cols: Sequence[str], l
     :return: the Markdown lines (none without a reference heuristic)
     """
     lines: list[str] = []
-    for h, by_ev in res.get("transfer_heuristic", {}).items():
+    for h in res.get("transfer_heuristic", {}):
         rows = []
         for m in learned:
             cells, at_least, above, n = [f"`{m}`"], 0, 0, 0
             for ev in cols:
-                seeds = res["train"].get(m, {}) if ev == scenario else res["transfer"].get(m, {}).get(ev, {})
-                ref = res["heuristic"].get(h) if ev == scenario else by_ev.get(ev)
+                seeds, ref = _learned_cell(res, m, ev, scenario), _heuristic_cell(res, h, ev, scenario)
                 if not seeds or not ref:
                     cells.append("—")
                     continue

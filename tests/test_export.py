@@ -209,7 +209,6 @@ def _export_cli(*args: str) -> subprocess.CompletedProcess:
                           timeout=300)
 
 
-
 def test_export_refuses_cppo_with_one_line_and_exit_2(runs, tmp_path):
     res = _export_cli(str(_run_dir(runs, "cppo") / "final_model.zip"), "--out", str(tmp_path / "a.onnx"))
     assert res.returncode == 2 and "Traceback" not in res.stderr

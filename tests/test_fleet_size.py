@@ -24,7 +24,6 @@ from fv_sb3.train import TrainConfig, load_model, train
 ROOT = Path(__file__).resolve().parents[1]
 
 
-
 def _servers(env) -> dict[str, tuple[int, float]]:
     return {"edge": (env._edge.slots, env._edge.max_load), "cloud": (env._cloud.slots, env._cloud.max_load)}
 
