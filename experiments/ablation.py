@@ -47,6 +47,7 @@ import dataclasses
 import json
 import os
 import platform
+import shlex
 import sys
 import time
 from dataclasses import dataclass, field
@@ -54,6 +55,10 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+
+from fv_sb3.machine import apply_math_mode, math_mode, mode_problem
+
+apply_math_mode()  # --portable-math or FV_PORTABLE_MATH=1 takes effect before torch loads (fv_sb3.machine)
 
 from fv_sb3.ablation import (
     LEARNED,
@@ -431,6 +436,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parse_args(argv)
     given = explicit_dests(parser, argv)
+    if (problem := mode_problem(args.portable_math)) is not None:
+        parser.error(problem)
+    args.portable_math = math_mode() == "portable"
     configure_process()  # this process is the suite's own (fv_sb3.runtime); its workers set it too
     planned: list[tuple[Args, AblationSettings, list[Job], GridPlan, str]] = []
     try:
@@ -481,6 +489,7 @@ def run_study(args: Args, argv: list[str] | None, grid: Grid, settings: Ablation
     :param launcher_where: where the Ray launcher's jobs run, for the first line"""
     out = Path(args.out)
     report_settings = dataclasses.asdict(settings)
+    verdicts: list[str | None] = []
 
     def report() -> None:
         for sc in args.scenario:
@@ -491,13 +500,15 @@ def run_study(args: Args, argv: list[str] | None, grid: Grid, settings: Ablation
         for sc in args.scenario:
             show_table3(study_dir(out, sc))
             if args.compare_to != "none":
-                print("\n".join(record_check(study_dir(out, sc), study_dir(args.compare_to, sc))))
+                line, verdict = record_check(study_dir(out, sc), study_dir(args.compare_to, sc), _command(argv))
+                print(line)
+                verdicts.append(verdict)
 
     if args.report_only:
         if plan.other_code:
             print(f"report: {len(plan.other_code)} of {len(plan.skip)} jobs from another code version")
         report()
-        return 0
+        return 1 if "NOT consistent" in verdicts else 0
 
     where = f"{args.jobs} worker(s)" if launcher is None else launcher_where
     print(f"ablation: {len(jobs)} jobs ({', '.join(grid.methods + list(grid.policies))}; seeds {grid.seeds}; "
@@ -526,6 +537,8 @@ def run_study(args: Args, argv: list[str] | None, grid: Grid, settings: Ablation
         if rep.failed:
             status = 1
     report()
+    if status == 0 and "NOT consistent" in verdicts:
+        status = 1
     return status
 
 
@@ -546,14 +559,25 @@ def show_table3(root: Path) -> None:
     print("\n".join([lines[0], *(ln for ln in lines if ln.startswith("|"))]))
 
 
-def record_check(run_root: Path, record_root: Path) -> list[str]:
-    """Lines saying whether ``run_root``'s Table III reproduces the record in ``record_root``."""
+RECORD_CHECK = "record_check.md"
+"""The record check's detail, cell by cell, beside the run's tables."""
+
+
+def record_check(run_root: Path, record_root: Path, command: str | None = None) -> tuple[str, str | None]:
+    """Compare ``run_root``'s Table III with the record in ``record_root``: the one-line verdict, and the verdict
+    itself (None when there is nothing to compare). The detail is written to ``run_root/record_check.md``."""
     if run_root.resolve() == record_root.resolve():
-        return [f"record check: {run_root} is the record itself; nothing to compare"]
+        return f"record check: {run_root} is the record itself; nothing to compare", None
     check = compare_to_record(run_root, record_root)
     if check is None:
-        return [f"record check: no record {record_root / 'table3.csv'} to compare with"]
-    return check.lines()
+        return f"record check: no record {record_root / 'table3.csv'} to compare with", None
+    detail = run_root / RECORD_CHECK
+    atomic_write_text(detail, check.markdown(command))
+    return check.summary(detail), check.verdict
+
+
+def _command(argv: list[str] | None) -> str:
+    return shlex.join([Path(sys.executable).name, "experiments/ablation.py", *(sys.argv[1:] if argv is None else argv)])
 
 
 def _refresh_table(out: Path, scenario: str, settings: dict[str, Any], jobs: list[Job]) -> None:
@@ -567,7 +591,7 @@ def _log_run(root: Path, argv: list[str] | None, args: Args, grid: Grid, n_jobs:
     root.mkdir(parents=True, exist_ok=True)
     line = {
         "time": time.strftime("%Y-%m-%d %H:%M:%S"),
-        "command": " ".join([Path(sys.executable).name, "experiments/ablation.py", *(sys.argv[1:] if argv is None else argv)]),
+        "command": _command(argv),
         "args": dataclasses.asdict(args), "methods": grid.methods, "policies": grid.policies, "seeds": grid.seeds,
         "grid_jobs": n_jobs, "ran": len(rep.finished) if rep else None, "skipped": len(rep.skipped) if rep else None,
         "failed": len(rep.failed) if rep else None, "wall_clock_s": round(wall, 1), "exit_status": status,

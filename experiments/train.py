@@ -29,6 +29,10 @@ from dataclasses import dataclass
 
 import yaml
 
+from fv_sb3.machine import apply_math_mode, mode_problem
+
+apply_math_mode()  # --portable-math or FV_PORTABLE_MATH=1 takes effect before torch loads (fv_sb3.machine)
+
 from fv_sb3.checkpoints import CheckpointWarning
 from fv_sb3.cli import (
     ShortUsageParser,
@@ -55,12 +59,14 @@ class Args(TrainConfig):
     """with --resume: train a finished run further, to a larger --env-steps (from its final model's state)"""
     no_progress_bar: bool = False
     """hide the progress bar"""
+    portable_math: bool = False
+    """the portable math mode: the same bytes on every x86-64 CPU with AVX2, at a cost in speed (docs/results.md#reproducing-on-another-machine); FV_PORTABLE_MATH=1 does the same"""
 
 
 NOT_FLAGS = ("env_overrides", "hyperparams", "final_eval", "device", "fast", "progress_bar", "tensorboard")
 """TrainConfig fields without a flag: --set / --env.* give env_overrides, --hp the hyperparameters."""
 FLAGS = {"hyperparams_file": "--hyperparams"}
-RESUME_FLAGS = {"resume", "run_dir", "env_steps", "extend", "no_progress_bar", "verbose"}
+RESUME_FLAGS = {"resume", "run_dir", "env_steps", "extend", "no_progress_bar", "verbose", "portable_math"}
 """What --resume takes; the run's other options come from its config.yml."""
 
 
@@ -79,6 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     ns = parser.parse_args(argv)
     args = dataclass_from_namespace(Args, ns)
+    if (problem := mode_problem(args.portable_math)) is not None:
+        parser.error(problem)
     configure_process()  # this process is the suite's own (fv_sb3.runtime)
     warnings.formatwarning = _one_line_warnings  # a skipped checkpoint or a version change: one line each
     warnings.simplefilter("always", CheckpointWarning)

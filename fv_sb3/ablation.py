@@ -60,7 +60,6 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from tqdm import tqdm
 
 from fv_sb3.baselines import HEURISTICS
 from fv_sb3.deploy import policy_from_model
@@ -69,7 +68,9 @@ from fv_sb3.env.presets import study_name
 from fv_sb3.evaluation import evaluate
 from fv_sb3.hyperparams import read_yaml
 from fv_sb3.io import atomic_write_json
+from fv_sb3.machine import MathModeError, machine_info, math_mode
 from fv_sb3.policy_spec import load_policy_spec
+from fv_sb3.progress import WorkBar
 from fv_sb3.runtime import configure_process, exit_with_parent
 from fv_sb3.train import (
     FINAL_MODEL,
@@ -162,6 +163,10 @@ class AblationSettings:
     ``n_drones`` and ``server_scaling``); recorded in each job's settings"""
     configs: dict[str, str] = field(default_factory=dict)
     """row name of a configuration (``<method>+<name>``) -> its YAML, which replaces the method's own for that row"""
+    portable_math: bool = False
+    """the portable math mode (fv_sb3.machine): the same bytes on every x86-64 CPU with AVX2, at a cost in speed
+    (docs/results.md#reproducing-on-another-machine); FV_PORTABLE_MATH=1 does the same; recorded in the settings
+    of the learned methods' jobs, so a folder of the other mode is never reused"""
 
 
 @dataclass(frozen=True)
@@ -331,6 +336,8 @@ def job_settings(job: Job, st: AblationSettings) -> dict[str, Any]:
                        "env_overrides": dict(st.env_overrides),
                        "episodes": st.heuristic_episodes, "heuristic_seed": st.heuristic_seed})
     training = training_settings(job.method, job.scenario, st)
+    if st.portable_math:  # absent in the fast mode, so that results of either age compare alike
+        training["math_mode"] = "portable"
     out = {**base, "seed": job.seed, "episodes": st.episodes, "eval_seed_base": st.eval_seed_base, **training}
     if job.kind == "transfer":
         return _plain({**out, "eval_scenario": job.eval_scenario})
@@ -574,6 +581,7 @@ def result_record(job: Job, settings: AblationSettings, kpis: Mapping[str, Any],
         "job": dataclasses.asdict(job),
         "settings": job_settings(job, settings),
         "code": code_version(),
+        "machine": machine_info(),
         "kpis": kpis,
         "per_episode": per_episode,
         "status": "finished",
@@ -694,15 +702,17 @@ class _GridRun:
     """The state of one :func:`run_grid` call: the report, the progress bar, what is done."""
 
     def __init__(self, jobs: Sequence[Job], plan: GridPlan, progress: bool,
-                 on_result: Callable[[Job], None] | None) -> None:
+                 on_result: Callable[[Job], None] | None, settings: AblationSettings | None = None,
+                 n_jobs: int = 1) -> None:
         self.plan = plan
         self.rep = GridReport(skipped=[j.key for j in plan.skip], other_code=len(plan.other_code),
                               redone=[j.key for j in plan.todo if j.key in plan.fresh or j.key in plan.corrupt])
         self.keys = {j.key for j in jobs}
         self.done = set(self.rep.skipped)
         self.on_result = on_result
-        self.bar = tqdm(total=len(jobs), initial=len(self.rep.skipped), desc="ablation grid", unit="job",
-                        disable=not progress, dynamic_ncols=True)
+        st = settings if settings is not None else AblationSettings()
+        self.bar = WorkBar({j.key: job_cost(j, st) for j in jobs}, done=self.done, desc="ablation grid",
+                           disable=not progress)
 
     def ready(self, j: Job) -> bool:
         dep = j.depends_on
@@ -713,20 +723,20 @@ class _GridRun:
 
     def start(self, j: Job) -> None:
         """Called as ``j`` starts: clear its folder when the plan says so."""
-        self.bar.set_postfix_str(j.label)
+        self.bar.started(j.key, j.label)
         if j.key in self.plan.fresh:
             shutil.rmtree(j.folder, ignore_errors=True)
 
     def fail(self, j: Job, why: str) -> None:
         self.rep.failed[j.key] = why
-        self.bar.update(1)
+        self.bar.finished(j.key, measured=False)
 
     def account(self, j: Job, res: Any) -> None:
         status = res.get("status") if isinstance(res, dict) else "finished"
         if status == "finished":
             self.rep.finished.append(j.key)
             self.done.add(j.key)
-            self.bar.update(1)
+            self.bar.finished(j.key)
             if self.on_result is not None:
                 self.on_result(j)
         elif status == "interrupted":
@@ -767,7 +777,8 @@ def run_grid(
     refused = {k: d for k, d in plan.mismatched.items() if k not in plan.fresh}
     if refused:
         raise SettingsMismatch(mismatch_message(refused))
-    run = _GridRun(jobs, plan, progress, on_result)
+    check_math_mode(settings)
+    run = _GridRun(jobs, plan, progress, on_result, settings, n_jobs)
     try:
         if n_jobs == 0:
             call = runner or run_job
@@ -785,6 +796,39 @@ def run_grid(
         run.bar.close()
         run.rep.wall_s = time.perf_counter() - t0
     return run.rep
+
+
+EVAL_EPISODE_COST = {"heuristic": 25.0, "transfer": 180.0, "train": 180.0}
+"""What one evaluation episode of a job kind costs, in training env steps (a heuristic's numpy policy, a
+trained model's torch policy); measured from the default grid's job times, a weight for the progress bar"""
+
+
+def job_cost(job: Job, st: AblationSettings) -> float:
+    """The work of ``job`` in training env steps: its training budget and evaluation episodes (the progress bar's
+    weight; a job whose settings cannot be resolved counts as an evaluation)."""
+    if job.kind == "heuristic":
+        return st.heuristic_episodes * EVAL_EPISODE_COST["heuristic"]
+    episodes = st.episodes * EVAL_EPISODE_COST[job.kind]
+    if job.kind != "train":
+        return episodes
+    try:
+        steps = int(training_settings(job.method, job.scenario, st)["env_steps"])
+    except (ValueError, FileNotFoundError, KeyError, TypeError):
+        return episodes
+    curve = steps // st.eval_freq * st.eval_episodes_during_training if st.eval_freq > 0 else 0
+    return steps + episodes + curve * EVAL_EPISODE_COST["train"]
+
+
+def check_math_mode(settings: AblationSettings) -> None:
+    """Refuse settings whose math mode is not this process's (its workers inherit the process's mode).
+
+    :raises MathModeError: ``settings.portable_math`` and :func:`fv_sb3.machine.math_mode` disagree
+    """
+    asked = "portable" if settings.portable_math else "fast"
+    if asked != math_mode():
+        raise MathModeError(f"the settings ask for the {asked} math mode and this process runs in the {math_mode()} "
+                            "one; set FV_PORTABLE_MATH=1 (or unset it) before torch loads, or call "
+                            "fv_sb3.machine.apply_math_mode() first")
 
 
 def _run_pool(todo: list[Job], st: AblationSettings, n_jobs: int, run: _GridRun) -> None:

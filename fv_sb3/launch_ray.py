@@ -47,6 +47,7 @@ import ray
 from fv_sb3.ablation import AblationSettings, Job, has_checkpoint, hyperparams_file_of, run_job
 from fv_sb3.io import atomic_write_bytes
 from fv_sb3.launch_files import pack_folder, rewrite_paths, unpack_folder
+from fv_sb3.machine import worker_env
 from fv_sb3.runtime import configure_process, torch_threads
 from fv_sb3.train import FINAL_MODEL
 from fv_sb3.tuning.objective import ObjectiveFactory
@@ -80,6 +81,8 @@ def connect(address: str = AUTO, option: str = "--ray-address") -> dict[str, Any
     if ray.is_initialized():
         return {"nodes": len(alive_node_ips()), "cpus": int(ray.cluster_resources().get("CPU", 0))}
     kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
+    if worker_env():  # the portable math mode reaches the workers before their torch loads
+        kwargs["runtime_env"] = {"env_vars": worker_env()}
     try:
         ray.init(address=None if address == AUTO else address, **kwargs)
     except Exception as exc:  # noqa: BLE001 - Ray raises ConnectionError, RuntimeError, ValueError, ...

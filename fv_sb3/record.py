@@ -2,22 +2,39 @@
 
 A **record** is a folder of reports (``reports/<scenario>/``: ``table3.csv``, ``stats.csv``), as
 ``experiments/ablation.py --out reports`` writes it. :func:`compare_to_record` reads a run's
-``table3.csv`` beside the record's and says either "identical" (every cell of every method both hold,
-as written) or which cells differ, with both values and the difference. For the learned methods
-(rows with training seeds), it also says whether the run's IQM of episode reward and of completion
-lies inside the record's 95% stratified-bootstrap confidence interval of the IQM (``stats.csv``'s
-``iqm_low`` / ``iqm_high``): the interval the record states, compared with the statistic it is for.
+``table3.csv`` beside the record's and finds the cells that differ, with both values and the
+difference. For the learned methods (rows with training seeds), it also checks whether the run's
+IQM of episode reward and of completion lies inside the record's 95% stratified-bootstrap confidence
+interval of the IQM (``stats.csv``'s ``iqm_low`` / ``iqm_high``): the interval the record states,
+compared with the statistic it is for.
+
+The **verdict** (:attr:`RecordCheck.verdict`), one line first (:meth:`RecordCheck.summary`):
+
+- ``reproduced``: every cell both tables hold is the same, as written;
+- ``consistent``: the heuristic rows are identical (the simulator is the same) and every learned IQM lies
+  inside the record's interval, while some learned cells differ in their floats: what another kind of
+  CPU gives in the fast math mode (:mod:`fv_sb3.machine`); the line names both machines;
+- ``NOT consistent``: a heuristic cell differs, or a learned IQM lies outside the record's interval;
+- ``not comparable``: the run and the record were made with other budgets, episodes, seeds or math
+  modes (their ``runs/*/result.json`` settings), so their cells say nothing of each other.
+
+:meth:`RecordCheck.markdown` gives the detail, cell by cell, for a file beside the tables.
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["CellDiff", "IntervalCheck", "RecordCheck", "compare_to_record", "read_csv_rows"]
+__all__ = ["CellDiff", "IntervalCheck", "RecordCheck", "VERDICTS", "compare_to_record", "describe_machine",
+           "protocol_differences", "read_csv_rows", "study_machine", "study_protocol"]
+
+VERDICTS = ("reproduced", "consistent", "NOT consistent", "not comparable")
 
 INTERVAL_METRICS = ("episode_reward", "completion_rate")
 """The metrics of ``stats.csv`` whose interval a learned method's new value is checked against."""
@@ -100,20 +117,62 @@ class RecordCheck:
     columns_differ: list[str] = field(default_factory=list)
     """columns present in only one of the two tables"""
     intervals: list[IntervalCheck] = field(default_factory=list)
+    compared: list[str] = field(default_factory=list)
+    """the methods both tables hold"""
+    learned: set[str] = field(default_factory=set)
+    """those of them with training seeds (the others are heuristics)"""
+    protocol_differs: list[str] = field(default_factory=list)
+    """how the run's budget, episodes, seeds or math mode differ from the record's, e.g. ``budget 2048 vs 200000 env steps``"""
+    run_machine: str = "an unrecorded machine"
+    record_machine: str = "an unrecorded machine"
 
     @property
     def identical(self) -> bool:
         """Every cell both tables hold is the same, as written."""
         return not self.differ and not self.columns_differ
 
+    @property
+    def heuristic_differ(self) -> list[CellDiff]:
+        return [d for d in self.differ if d.method not in self.learned]
+
+    @property
+    def outside(self) -> list[IntervalCheck]:
+        return [c for c in self.intervals if not c.inside]
+
+    @property
+    def verdict(self) -> str:
+        """One of :data:`VERDICTS` (the module docstring says when)."""
+        if self.protocol_differs:
+            return "not comparable"
+        if self.identical:
+            return "reproduced"
+        if self.columns_differ or self.heuristic_differ or self.outside:
+            return "NOT consistent"
+        return "consistent"
+
+    def summary(self, detail: str | Path | None = None) -> str:
+        """The verdict in one line, naming the file of the detail if given."""
+        where = f"; detail in {detail}" if detail is not None else ""
+        heur = [m for m in self.compared if m not in self.learned]
+        differing = {d.method for d in self.differ}
+        heur_same = len([m for m in heur if m not in differing])
+        learned_in = len([c for c in self.intervals if c.inside])
+        if self.verdict == "not comparable":
+            body = "; ".join(self.protocol_differs)
+            return f"record check: not comparable ({body}: the record in {self.record} is of another protocol{where})"
+        if self.verdict == "reproduced":
+            return f"record check: reproduced ({self.cells} of {self.cells} cells identical{where})"
+        parts = [f"heuristics {heur_same}/{len(heur)} identical",
+                 f"learned IQMs {learned_in}/{len(self.intervals)} inside the record's 95% CIs",
+                 f"{len(self.differ)} of {self.cells} cells differ"]
+        if self.columns_differ:
+            parts.append(f"columns in only one table: {', '.join(self.columns_differ)}")
+        machines = f"record made on {self.record_machine}, this run on {self.run_machine}"
+        return f"record check: {self.verdict} ({'; '.join(parts)}; {machines}{where})"
+
     def lines(self) -> list[str]:
-        """The comparison in plain lines: a verdict, then the differing cells by method, then the intervals."""
-        where = f"{self.record / 'table3.csv'}"
-        methods = len({d.method for d in self.differ})
-        head = (f"record check against {where}: identical ({self.cells} cells)" if self.identical else
-                f"record check against {where}: {len(self.differ)} of {self.cells} cells differ, in {methods} "
-                f"method{'s' if methods != 1 else ''}")
-        out = [head]
+        """The comparison in plain lines: the verdict, then the differing cells by method, then the intervals."""
+        out = [self.summary()]
         if self.only_record:
             out.append(f"  not in this run (not in its grid): {', '.join(self.only_record)}")
         if self.only_run:
@@ -129,6 +188,15 @@ class RecordCheck:
             out.append("  learned methods against the record's 95% stratified-bootstrap CI of the IQM (stats.csv):")
             out += [f"    {c.text()}" for c in self.intervals]
         return out
+
+    def markdown(self, command: str | None = None) -> str:
+        """The detail as a Markdown page (``record_check.md``): the verdict, the machines, every differing cell."""
+        head = [f"# Record check: {self.verdict}", "", self.summary(), "",
+                f"- run: `{self.run}` on {self.run_machine}", f"- record: `{self.record}` on {self.record_machine}"]
+        if command:
+            head.append(f"- made by: `{command}`")
+        body = ["", "```", *self.lines()[1:], "```", ""] if len(self.lines()) > 1 else [""]
+        return "\n".join(head + body)
 
 
 def compare_to_record(run: str | Path, record: str | Path) -> RecordCheck | None:
@@ -147,7 +215,14 @@ def compare_to_record(run: str | Path, record: str | Path) -> RecordCheck | None
     old_cols = list(next(iter(old.values()), {}))
     check.columns_differ = [c for c in dict.fromkeys([*new_cols, *old_cols]) if c not in new_cols or c not in old_cols]
     columns = [c for c in new_cols if c in old_cols and c != "method"]
-    for m in (m for m in new if m in old):
+    check.compared = [m for m in new if m in old]
+    check.learned = {m for m in check.compared if (_number(new[m].get("seeds", "")) or 0) > 0}
+    compared = set(check.compared)
+    check.protocol_differs = protocol_differences(study_protocol(run, compared), study_protocol(record, compared),
+                                                  new, old)
+    check.run_machine = study_machine(run, check.learned)
+    check.record_machine = study_machine(record, check.learned)
+    for m in check.compared:
         for c in columns:
             check.cells += 1
             if new[m][c] != old[m][c]:
@@ -155,10 +230,93 @@ def compare_to_record(run: str | Path, record: str | Path) -> RecordCheck | None
     if (run / "stats.csv").is_file() and (record / "stats.csv").is_file():
         new_s = read_csv_rows(run / "stats.csv", ("metric", "method"))
         old_s = read_csv_rows(record / "stats.csv", ("metric", "method"))
-        for m in (m for m in new if m in old and (_number(new[m].get("seeds", "")) or 0) > 0):
+        for m in (m for m in check.compared if m in check.learned):
             for metric in INTERVAL_METRICS:
                 a, b = new_s.get((metric, m)), old_s.get((metric, m))
                 vals = [_number(x) for x in ((a or {}).get("iqm"), (b or {}).get("iqm_low"), (b or {}).get("iqm_high"))]
                 if all(v is not None for v in vals):
                     check.intervals.append(IntervalCheck(m, metric, *vals))  # type: ignore[arg-type]
     return check
+
+
+def _study_results(folder: Path, methods: set[str]) -> list[dict[str, Any]]:
+    """The readable ``runs/*/result.json`` of a study folder whose method is among ``methods``."""
+    out = []
+    for path in sorted(folder.glob("runs/*/result.json")):
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError):
+            continue
+        job = data.get("job") if isinstance(data, dict) else None
+        if isinstance(job, dict) and job.get("method") in methods:
+            data["_folder"] = path.parent
+            out.append(data)
+    return out
+
+
+def study_protocol(folder: str | Path, methods: set[str]) -> dict[str, dict[str, set[Any]]]:
+    """Per learned method of ``methods``: the budgets (``env_steps``) and math modes its train results in ``folder``
+    were made with (``runs/*/result.json``'s settings; a budget a result does not record is absent)."""
+    out: dict[str, dict[str, set[Any]]] = {}
+    for data in _study_results(Path(folder), methods):
+        recorded = data.get("settings")
+        st: dict[str, Any] = recorded if isinstance(recorded, dict) else {}
+        if data["job"].get("kind") != "train":
+            continue
+        p = out.setdefault(str(data["job"]["method"]), {"env_steps": set(), "math_mode": set()})
+        if st.get("env_steps") is not None:
+            p["env_steps"].add(st["env_steps"])
+        p["math_mode"].add(st.get("math_mode", "fast"))
+    return out
+
+
+def _values(vals: set[Any]) -> str:
+    return ",".join(str(v) for v in sorted(vals))
+
+
+_PROTOCOL_TEXT = {"env_steps": ("budget", " env steps"), "math_mode": ("math mode", "")}
+_TABLE_PROTOCOL = {"seeds": "seeds", "episodes": "episodes"}
+"""Table III's columns of the protocol: training seeds, and episodes per seed (per heuristic)."""
+
+
+def protocol_differences(run: Mapping[str, Mapping[str, set[Any]]], record: Mapping[str, Mapping[str, set[Any]]],
+                         run_rows: Mapping[str, Mapping[str, str]] | None = None,
+                         record_rows: Mapping[str, Mapping[str, str]] | None = None) -> list[str]:
+    """How a run's protocol differs from the record's, for the methods both hold: budgets and math modes of two
+    :func:`study_protocol`, seeds and episodes of two Table III (``*_rows``), e.g. ``budget 2048 vs 200000 env steps``."""
+    found: dict[str, None] = {}
+    run_rows, record_rows = run_rows or {}, record_rows or {}
+    for m in (m for m in run_rows if m in record_rows):
+        for col, name in _TABLE_PROTOCOL.items():
+            a, b = run_rows[m].get(col), record_rows[m].get(col)
+            if a is not None and b is not None and a != b:
+                found[f"{name} {a} vs {b}"] = None
+    for m in (m for m in run if m in record):
+        for key, (name, unit) in _PROTOCOL_TEXT.items():
+            a, b = run[m].get(key, set()), record[m].get(key, set())
+            if a and b and a != b:
+                found[f"{name} {_values(a)} vs {_values(b)}{unit}"] = None
+    return list(found)
+
+
+def describe_machine(info: Mapping[str, Any] | None) -> str:
+    """A machine of :func:`fv_sb3.machine.machine_info` in a few words (CPU, torch's ISA, the math mode)."""
+    if not info or not isinstance(info.get("cpu"), Mapping):
+        return "an unrecorded machine"
+    cpu = info["cpu"]
+    return (f"{cpu.get('model_name', 'unknown CPU')} ({cpu.get('vendor')} family {cpu.get('family')} model {cpu.get('model')}; "
+            f"torch {info.get('torch_cpu_capability')}; {info.get('math_mode', 'fast')} math)")
+
+
+def study_machine(folder: str | Path, methods: set[str]) -> str:
+    """The machine(s) the learned results of ``methods`` in ``folder`` were trained on, described."""
+    seen: dict[str, None] = {}
+    for data in _study_results(Path(folder), methods):
+        info = data.get("machine")
+        if not isinstance(info, Mapping):
+            try:
+                info = json.loads((data["_folder"] / "train" / "versions.json").read_text(encoding="utf-8")).get("machine")
+            except (OSError, ValueError, AttributeError):
+                info = None
+        seen[describe_machine(info)] = None
+    return " and ".join(seen) or "an unrecorded machine"

@@ -43,6 +43,7 @@ from stable_baselines3.common.logger import (
 from torch.utils.tensorboard import SummaryWriter
 
 from fv_sb3.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+from fv_sb3.machine import machine_info
 
 CONFIG = "config.yml"
 COMMAND = "command.txt"
@@ -90,9 +91,10 @@ def append_command(run_dir: Path, command: Sequence[str]) -> None:
         f.write(" ".join(command) + "\n")
 
 
-def versions() -> dict[str, str]:
-    """Python, the platform, the suite's packages and the git commit of the code."""
-    out = {"python": platform.python_version(), "platform": platform.platform()}
+def versions() -> dict[str, Any]:
+    """Python, the platform, the suite's packages, the git commit of the code, and the machine: its CPU and
+    the math libraries' state in this process (:func:`fv_sb3.machine.machine_info`)."""
+    out: dict[str, Any] = {"python": platform.python_version(), "platform": platform.platform()}
     for pkg in VERSION_PACKAGES:
         try:
             out[pkg] = md.version(pkg)
@@ -104,6 +106,7 @@ def versions() -> dict[str, str]:
         ).stdout.strip() or "unknown"
     except (OSError, subprocess.SubprocessError):
         out["git_commit"] = "unknown"
+    out["machine"] = machine_info()
     return out
 
 

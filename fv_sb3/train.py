@@ -55,6 +55,7 @@ from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.logger import TensorBoardOutputFormat
 from stable_baselines3.common.utils import LinearSchedule
 
+from fv_sb3 import machine
 from fv_sb3.callbacks import (
     BEST_MODEL,
     BEST_MODEL_JSON,
@@ -447,6 +448,7 @@ def plan_resume(run_dir: str | Path, extend: bool = False, **changes: Any) -> Re
     cfg, hp = read_run_config(run_dir)
     cfg = dataclasses.replace(cfg, **changes, run_dir=str(run_dir))
     _validate_options(cfg)
+    _check_math_mode(run_dir)
     budget = int(cfg.env_steps or 0)
     final = run_dir / FINAL_MODEL
     finished = _is_finished(run_dir)
@@ -639,6 +641,21 @@ def _restore_run_files(run_dir: Path, state: Mapping[str, Any], evaluating: bool
             atomic_write_bytes(run_dir / name, value)
         else:
             atomic_write_text(run_dir / name, value)
+
+
+def _check_math_mode(run_dir: Path) -> None:
+    """Refuse to resume a run in another math mode than the one it started in (its ``versions.json``)."""
+    try:
+        first = json.loads((run_dir / VERSIONS).read_text(encoding="utf-8"))
+        started = str((first.get("machine") or {}).get("math_mode", "fast"))
+    except (OSError, ValueError, AttributeError):
+        return
+    now = machine.math_mode()
+    if started != now:
+        how = (f"add {machine.FLAG} (or set {machine.SWITCH}=1)" if started == "portable"
+               else f"drop {machine.FLAG} and unset {machine.SWITCH}")
+        raise ValueError(f"{run_dir} was trained in the {started} math mode and this process runs in the {now} one: "
+                         f"to resume it exactly, {how}")
 
 
 def _check_versions(run_dir: Path) -> None:

@@ -34,6 +34,10 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from fv_sb3.machine import apply_math_mode, mode_problem  # noqa: E402
+
+apply_math_mode()  # --portable-math or FV_PORTABLE_MATH=1 takes effect before torch loads (fv_sb3.machine)
+
 from fv_sb3 import stats  # noqa: E402
 from fv_sb3.cli import ShortUsageParser, module_installed  # noqa: E402
 from fv_sb3.deploy import policy_from_model  # noqa: E402
@@ -158,6 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env-steps", type=int, default=200_000, help="training budget per run (default: 200000)")
     p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per run (default: 10)")
     p.add_argument("--n-jobs", type=int, default=1, help="worker processes with --launcher local (default: 1)")
+    p.add_argument("--portable-math", action="store_true", help="the portable math mode: the same bytes on every x86-64 CPU with AVX2, at a cost in speed (docs/results.md#reproducing-on-another-machine); FV_PORTABLE_MATH=1 does the same")
     p.add_argument("--launcher", default="local",
                    help="where the runs train: local (--n-jobs processes of this machine) or ray (one Ray task of one CPU "
                         "per run on the cluster at --ray-address; pip install -e '.[ray]'; see docs/cluster.md)")
@@ -222,6 +227,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     best = Path(a.best or study_dir / "best.yaml")
     out = Path(a.out) if a.out else ROOT / "runs" / "hpo" / study_dir.resolve().name
     errors = validate(a, best, out)
+    if (problem := mode_problem(a.portable_math)) is not None:
+        errors.append(problem)
     if errors:
         p.error("; ".join(errors))
     setup_process()  # this process and its workers are the suite's

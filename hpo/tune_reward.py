@@ -53,6 +53,10 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from fv_sb3.machine import apply_math_mode, mode_problem  # noqa: E402
+
+apply_math_mode()  # --portable-math or FV_PORTABLE_MATH=1 takes effect before torch loads (fv_sb3.machine)
+
 from fv_sb3 import tuning  # noqa: E402
 from fv_sb3.cli import (  # noqa: E402
     ShortUsageParser,
@@ -102,6 +106,8 @@ class Args(TuneSettings):
     """where the worker loops run: local (processes of this machine) or ray (Ray tasks of one CPU on the cluster at --ray-address; pip install -e '.[ray]'; see docs/cluster.md)"""
     ray_address: str = "auto"
     """the cluster of --launcher ray: auto (Ray's lookup: RAY_ADDRESS, a cluster started on this machine with ray start, else a new one on this machine) or the head node's HOST:PORT"""
+    portable_math: bool = False
+    """the portable math mode: the same bytes on every x86-64 CPU with AVX2, at a cost in speed (docs/results.md#reproducing-on-another-machine); FV_PORTABLE_MATH=1 does the same"""
 
 
 NOT_FLAGS = ("tune_reward", "tune_ppo", "tensorboard")
@@ -208,6 +214,8 @@ def main(argv: Sequence[str] | None = None, objective_factory: tuning.ObjectiveF
     argv = list(sys.argv[1:] if argv is None else argv)
     parser, args = parse(argv)
     errors = validate(args)
+    if (problem := mode_problem(args.portable_math)) is not None:
+        errors.append(problem)
     if errors:
         parser.error("; ".join(errors))
 

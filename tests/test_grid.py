@@ -101,9 +101,10 @@ def test_report_only_reports_only_the_seeds_asked_for(grid_out, tmp_path):
     assert (table["mappo"]["seeds"], table["mappo"]["episodes"]) == ("1", "3")
     gen = [r for r in _rows(out / "network_aware" / "generalization.csv", "eval_scenario").values()]
     assert all(r["seeds"] == "1" for r in gen if r["method"] == "mappo")
-    # the record check names what differs from the two-seed record
-    assert "cells differ" in p.stdout and "  mappo: " in p.stdout and "onboard:" not in p.stdout
-    assert "IQM" in p.stdout and "95% stratified-bootstrap CI of the IQM" in p.stdout
+    # one seed against the two-seed record: nothing to judge, said in one line; the cells in the detail file
+    assert "record check: not comparable (seeds 1 vs 2" in p.stdout
+    detail = (out / "network_aware" / "record_check.md").read_text()
+    assert "  mappo: " in detail and "onboard:" not in detail and "95% stratified-bootstrap CI of the IQM" in detail
 
 
 def test_report_only_under_other_settings_or_bootstrap_reps_is_refused(grid_out):
@@ -120,7 +121,17 @@ def test_an_identical_rerun_reports_identical(grid_out, tmp_path):
     p = _run(*GRID, "--out", str(out), "--compare-to", str(grid_out), *OPTS)
     assert p.returncode == 0, p.stderr[-3000:]
     assert "0 ran, 6 skipped (finished before)" in p.stdout
-    assert f"record check against {grid_out / 'network_aware' / 'table3.csv'}: identical" in p.stdout
+    assert "record check: reproduced (" in p.stdout and "cells identical; detail in" in p.stdout
+
+
+def test_a_record_check_that_is_not_consistent_fails_the_command(grid_out, tmp_path):
+    out, record = _copy(grid_out, tmp_path / "run"), _copy(grid_out, tmp_path / "record")
+    _edit(record / "network_aware" / "table3.csv", ("onboard",), "completion_rate", "50")
+    p = _run("--report-only", "--quick", "--out", str(out), "--compare-to", str(record), *OPTS)
+    assert p.returncode == 1, p.stdout[-2000:] + p.stderr[-2000:]
+    verdict = [ln for ln in p.stdout.splitlines() if ln.startswith("record check:")]
+    assert len(verdict) == 1 and verdict[0].startswith("record check: NOT consistent (heuristics 1/2 identical")
+    assert "onboard: completion_rate" in (out / "network_aware" / "record_check.md").read_text()
 
 
 @pytest.fixture
@@ -169,7 +180,7 @@ RECORD = ROOT / "reports" / "network_aware"
 
 def _run_copy(tmp_path: Path) -> Path:
     run = tmp_path / "run"
-    run.mkdir()
+    run.mkdir(parents=True)
     for name in ("table3.csv", "stats.csv"):
         shutil.copy(RECORD / name, run / name)
     return run
@@ -187,25 +198,64 @@ def _edit(path: Path, key: tuple[str, ...], column: str, value: str, keys: tuple
         w.writerows(rows)
 
 
-def test_the_record_check_says_identical_for_the_record(tmp_path):
+def test_the_record_check_says_reproduced_for_the_record(tmp_path):
     check = compare_to_record(_run_copy(tmp_path), RECORD)
     assert check is not None and check.identical and not check.differ and check.cells > 400
-    assert check.lines()[0].endswith(f"identical ({check.cells} cells)")
+    assert check.verdict == "reproduced"
+    assert check.summary() == f"record check: reproduced ({check.cells} of {check.cells} cells identical)"
+
+
+@pytest.mark.parametrize(("table_edit", "iqm", "verdict"), [
+    (("mappo", "completion_rate", "77.25"), None, "consistent"),  # a float of a learned row, its IQM inside
+    (("mappo", "completion_rate", "77.25"), "99", "NOT consistent"),  # the IQM outside the record's interval
+    (("mmde", "completion_rate", "58.5"), None, "NOT consistent"),  # a heuristic row: the simulator moved
+])
+def test_the_record_check_verdict(tmp_path, table_edit, iqm, verdict):
+    run = _run_copy(tmp_path)
+    _edit(run / "table3.csv", (table_edit[0],), *table_edit[1:])
+    if iqm is not None:
+        _edit(run / "stats.csv", ("completion_rate", "mappo"), "iqm", iqm, keys=("metric", "method"))
+    check = compare_to_record(run, RECORD)
+    assert check.verdict == verdict
+    line = check.summary(run / "record_check.md")
+    assert line.startswith(f"record check: {verdict} (heuristics ") and "learned IQMs" in line
+    assert "record made on " in line and line.endswith(f"detail in {run / 'record_check.md'})")
+    assert f"# Record check: {verdict}" in check.markdown("python experiments/ablation.py")
+
+
+def _train_result(folder: Path, env_steps: int) -> None:
+    (folder / "runs" / "mappo_s0").mkdir(parents=True)
+    data = {"job": {"kind": "train", "method": "mappo", "seed": 0}, "settings": {"env_steps": env_steps}}
+    (folder / "runs" / "mappo_s0" / "result.json").write_text(json.dumps(data))
+
+
+def test_a_run_of_another_budget_is_not_comparable(tmp_path):
+    run, record = _run_copy(tmp_path / "a"), _run_copy(tmp_path / "b")
+    _train_result(run, 2048)
+    _train_result(record, 200_000)
+    check = compare_to_record(run, record)
+    assert check.identical and check.verdict == "not comparable"
+    assert check.summary().startswith("record check: not comparable (budget 2048 vs 200000 env steps")
 
 
 def test_the_record_check_names_a_perturbed_cell_with_its_difference(tmp_path):
     run = _run_copy(tmp_path)
-    _edit(run / "table3.csv", ("mappo",), "completion_rate", "77.25")  # the record: 76.25
+    recorded = _rows(RECORD / "table3.csv")["mappo"]["completion_rate"]
+    with (RECORD / "stats.csv").open() as f:
+        interval = next(r for r in csv.DictReader(f) if (r["metric"], r["method"]) == ("completion_rate", "mappo"))
+    perturbed = f"{float(recorded) + 1:g}"
+    _edit(run / "table3.csv", ("mappo",), "completion_rate", perturbed)
     _edit(run / "stats.csv", ("completion_rate", "mappo"), "iqm", "99", keys=("metric", "method"))
     check = compare_to_record(run, RECORD)
-    assert not check.identical
-    assert check.differ == [CellDiff("mappo", "completion_rate", "77.25", "76.25")]
+    assert not check.identical and check.verdict == "NOT consistent"
+    assert check.differ == [CellDiff("mappo", "completion_rate", perturbed, recorded)]
     assert check.differ[0].delta == pytest.approx(1.0)
     text = "\n".join(check.lines())
-    assert "1 of" in text and "mappo: completion_rate 77.25 (record 76.25, +1" in text
+    assert "1 of" in text and f"mappo: completion_rate {perturbed} (record {recorded}, +1" in text
     intervals = {(c.method, c.metric): c for c in check.intervals}
     assert not intervals["mappo", "completion_rate"].inside and intervals["mappo", "episode_reward"].inside
-    assert "mappo completion_rate: IQM 99 OUTSIDE [73.08, 79.41]" in text
+    low, high = float(interval["iqm_low"]), float(interval["iqm_high"])
+    assert f"mappo completion_rate: IQM 99 OUTSIDE [{low:.4g}, {high:.4g}]" in text
     assert set(m for m, _ in intervals) == {"ippo", "cppo", "mappo", "mappo_masked", "mappo_lstm"}
 
 
