@@ -5,14 +5,17 @@ remaining time off by the ratio of their costs; and with several workers, the wo
 flight is invisible until they end. :class:`WorkBar` weighs each job by its cost (any unit, e.g. env
 steps) and credits a running job with the share of its cost that its time so far stands for, at the
 speed the jobs finished in this run have shown (seconds per unit of cost), up to 95% until it ends.
-Before the first job of the run ends it shows no remaining time. tqdm draws it: the bar and percentage
-are of the cost, the count of the jobs is written beside them.
+The remaining time is the cost left at the rate the credited cost grew over the last
+:data:`WINDOW_S` seconds, so that it follows a machine whose speed drifts; before the first job of
+the run ends it shows none. tqdm draws it: the bar and percentage are of the cost, the remaining
+time and the count of the jobs are written beside them.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from collections.abc import Iterable, Mapping
 
 from tqdm import tqdm
@@ -22,6 +25,18 @@ __all__ = ["WorkBar"]
 _CREDIT_CAP = 0.95
 """the largest share of its cost a running job is credited with before it ends"""
 _TICK_S = 1.0
+WINDOW_S = 120.0
+"""the span of recent progress whose rate gives the remaining time"""
+
+
+class _Bar(tqdm):
+    """tqdm with the remaining time given, not derived from its own rate (``{left}`` in the format)."""
+
+    left = "?"
+
+    @property
+    def format_dict(self):  # noqa: ANN201 - tqdm's own signature
+        return {**super().format_dict, "left": self.left}
 
 
 class WorkBar:
@@ -38,10 +53,11 @@ class WorkBar:
         self._spent_s = 0.0  # wall seconds of the jobs finished in this run
         self._spent_cost = 0.0  # and their cost
         self._label = ""
+        self._history: deque[tuple[float, float]] = deque()
         self._lock = threading.Lock()
         total = sum(self.costs.values()) or 1.0
-        self.bar = tqdm(total=total, initial=self._done_cost, desc=desc, disable=disable, dynamic_ncols=True,
-                        smoothing=0.0, bar_format="{l_bar}{bar}| [{elapsed}<{remaining}{postfix}]")
+        self.bar = _Bar(total=total, initial=self._done_cost, desc=desc, disable=disable, dynamic_ncols=True,
+                        bar_format="{l_bar}{bar}| [{elapsed}<{left}{postfix}]")
         self._stop = threading.Event()
         self._ticker: threading.Thread | None = None
         if not disable:
@@ -87,12 +103,26 @@ class WorkBar:
                         credit += cost * min(_CREDIT_CAP, (now - t0) / (cost * s_per_unit))
             return self._done_cost + credit
 
+    def remaining(self, now: float | None = None) -> float | None:
+        """Seconds left: the cost not yet credited at the rate of the last :data:`WINDOW_S` seconds (None: unknown)."""
+        now = time.monotonic() if now is None else now
+        credited = self.credited(now)
+        with self._lock:
+            self._history.append((now, credited))
+            while len(self._history) > 2 and now - self._history[1][0] >= WINDOW_S:
+                self._history.popleft()
+            t0, c0 = self._history[0]
+        if credited <= c0 or now <= t0:
+            return None
+        return max(sum(self.costs.values()) - credited, 0.0) * (now - t0) / (credited - c0)
+
     def _draw(self) -> None:
         with self._lock:
             label = self._label
             done = len(self._done)
-        n = max(self.bar.n, min(self.credited(), self.bar.total))
-        self.bar.n = n
+        left = self.remaining()
+        self.bar.n = max(self.bar.n, min(self.credited(), self.bar.total))
+        self.bar.left = "?" if left is None else tqdm.format_interval(left)
         self.bar.set_postfix_str(f"{done}/{len(self.costs)} jobs{', ' + label if label else ''}", refresh=False)
         self.bar.refresh()
 

@@ -288,9 +288,9 @@ def protocol_differences(run: Mapping[str, Mapping[str, set[Any]]], record: Mapp
     run_rows, record_rows = run_rows or {}, record_rows or {}
     for m in (m for m in run_rows if m in record_rows):
         for col, name in _TABLE_PROTOCOL.items():
-            a, b = run_rows[m].get(col), record_rows[m].get(col)
-            if a is not None and b is not None and a != b:
-                found[f"{name} {a} vs {b}"] = None
+            cell, recorded = run_rows[m].get(col), record_rows[m].get(col)
+            if cell is not None and recorded is not None and cell != recorded:
+                found[f"{name} {cell} vs {recorded}"] = None
     for m in (m for m in run if m in record):
         for key, (name, unit) in _PROTOCOL_TEXT.items():
             a, b = run[m].get(key, set()), record[m].get(key, set())

@@ -83,3 +83,12 @@ def test_train_throughput_refuses_side_by_side_with_one_variant():
                           cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "--side-by-side" in proc.stderr and "--only fast" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_math_mode_reports_both_modes_and_their_ratio_with_the_cpu():
+    out = subprocess.run([sys.executable, "benchmarks/math_mode.py", "--env-steps", "2048"], cwd=ROOT, capture_output=True,
+                         text=True, timeout=300, check=True).stdout
+    rows = {r["name"]: r for r in map(json.loads, (line for line in out.splitlines() if line.startswith("{")))}
+    fast, portable = rows["math_mode_fast_paper_budget_wall_s"], rows["math_mode_portable_paper_budget_wall_s"]
+    ratio = rows["math_mode_portable_vs_fast_ratio"]
+    assert ratio["value"] == pytest.approx(portable["value"] / fast["value"], rel=1e-2) and ratio["cpu"]

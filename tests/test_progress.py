@@ -66,3 +66,21 @@ def test_a_training_job_outweighs_its_evaluations():
     transfer = Job("transfer", "mappo", "network_aware", "g/x", seed=0, eval_scenario="easy", depends_on="t")
     assert job_cost(train, st) > 200_000 > 100 * job_cost(transfer, st) > 0
     assert job_cost(heuristic, st) > 0
+
+
+def test_the_remaining_time_follows_the_recent_rate(clock):
+    bar = WorkBar({f"j{i}": 10.0 for i in range(100)}, disable=True)
+    assert bar.remaining() is None  # nothing done yet
+    for i in range(20):  # 10 s a job for 200 s
+        bar.started(f"j{i}")
+        clock.now += 10.0
+        bar.finished(f"j{i}")
+        bar.remaining()
+    assert bar.remaining() == pytest.approx(80 * 10.0)
+    for i in range(20, 60):  # then twice as fast: after a window the estimate is of the new speed
+        bar.started(f"j{i}")
+        clock.now += 5.0
+        bar.finished(f"j{i}")
+        bar.remaining()
+    assert bar.remaining() == pytest.approx(40 * 5.0)
+    bar.close()
