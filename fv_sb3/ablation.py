@@ -455,6 +455,8 @@ def _recorded_code(job: Job, data: Mapping[str, Any]) -> dict[str, Any]:
 
 
 _UNRECORDED = "<unrecorded>"
+_ABSENT = {"math_mode": "fast"}
+"""what a setting that a job's settings leave out stands for (the fast math mode is not written)"""
 
 
 def settings_diff(recorded: Mapping[str, Any], asked: Mapping[str, Any], partial: bool = False) -> list[tuple[str, Any, Any]]:
@@ -467,7 +469,8 @@ def settings_diff(recorded: Mapping[str, Any], asked: Mapping[str, Any], partial
     for k in dict.fromkeys([*asked, *recorded]):
         if k in RECORDED_ONLY or (partial and (k not in recorded or k not in asked)):
             continue
-        r, a = recorded.get(k, _UNRECORDED), asked.get(k, _UNRECORDED)
+        absent = _ABSENT.get(k, _UNRECORDED)
+        r, a = recorded.get(k, absent), asked.get(k, absent)
         if r == a:
             continue
         if isinstance(r, Mapping) and isinstance(a, Mapping):

@@ -134,6 +134,19 @@ def test_a_record_check_that_is_not_consistent_fails_the_command(grid_out, tmp_p
     assert "onboard: completion_rate" in (out / "network_aware" / "record_check.md").read_text()
 
 
+def test_a_grid_of_the_other_math_mode_is_refused_and_a_portable_grid_records_its_mode(grid_out, tmp_path):
+    before = _snapshot(grid_out)
+    p = _run(*GRID, "--portable-math", "--out", str(grid_out), *OPTS)
+    assert p.returncode == 2 and 'math_mode "fast" (recorded) vs "portable" (asked)' in p.stderr, p.stderr
+    assert _snapshot(grid_out) == before
+    out = tmp_path / "portable"
+    p = _run("--quick", "--methods", "mappo", "--seeds", "0", "--generalization", "none", "--env-steps", "1024",
+             "--portable-math", "--out", str(out), *OPTS)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
+    res = json.loads((out / "network_aware" / "runs" / "mappo_s0" / "result.json").read_text())
+    assert res["settings"]["math_mode"] == "portable" and res["machine"]["mkl_cbwr"] == "COMPATIBLE"
+
+
 @pytest.fixture
 def bad_files(tmp_path) -> dict[str, Path]:
     files = {"file": tmp_path / "a_file", "yaml_syntax": tmp_path / "syntax.yml"}
