@@ -6,8 +6,8 @@ flight is invisible until they end. :class:`WorkBar` weighs each job by its cost
 steps) and credits a running job with the share of its cost that its time so far stands for, at the
 speed the jobs finished in this run have shown (seconds per unit of cost), up to 95% until it ends.
 The remaining time is the cost left at the rate the credited cost grew over the last
-:data:`WINDOW_S` seconds, so that it follows a machine whose speed drifts; before the first job of
-the run ends it shows none. tqdm draws it: the bar and percentage are of the cost, the remaining
+:data:`WINDOW_S` seconds since the first job of the run ended, so that it follows a machine whose
+speed drifts and leaves out the workers' start; before that first job ends it shows none. tqdm draws it: the bar and percentage are of the cost, the remaining
 time and the count of the jobs are written beside them.
 """
 
@@ -108,6 +108,8 @@ class WorkBar:
         now = time.monotonic() if now is None else now
         credited = self.credited(now)
         with self._lock:
+            if self._spent_cost == 0:  # no speed known: the time before the first job ends (workers starting) is not a rate
+                return None
             self._history.append((now, credited))
             while len(self._history) > 2 and now - self._history[1][0] >= WINDOW_S:
                 self._history.popleft()
