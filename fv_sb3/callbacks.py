@@ -8,7 +8,9 @@ Scalars (TensorBoard and ``progress.csv`` of the run folder), namespaced so Tens
   ``action_local`` / ``action_edge`` / ``action_cloud`` (shares over all drone-steps, percent),
   ``episodes``.
 - ``eval/*``: the same KPIs on held-out seeds ``eval_seed_base + i`` (disjoint from training seeds,
-  see :mod:`fv_sb3.env.layout`), ``eval/episode_reward_mean`` / ``_std`` being the team episode reward.
+  see :mod:`fv_sb3.env.layout`), ``eval/episode_reward_mean`` / ``_std`` being the team episode reward
+  (TensorBoard also gets ``eval/episode_reward_mean_minus_std`` / ``_plus_std``, the band of its
+  margin chart, :mod:`fv_sb3.dashboards.layout`).
 
 The KPI and evaluation callbacks have ``get_state()`` / ``set_state()`` (their counters, the best
 score, the evaluations so far), which a checkpoint saves so that a resumed run evaluates at the same
@@ -27,6 +29,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from fv_sb3.dashboards.layout import eval_band
 from fv_sb3.io import atomic_path, atomic_write_json
 from fv_sb3.run_folder import EVAL_CSV, append_csv_row
 
@@ -162,6 +165,7 @@ class HeldOutEvalCallback(BaseCallback):
         for k, v in row.items():
             if k not in ("env_steps", "timesteps"):
                 self.logger.record(f"eval/{k}", v)
+        eval_band(self.logger, row)
         self.history.append(row)
         self.model.last_eval = row  # type: ignore[attr-defined]
         if self.run_dir is not None:

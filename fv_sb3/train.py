@@ -52,7 +52,6 @@ from pathlib import Path
 from typing import Any
 
 from stable_baselines3.common.callbacks import CallbackList
-from stable_baselines3.common.logger import TensorBoardOutputFormat
 from stable_baselines3.common.utils import LinearSchedule
 
 from fv_sb3.callbacks import (
@@ -78,6 +77,7 @@ from fv_sb3.checkpoints import (
     set_model_state,
     set_rng_state,
 )
+from fv_sb3.dashboards import RUN_LAYOUT, end_run_session, start_run_session, tensorboard_writer
 from fv_sb3.deploy import policy_from_model
 from fv_sb3.env import make_config
 from fv_sb3.evaluation import evaluate
@@ -389,13 +389,16 @@ def _session_command(command: Sequence[str] | None) -> list[str]:
 # ---- train / resume ----------------------------------------------------------------------------
 
 
-def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Sequence[str] | None = None) -> dict[str, Any]:
+def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Sequence[str] | None = None,
+          hparams: bool = True) -> dict[str, Any]:
     """Train ``cfg.method`` and save everything in ``cfg.run_dir``; return the result dict.
 
     :param cfg: the run (see :class:`TrainConfig`)
     :param callbacks: extra SB3 callbacks, called after the KPI and evaluation callbacks (so that
         ``self.model.last_eval`` holds the newest held-out evaluation, with its ``env_steps``)
     :param command: the command line to record (default ``sys.argv``)
+    :param hparams: with TensorBoard, make the run an HParams session (:mod:`fv_sb3.dashboards.hparams`);
+        False for runs that are part of a larger session, e.g. a tuning trial's
     :return: ``{"run_dir", "model_path", "env_steps", "timesteps", "wall_s", "status", "final_eval", "model"}``;
         the result (but the model) also goes to ``run_dir/result.json``. ``status`` is ``finished`` or
         ``interrupted`` (Ctrl-C: training stops at the next rollout start with a checkpoint, or at once
@@ -406,7 +409,7 @@ def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Seq
     cfg, hp = resolve(cfg)
     check_new_run(str(cfg.run_dir))
     with torch_threads(cfg.torch_threads):  # restored on return
-        return _session(cfg, hp, None, callbacks, _session_command(command))
+        return _session(cfg, hp, None, callbacks, _session_command(command), hparams)
 
 
 def check_new_run(run_dir: str | Path) -> Path:
@@ -498,8 +501,9 @@ def run_resume(plan: ResumePlan, callbacks: Sequence[Any] | None = None, command
 
 
 def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any]] | None,
-             callbacks: Sequence[Any] | None, command: list[str]) -> dict[str, Any]:
-    """One training session: from scratch (``start`` None) or from a checkpoint ``(path, state)``."""
+             callbacks: Sequence[Any] | None, command: list[str], hparams: bool = True) -> dict[str, Any]:
+    """One training session: from scratch (``start`` None) or from a checkpoint ``(path, state)``; ``hparams``:
+    the run is an HParams session (started by a new run, ended when the run finishes)."""
     run_dir = Path(str(cfg.run_dir))
     n_envs = int(cfg.n_envs or hp.n_envs)
     state = start[1] if start is not None else None
@@ -529,7 +533,7 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
                                           timesteps=state["timesteps"] if state else 0)
         model.set_logger(run_logger)
         if cfg.tensorboard and state is None:
-            _log_hparams(model, cfg, hp)
+            _log_hparams(model, cfg, hp, hparams)
         kpi = KPICallback()
         held_out = None
         if cfg.eval_freq > 0:
@@ -611,6 +615,8 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
             if cfg.final_eval:
                 fe = evaluate_model(model, cfg.scenario, cfg.eval_episodes, cfg.eval_seed_base, cfg.env_overrides)
                 result["final_eval"] = {k: v for k, v in fe.items() if not isinstance(v, (list, dict)) or k in ("actions", "decision_actions")}
+            if cfg.tensorboard and hparams and (writer := tensorboard_writer(run_logger)) is not None:
+                end_run_session(writer, result.get("final_eval"), int(model.num_timesteps))
         else:
             result["env_steps"] = int(model.num_timesteps // n_agents)
         write_result(run_dir, result)
@@ -655,14 +661,20 @@ def _check_versions(run_dir: Path) -> None:
                       "learn exactly what the uninterrupted one would have", CheckpointWarning, stacklevel=3)
 
 
-def _log_hparams(model, cfg: TrainConfig, hp: Hyperparams) -> None:
-    """Hyperparameters as a TensorBoard text table (CleanRL style)."""
+def _log_hparams(model, cfg: TrainConfig, hp: Hyperparams, hparams: bool = True) -> None:
+    """At the start of a new run: the hyperparameters as a TensorBoard text table (CleanRL style), the
+    Custom Scalars layout (:data:`fv_sb3.dashboards.RUN_LAYOUT`) and, with ``hparams``, the HParams
+    experiment and session start."""
+    writer = tensorboard_writer(model.logger)
+    if writer is None:
+        return
     rows = {**{f"train.{k}": v for k, v in dataclasses.asdict(cfg).items()}, **{f"hp.{k}": v for k, v in dataclasses.asdict(hp).items()}}
     table = "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in rows.items())
-    for fmt in model.logger.output_formats:
-        if isinstance(fmt, TensorBoardOutputFormat):
-            fmt.writer.add_text("hyperparameters", table, 0)
-            fmt.writer.flush()
+    writer.add_text("hyperparameters", table, 0)
+    writer.add_custom_scalars(RUN_LAYOUT)
+    if hparams:
+        start_run_session(writer, cfg, hp)
+    writer.flush()
 
 
 __all__ = [

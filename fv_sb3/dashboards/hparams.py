@@ -1,0 +1,129 @@
+"""HParams summaries: the session of a training run, and the protos shared with the tuning board.
+
+A training run is one HParams session in its own folder (the TensorBoard run of its scalars):
+
+- at the start of a new run (not of a resumed session), :func:`start_run_session` writes the experiment
+  (the hyperparameters and metrics the HParams table shows) and the session start with the run's
+  method, scenario, seed, options, PPO hyperparameters (``hp.*``), the training reward's weights in
+  effect (``reward.*``) and any other env override (``env.*``);
+- when the run finishes, :func:`end_run_session` writes the final held-out KPIs as ``final_eval/*``
+  scalars (TensorBoard only) and the session end (status success).
+
+An interrupted run has no session end until a resumed session finishes it; a resumed session writes
+no second start. Both summaries sit at steps a resumed session's ``purge_step`` never hides.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+from tensorboard.compat.proto.summary_pb2 import Summary
+from tensorboard.plugins.hparams import api_pb2, metadata, plugin_data_pb2, summary_v2
+
+from fv_sb3.env import make_config
+
+RUN_METRICS = ("completion_rate", "on_time_rate", "battery_usage", "episode_reward_mean", "mean_latency",
+               "deadline_violation")
+"""Held-out KPIs of a run's HParams metrics: ``final_eval/<kpi>`` (final model) and ``eval/<kpi>`` (last evaluation)."""
+
+STATUS = {"success": api_pb2.STATUS_SUCCESS, "failure": api_pb2.STATUS_FAILURE, "running": api_pb2.STATUS_RUNNING,
+          "unknown": api_pb2.STATUS_UNKNOWN}
+
+
+def hparam_value(value: Any) -> bool | float | str:
+    """A value as the HParams plugin takes it: bools and numbers as they are, anything else as text."""
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, (int, float)):
+        return float(value)
+    if value is None:
+        return "none"
+    if isinstance(value, (list, tuple)):
+        return "x".join(str(v) for v in value) if all(isinstance(v, int) for v in value) else str(list(value))
+    return str(value)
+
+
+def _dtype(value: bool | float | str) -> int:
+    if isinstance(value, bool):
+        return api_pb2.DATA_TYPE_BOOL
+    if isinstance(value, float):
+        return api_pb2.DATA_TYPE_FLOAT64
+    return api_pb2.DATA_TYPE_STRING
+
+
+def experiment_summary(hparams: Mapping[str, bool | float | str], metrics: Iterable[tuple[str, str]],
+                       time_created: float) -> Summary:
+    """The HParams experiment: the hyperparameters (typed by ``hparams``' values) and ``(tag, description)`` metrics."""
+    infos = [api_pb2.HParamInfo(name=k, type=_dtype(v)) for k, v in hparams.items()]
+    metric_infos = [api_pb2.MetricInfo(name=api_pb2.MetricName(tag=tag), display_name=tag, description=text)
+                    for tag, text in metrics]
+    experiment = api_pb2.Experiment(hparam_infos=infos, metric_infos=metric_infos, time_created_secs=time_created)
+    return _summary(metadata.EXPERIMENT_TAG, plugin_data_pb2.HParamsPluginData(experiment=experiment))
+
+
+def session_start_summary(hparams: Mapping[str, bool | float | str], start_time: float, group: str | None = None) -> Summary:
+    """The session start of one run or trial (``group``: its own session group name)."""
+    return summary_v2.hparams_pb(dict(hparams), trial_id=group, start_time_secs=start_time)
+
+
+def session_end_summary(status: str, end_time: float) -> Summary:
+    """The session end, ``status`` one of :data:`STATUS`."""
+    info = plugin_data_pb2.SessionEndInfo(status=STATUS[status], end_time_secs=end_time)
+    return _summary(metadata.SESSION_END_INFO_TAG, plugin_data_pb2.HParamsPluginData(session_end_info=info))
+
+
+def _summary(tag: str, data: plugin_data_pb2.HParamsPluginData) -> Summary:
+    summary = Summary()
+    summary.value.add(tag=tag, metadata=metadata.create_summary_metadata(data), tensor=metadata.NULL_TENSOR)
+    return summary
+
+
+# ---- a training run ---------------------------------------------------------------------------------
+
+
+def run_hparams(cfg: Any, hp: Any) -> dict[str, bool | float | str]:
+    """The HParams of a run: its identity and options, ``hp.*``, ``reward.*`` (the training reward in effect), ``env.*``."""
+    env_cfg = make_config(cfg.scenario, **dict(cfg.env_overrides))
+    reward = {f.name: getattr(env_cfg, f.name) for f in dataclasses.fields(env_cfg) if f.metadata.get("section") == "reward"}
+    out: dict[str, Any] = {
+        "method": cfg.method, "scenario": cfg.scenario, "seed": cfg.seed, "reward_mode": cfg.reward_mode,
+        "env_steps": cfg.env_steps, "n_envs": cfg.n_envs, "fast": cfg.fast, "hyperparams_file": cfg.hyperparams_file,
+    }
+    out.update({f"hp.{k}": v for k, v in dataclasses.asdict(hp).items() if k not in out})  # the run's own budget, copies, mode
+    out.update({f"reward.{k}": v for k, v in reward.items()})
+    out.update({f"env.{k}": v for k, v in sorted(cfg.env_overrides.items()) if k not in reward})
+    return {k: hparam_value(v) for k, v in out.items()}
+
+
+def run_metrics() -> list[tuple[str, str]]:
+    """The metrics of a run's HParams table."""
+    return ([(f"final_eval/{k}", f"{k} of the final model on the held-out episodes") for k in RUN_METRICS]
+            + [(f"eval/{k}", f"{k} at the last held-out evaluation during training") for k in RUN_METRICS])
+
+
+def start_run_session(writer: Any, cfg: Any, hp: Any) -> None:
+    """Write the experiment and the session start of a new run to its ``SummaryWriter`` (step 0)."""
+    now = time.time()
+    hparams = run_hparams(cfg, hp)
+    writer.file_writer.add_summary(experiment_summary(hparams, run_metrics(), now), 0, now)
+    writer.file_writer.add_summary(session_start_summary(hparams, now), 0, now)
+    writer.flush()
+
+
+def end_run_session(writer: Any, final_eval: Mapping[str, Any] | None, timesteps: int) -> None:
+    """Write the final held-out KPIs (``final_eval/*``) and the session end of a finished run at ``timesteps``."""
+    now = time.time()
+    for k in RUN_METRICS:
+        if final_eval and isinstance(final_eval.get(k), (int, float)):
+            writer.add_scalar(f"final_eval/{k}", float(final_eval[k]), timesteps, walltime=now)
+    writer.file_writer.add_summary(session_end_summary("success", now), timesteps, now)
+    writer.flush()
+
+
+__all__ = [
+    "RUN_METRICS", "STATUS", "end_run_session", "experiment_summary", "hparam_value", "run_hparams", "run_metrics",
+    "session_end_summary", "session_start_summary", "start_run_session",
+]
