@@ -22,7 +22,7 @@ class _Logger:
 def _fake_training(calls: dict, metric=lambda cfg: 1.0, fail=None):
     """A train_fn that drives the pruning callback like SB3 would, and an evaluate_fn recording its env_overrides."""
 
-    def train_fn(cfg, callbacks=(), command=None):
+    def train_fn(cfg, callbacks=(), command=None, hparams=True):
         calls.setdefault("train_overrides", []).append(dict(cfg.env_overrides))
         if fail is not None:
             fail(cfg)

@@ -129,7 +129,8 @@ class Objective:
             )
             cb = DefaultRewardEvalCallback(thresholds, self.n_agents, on_eval)
             try:
-                result = self.train_fn(cfg, callbacks=[cb], command=["hpo/tune_reward.py", f"trial={trial.number}"])
+                result = self.train_fn(cfg, callbacks=[cb], command=["hpo/tune_reward.py", f"trial={trial.number}"],
+                                       hparams=False)  # the trial is the HParams session (the study's board)
             except (ValueError, RuntimeError, FloatingPointError) as exc:
                 if _is_nan_error(exc):
                     trial.set_user_attr("diverged", f"{type(exc).__name__}: {exc}"[:500])

@@ -1,4 +1,6 @@
-"""A study's outputs: ``best.yaml``, ``trials.csv``, plots, ``summary.md`` and ``invocations.json``.
+"""A study's outputs: ``best.yaml``, ``trials.csv``, plots, ``summary.md``, ``invocations.json`` and, unless
+``--no-tensorboard``, the TensorBoard board ``tensorboard/`` (one HParams session per trial,
+:mod:`fv_sb3.dashboards.study`).
 
 Every file is written atomically (:mod:`fv_sb3.io`): a reader, or a rerun after kill -9, sees the
 previous version or the new one. ``best.yaml`` (and ``pareto/trial_<n>.yaml``) is the
@@ -19,6 +21,7 @@ import optuna
 import yaml
 from optuna.trial import FrozenTrial, TrialState
 
+from fv_sb3.dashboards.study import write_study_board
 from fv_sb3.env.layout import TUNING_SEED_BASE
 from fv_sb3.io import atomic_path, atomic_write_json, atomic_write_text
 from fv_sb3.train import load_hyperparams
@@ -65,7 +68,8 @@ def _plot(fn, path: Path, **kw) -> str | None:
 
 
 def write_outputs(study: optuna.Study, out: str | Path, settings: TuneSettings, info: Mapping[str, Any]) -> dict[str, Any]:
-    """``best.yaml``, ``trials.csv``, ``history.png``, ``importances.png``, ``pareto.png`` and ``summary.md``."""
+    """``best.yaml``, ``trials.csv``, ``history.png``, ``importances.png``, ``pareto.png``, ``summary.md`` and the
+    TensorBoard board ``tensorboard/`` (with ``settings.tensorboard``)."""
     from optuna.visualization import matplotlib as ovm
 
     out = Path(out)
@@ -126,6 +130,8 @@ def write_outputs(study: optuna.Study, out: str | Path, settings: TuneSettings, 
             notes.append(f"importances: {exc}")
     summary = _summary(study, settings, info, states, best, pareto, importances, notes, out)
     atomic_write_text(out / "summary.md", summary)
+    if settings.tensorboard:  # one HParams session per trial: tensorboard --logdir <out>
+        write_study_board(study, out, list(names), summary)
     return {"best": best.number if best is not None else None, "states": states, "notes": notes}
 
 
