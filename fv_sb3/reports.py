@@ -9,7 +9,9 @@ every report from the run folders. Files written into ``<out>/<scenario>/``:
   and P(MAPPO improves on X) with CIs (:mod:`fv_sb3.stats`), with a plain verdict;
 - ``generalization.md`` / ``generalization.csv``: the scenario's trained models on the other presets;
 - ``fig4_learning_curves.png``: held-out reward and completion vs env steps, mean and 95% band over seeds;
-- ``fig3_network.png``: the scenario's per-drone bandwidth, aggregate bandwidth, latency, connectivity.
+- ``fig3_network.png``: the scenario's per-drone bandwidth, aggregate bandwidth, latency, connectivity;
+- ``tensorboard/``: the grid's TensorBoard board, each held-out KPI's mean and 95% interval over seeds
+  vs env steps per method, the heuristics as flat lines, Table III as text (:mod:`fv_sb3.dashboards.grid`).
 
 Aggregation of a learned method: its seeds' per-episode KPIs are pooled (5 seeds x 10 episodes = 50
 episodes) and summarised by :func:`fv_sb3.evaluation.summarize`, exactly as one 50-episode evaluation;
@@ -44,7 +46,7 @@ from fv_sb3.env.layout import (
 )
 from fv_sb3.evaluation import summarize
 from fv_sb3.io import atomic_write_png, atomic_write_text
-from fv_sb3.stats import bootstrap_diff_ci, compare
+from fv_sb3.stats import bootstrap_diff_ci, compare, t_interval
 
 __all__ = [
     "DISPLAY",
@@ -530,8 +532,6 @@ def fig4_learning_curves(out: str | Path, scenario: str, methods: Sequence[str],
 
     :param seeds: method -> the training seeds to draw (default: every seed folder of the method)
     """
-    from scipy import stats as sps
-
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     drawn = False
@@ -542,11 +542,10 @@ def fig4_learning_curves(out: str | Path, scenario: str, methods: Sequence[str],
         steps, data = lc
         n = data.shape[0]
         for j, ax in enumerate(axes):
-            mean = data[:, :, j].mean(axis=0)
+            mean, low, high = t_interval(data[:, :, j])
             (line,) = ax.plot(steps, mean, label=f"{display_name(m)} (n={n} seeds)")
             if n > 1:
-                half = sps.t.ppf(0.975, n - 1) * data[:, :, j].std(axis=0, ddof=1) / math.sqrt(n)
-                ax.fill_between(steps, mean - half, mean + half, alpha=0.2, color=line.get_color(), lw=0)
+                ax.fill_between(steps, low, high, alpha=0.2, color=line.get_color(), lw=0)
         drawn = True
     if not drawn:
         plt.close(fig)
@@ -644,6 +643,11 @@ def build_reports(out: str | Path, scenario: str, settings: Mapping[str, Any] | 
     atomic_write_text(root / "table3.md", md)
     write_csv(root / "table3.csv", rows)
     written.update(table3_md=root / "table3.md", table3_csv=root / "table3.csv")
+    from fv_sb3.dashboards.grid import write_grid_board  # it reads this module's learning curves
+
+    board = write_grid_board(out, scenario, res, md)
+    if board is not None:
+        written["tensorboard"] = board
     if stats:
         md, rows, _ = stats_table(res, reps=reps)
         atomic_write_text(root / "stats.md", md)

@@ -18,10 +18,12 @@ its episodes with replacement. With one stratum this is the ordinary bootstrap o
 - :func:`compare`: everything for one metric and a set of methods, plus a plain verdict.
 - :func:`bootstrap_ci` and :func:`bootstrap_diff_ci`: the ordinary percentile bootstrap over one level
   (e.g. a run's mean KPI per training seed), of a statistic and of a difference of means.
+- :func:`t_interval`: mean and Student-t interval over seeds, point by point (the learning curves' bands).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -39,6 +41,7 @@ __all__ = [
     "stratified_bootstrap_ci",
     "poi_ci",
     "separation_verdict",
+    "t_interval",
 ]
 
 Strata = Sequence[np.ndarray]
@@ -117,6 +120,23 @@ def stratified_bootstrap_ci(
     draws = np.array([stat(_resample(strata, rng)) for _ in range(int(reps))])
     a = (1 - confidence) / 2
     return float(np.quantile(draws, a)), float(np.quantile(draws, 1 - a))
+
+
+def t_interval(values: Any, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and Student-t confidence interval over the first axis (seeds), for each point of the others.
+
+    :param values: ``seeds x ...`` (e.g. seeds x evaluations)
+    :return: ``(mean, low, high)``; with one seed the interval is the mean itself
+    """
+    from scipy import stats as sps
+
+    x = np.asarray(values, dtype=float)
+    n = x.shape[0]
+    mean = x.mean(axis=0)
+    if n < 2:
+        return mean, mean.copy(), mean.copy()
+    half = sps.t.ppf(0.5 + confidence / 2, n - 1) * x.std(axis=0, ddof=1) / math.sqrt(n)
+    return mean, mean - half, mean + half
 
 
 def _trim_mean(v: np.ndarray) -> float:
