@@ -83,3 +83,13 @@ def test_train_throughput_refuses_side_by_side_with_one_variant():
                           cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "--side-by-side" in proc.stderr and "--only fast" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_tensorboard_cost_times_runs_with_and_without_tensorboard_and_reports_their_ratio():
+    out = subprocess.run([sys.executable, "benchmarks/tensorboard_cost.py", "--env-steps", "1024", "--pairs", "1"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300, check=True).stdout
+    rows = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+    runs = [r for r in rows if r["name"] == "tb_run"]
+    assert [r["tensorboard"] for r in runs] == [True, False]
+    [ratio] = [r for r in rows if r["name"] == "tensorboard_on_vs_off_ratio"]
+    assert ratio["value"] == pytest.approx(runs[0]["value"] / runs[1]["value"], rel=1e-2, abs=2e-3)
