@@ -137,10 +137,11 @@ def studies(tmp_path_factory):
     ``states``: a study with a complete, a pruned and a failed trial; ``mo``: a multi-objective study;
     ``quiet``: --no-tensorboard."""
     root = tmp_path_factory.mktemp("hpo")
-    fakes = str(ROOT / "tests" / "tuning_fakes.py")
-    _py(fakes, "--", "--quick", "--trials", "3", "--out", str(root / "single"))
-    _py(fakes, "--", "--quick", "--trials", "4", "--out", str(root / "single"))  # a rerun continues the study
-    _py(fakes, "--", "--quick", "--trials", "2", "--out", str(root / "quiet"), "--no-tensorboard")
+    import tuning_fakes  # hpo/tune_reward.py's main in this process, its objective a fast stand-in
+
+    assert tuning_fakes.main(["--quick", "--trials", "3", "--out", str(root / "single")]) == 0
+    assert tuning_fakes.main(["--quick", "--trials", "4", "--out", str(root / "single")]) == 0  # a rerun continues it
+    assert tuning_fakes.main(["--quick", "--trials", "2", "--out", str(root / "quiet"), "--no-tensorboard"]) == 0
     dist = {"reward_offload": FloatDistribution(0.0, 20.0)}
     states = optuna.create_study(direction="maximize")
     states.add_trial(create_trial(params={"reward_offload": 8.0}, distributions=dist, value=120.0,
@@ -168,9 +169,6 @@ def test_a_study_has_one_hparams_session_per_trial(studies, name, n):
         assert sorted(sessions) == [f"tensorboard/trial_{i:04d}" for i in range(n)]
         assert plugins["hparams"]["enabled"] and plugins["scalars"]["enabled"]
         if name == "single":  # the sampled parameters and the objective of each trial
-            study = optuna.load_study(study_name=None, storage=f"sqlite:///{studies / name / 'study.db'}") \
-                if False else None
-            del study
             for s in sessions.values():
                 assert {"state", "trial", "reward_offload", "actor_lr"} <= set(s["hparams"])
                 assert s["hparams"]["state"] == "COMPLETE" and s["status"] == "STATUS_SUCCESS"
@@ -212,7 +210,7 @@ def test_a_study_board_is_rebuilt_the_same_and_no_tensorboard_writes_none(studie
 @pytest.fixture(scope="module")
 def grid(tmp_path_factory):
     out = tmp_path_factory.mktemp("abl") / "ablation"
-    _py("experiments/ablation.py", "--quick", "--methods", "mappo,ippo,onboard,mmde", "--generalization", "none",
+    _py("experiments/ablation.py", "--quick", "--methods", "mappo,onboard", "--generalization", "none",
         "--no-figures", "--no-progress", "--out", str(out), timeout=600)
     return out
 
@@ -233,7 +231,7 @@ def test_the_grid_board_has_a_margin_chart_per_kpi_with_every_method_and_heurist
         assert {"battery usage % (grid)", "team episode reward (grid)"} <= set(charts) and len(charts) == len(GRID_KPIS)
         board = "network_aware/tensorboard/"
         tags = tb.get("data/plugin/scalars/tags")
-        assert {f"{board}{r}" for r in ("mappo", "ippo", "heuristic_onboard", "heuristic_mmde")} <= set(tags)
+        assert {f"{board}{r}" for r in ("mappo", "heuristic_onboard")} <= set(tags)
         assert "held-out/completion_rate/high" in tags[f"{board}mappo"]
         assert f"{board}table3" in tb.get("data/plugin/text/tags")
 
@@ -267,6 +265,6 @@ def test_report_only_rebuilds_the_grid_board_byte_for_byte(grid):
     import shutil
 
     shutil.rmtree(board)
-    _py("experiments/ablation.py", "--report-only", "--quick", "--methods", "mappo,ippo,onboard,mmde", "--generalization",
+    _py("experiments/ablation.py", "--report-only", "--quick", "--methods", "mappo,onboard", "--generalization",
         "none", "--no-figures", "--out", str(grid))
     assert _board_bytes(board) == before

@@ -55,7 +55,7 @@ class EventLog:
         buf = _Buffer()
         writer = RecordWriter(buf)
         for e in self.events:
-            writer.write(e.SerializeToString())
+            writer.write(e.SerializeToString(deterministic=True))
         path = Path(folder) / EVENT_FILE
         atomic_write_bytes(path, b"".join(buf.parts))
         return path

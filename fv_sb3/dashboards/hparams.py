@@ -16,12 +16,14 @@ no second start. Both summaries sit at steps a resumed session's ``purge_step`` 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import time
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from tensorboard.compat.proto.summary_pb2 import Summary
-from tensorboard.plugins.hparams import api_pb2, metadata, plugin_data_pb2, summary_v2
+from tensorboard.compat.proto.summary_pb2 import Summary, SummaryMetadata
+from tensorboard.plugins.hparams import api_pb2, metadata, plugin_data_pb2
 
 from fv_sb3.env import make_config
 
@@ -65,8 +67,20 @@ def experiment_summary(hparams: Mapping[str, bool | float | str], metrics: Itera
 
 
 def session_start_summary(hparams: Mapping[str, bool | float | str], start_time: float, group: str | None = None) -> Summary:
-    """The session start of one run or trial (``group``: its own session group name)."""
-    return summary_v2.hparams_pb(dict(hparams), trial_id=group, start_time_secs=start_time)
+    """The session start of one run or trial (``group``: its session group name; default: a hash of ``hparams``,
+    so that sessions with the same values form one group)."""
+    values = {k: hparams[k] for k in sorted(hparams)}
+    if group is None:
+        group = hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()
+    info = plugin_data_pb2.SessionStartInfo(group_name=group, start_time_secs=start_time)
+    for k, v in values.items():
+        if isinstance(v, bool):
+            info.hparams[k].bool_value = v
+        elif isinstance(v, float):
+            info.hparams[k].number_value = v
+        else:
+            info.hparams[k].string_value = str(v)
+    return _summary(metadata.SESSION_START_INFO_TAG, plugin_data_pb2.HParamsPluginData(session_start_info=info))
 
 
 def session_end_summary(status: str, end_time: float) -> Summary:
@@ -76,8 +90,13 @@ def session_end_summary(status: str, end_time: float) -> Summary:
 
 
 def _summary(tag: str, data: plugin_data_pb2.HParamsPluginData) -> Summary:
+    """A summary of the HParams plugin, its content serialized deterministically (a map's order is otherwise the
+    process's), so that the same session gives the same bytes."""
+    data.version = metadata.PLUGIN_DATA_VERSION
+    content = data.SerializeToString(deterministic=True)
+    meta = SummaryMetadata(plugin_data=SummaryMetadata.PluginData(plugin_name=metadata.PLUGIN_NAME, content=content))
     summary = Summary()
-    summary.value.add(tag=tag, metadata=metadata.create_summary_metadata(data), tensor=metadata.NULL_TENSOR)
+    summary.value.add(tag=tag, metadata=meta, tensor=metadata.NULL_TENSOR)
     return summary
 
 
