@@ -25,7 +25,7 @@ test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow $(ARGS)
 
 lint: $(STAMP)
-	$(BIN)/ruff check fv_sb3 experiments hpo tests benchmarks
+	$(BIN)/ruff check fv_sb3 experiments hpo tests benchmarks scripts
 	$(BIN)/mypy
 
 bench: $(STAMP)

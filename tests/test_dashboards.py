@@ -13,11 +13,11 @@ import pytest
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState, create_trial
 from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+from tensorboard_api import TensorBoard
 
 from fv_sb3.dashboards.grid import GRID_KPIS
 from fv_sb3.dashboards.study import write_study_board
 from fv_sb3.train import TrainConfig, resume, train
-from tensorboard_api import TensorBoard
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = dict(n_envs=2, eval_freq=512, eval_episodes=2, checkpoint_freq=0, progress_bar=False, torch_threads=1)
@@ -246,7 +246,7 @@ def test_the_grid_board_has_a_margin_chart_per_kpi_with_every_method_and_heurist
         steps = [int(r["env_steps"]) for r in rows[0]]
         mean = series("mappo", "held-out/completion_rate")
         assert [s for s, _ in mean] == steps
-        for (s, m), lo, hi, r0, r1 in zip(mean, series("mappo", "held-out/completion_rate/low"),
+        for (_s, m), lo, hi, r0, r1 in zip(mean, series("mappo", "held-out/completion_rate/low"),
                                           series("mappo", "held-out/completion_rate/high"), rows[0], rows[1], strict=True):
             assert m == pytest.approx((float(r0["completion_rate"]) + float(r1["completion_rate"])) / 2, rel=1e-5)
             assert lo[1] <= m <= hi[1]

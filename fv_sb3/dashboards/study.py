@@ -29,7 +29,12 @@ from optuna.trial import FrozenTrial, TrialState
 from torch.utils.tensorboard.summary import scalar, text
 
 from fv_sb3.dashboards.events import EventLog, replace_board
-from fv_sb3.dashboards.hparams import experiment_summary, hparam_value, session_end_summary, session_start_summary
+from fv_sb3.dashboards.hparams import (
+    experiment_summary,
+    hparam_value,
+    session_end_summary,
+    session_start_summary,
+)
 
 STUDY_BOARD = "tensorboard"
 """Folder of the board in a study's output folder."""
