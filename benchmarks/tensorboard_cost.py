@@ -29,7 +29,7 @@ def emit(name: str, value: float, unit: str, **extra) -> None:
 def cpu_name() -> str:
     try:
         with open("/proc/cpuinfo") as f:
-            info = dict(line.split(":", 1) for line in f if ":" in line)
+            info = {k.strip(): v for k, v in (line.split(":", 1) for line in f if ":" in line)}
         return " ".join(f"{info.get(k, '').strip()}" for k in ("model name", "cpu family")).strip()
     except OSError:
         return platform.processor()
