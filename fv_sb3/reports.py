@@ -33,6 +33,7 @@ import numpy as np
 
 from fv_sb3.ablation import CONFIG_MARK, LEARNED, VARIANTS, Job, base_method, load_results, study_dir
 from fv_sb3.baselines import make_policy
+from fv_sb3.dashboards.grid import write_grid_board
 from fv_sb3.env import list_presets, parallel_env
 from fv_sb3.env.layout import (
     ACTIONS,
@@ -643,9 +644,7 @@ def build_reports(out: str | Path, scenario: str, settings: Mapping[str, Any] | 
     atomic_write_text(root / "table3.md", md)
     write_csv(root / "table3.csv", rows)
     written.update(table3_md=root / "table3.md", table3_csv=root / "table3.csv")
-    from fv_sb3.dashboards.grid import write_grid_board  # it reads this module's learning curves
-
-    board = write_grid_board(out, scenario, res, md)
+    board = write_grid_board(out, scenario, res, learning_curves, md)
     if board is not None:
         written["tensorboard"] = board
     if stats:

@@ -17,7 +17,7 @@ from the same results writes the same bytes.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,6 @@ from torch.utils.tensorboard.summary import custom_scalars, scalar, text
 
 from fv_sb3.ablation import study_dir
 from fv_sb3.dashboards.events import EventLog, replace_board
-from fv_sb3.reports import learning_curves
 from fv_sb3.stats import t_interval
 
 GRID_BOARD = "tensorboard"
@@ -60,7 +59,7 @@ def _heuristic_kpis(kpis: Mapping[str, Any]) -> dict[str, float]:
     return out
 
 
-def _curves(out: Path, scenario: str, method: str, seeds: list[int]):
+def _curves(learning_curves: Callable[..., Any], out: Path, scenario: str, method: str, seeds: list[int]):
     """(env steps, seeds x steps x KPIs, the KPIs read) of a learned row, or None without ``eval.csv`` files."""
     for columns in (tuple(GRID_KPIS), ("completion_rate", "episode_reward_mean")):
         try:
@@ -71,14 +70,17 @@ def _curves(out: Path, scenario: str, method: str, seeds: list[int]):
     return None
 
 
-def write_grid_board(out: str | Path, scenario: str, res: Mapping[str, Any], table3_md: str = "") -> Path | None:
+def write_grid_board(out: str | Path, scenario: str, res: Mapping[str, Any], learning_curves: Callable[..., Any],
+                     table3_md: str = "") -> Path | None:
     """Rebuild ``<out>/<scenario>/tensorboard/`` from the loaded results ``res`` (:func:`fv_sb3.ablation.load_results`)
-    and the Table III text; None (nothing written) when the grid has no learning curve and no heuristic."""
+    and the Table III text; None (nothing written) when the grid has no learning curve and no heuristic.
+
+    :param learning_curves: :func:`fv_sb3.reports.learning_curves` (the reader of ``eval.csv`` files the reports use)"""
     out = Path(out)
     runs: dict[str, EventLog] = {}
     lo, hi = None, None
     for method in sorted(res["train"]):
-        lc = _curves(out, scenario, method, sorted(res["train"][method]))
+        lc = _curves(learning_curves, out, scenario, method, sorted(res["train"][method]))
         if lc is None:
             continue
         steps, data, columns = lc
