@@ -269,17 +269,17 @@ def test_the_record_check_names_a_perturbed_cell_with_its_difference(tmp_path):
     assert not intervals["mappo", "completion_rate"].inside and intervals["mappo", "episode_reward"].inside
     low, high = float(interval["iqm_low"]), float(interval["iqm_high"])
     assert f"mappo completion_rate: IQM 99 OUTSIDE [{low:.4g}, {high:.4g}]" in text
-    assert set(m for m, _ in intervals) == {"ippo", "cppo", "mappo", "mappo_masked", "mappo_lstm"}
+    assert set(m for m, _ in intervals) == {"ippo", "cppo", "mappo"}
 
 
 def test_the_record_check_lists_rows_outside_the_grid_without_calling_them_differences(tmp_path):
     run = _run_copy(tmp_path)
     with (run / "table3.csv").open() as f:
-        lines = [ln for ln in f if not ln.startswith("mappo_lstm,")]
+        lines = [ln for ln in f if not ln.startswith("cppo,")]
     (run / "table3.csv").write_text("".join(lines))
     check = compare_to_record(run, RECORD)
-    assert check.identical and check.only_record == ["mappo_lstm"]
-    assert "not in this run (not in its grid): mappo_lstm" in "\n".join(check.lines())
+    assert check.identical and check.only_record == ["cppo"] and check.verdict == "reproduced"
+    assert "not in this run (not in its grid): cppo" in "\n".join(check.lines())
 
 
 # ---- the committed record, rebuilt -------------------------------------------------------------------
