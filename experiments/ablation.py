@@ -43,6 +43,7 @@ this script: command, grid, wall-clock).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -89,6 +90,7 @@ from fv_sb3.cli import (
 from fv_sb3.env import ConfigError, list_presets, make_config, mixture_members
 from fv_sb3.env.config import SERVER_SCALINGS
 from fv_sb3.io import atomic_write_text
+from fv_sb3.locks import FolderInUse, folder_lock
 from fv_sb3.policy_spec import PolicySpecError, load_policy_spec
 from fv_sb3.record import compare_to_record
 from fv_sb3.reports import build_reports, recorded_bootstrap_reps, table3, write_csv
@@ -433,8 +435,12 @@ def main(argv: list[str] | None = None) -> int:
     given = explicit_dests(parser, argv)
     configure_process()  # this process is the suite's own (fv_sb3.runtime); its workers set it too
     planned: list[tuple[Args, AblationSettings, list[Job], GridPlan, str]] = []
+    owner = contextlib.ExitStack()  # the grid folder's lock, held until the grid ends (fv_sb3.locks)
     try:
         grid = validate(args, given)
+        if not args.report_only:
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+            owner.enter_context(folder_lock(args.out, "grid folder"))
         for study in grid.studies:  # every study planned and checked before any work
             st_args = dataclasses.replace(args, out=study.out)
             if study.label:
@@ -444,8 +450,15 @@ def main(argv: list[str] | None = None) -> int:
             plan = plan_grid(jobs, settings, overwrite=args.overwrite and not args.report_only)
             check_record(st_args, plan)
             planned.append((st_args, settings, jobs, plan, study.label))
-    except OptionError as exc:
+    except (OptionError, FolderInUse) as exc:
         parser.error(str(exc))
+    with owner:
+        return _run_studies(args, argv, parser, grid, planned)
+
+
+def _run_studies(args: Args, argv: list[str] | None, parser: argparse.ArgumentParser, grid: Grid,
+                 planned: list[tuple[Args, AblationSettings, list[Job], GridPlan, str]]) -> int:
+    """Run the planned studies one after the other; the exit status."""
     launcher, where = None, ""
     if args.launcher == "ray" and not args.report_only:
         from fv_sb3 import launch_ray  # Ray only with --launcher ray
@@ -482,10 +495,12 @@ def run_study(args: Args, argv: list[str] | None, grid: Grid, settings: Ablation
     out = Path(args.out)
     report_settings = dataclasses.asdict(settings)
 
+    failed: list[Job] = []
+
     def report() -> None:
         for sc in args.scenario:
             written = build_reports(out, sc, report_settings, reps=args.bootstrap_reps, figures=not args.no_figures,
-                                    jobs=jobs)
+                                    jobs=jobs, failed=failed)
             if written:
                 print(f"{sc}: wrote " + ", ".join(str(p) for p in written.values()))
         for sc in args.scenario:
@@ -525,6 +540,7 @@ def run_study(args: Args, argv: list[str] | None, grid: Grid, settings: Ablation
             print(f"  failed: {k}: {v}", file=sys.stderr)
         if rep.failed:
             status = 1
+        failed.extend(j for j in jobs if j.key in rep.failed)  # their rows say FAILED
     report()
     return status
 

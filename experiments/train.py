@@ -38,6 +38,7 @@ from fv_sb3.cli import (
     settings_from,
 )
 from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
+from fv_sb3.locks import FolderInUse
 from fv_sb3.runtime import configure_process
 from fv_sb3.train import TrainConfig, check_new_run, plan_resume, resolve, run_resume, train
 
@@ -55,13 +56,15 @@ class Args(TrainConfig):
     """with --resume: train a finished run further, to a larger --env-steps (from its final model's state)"""
     no_progress_bar: bool = False
     """hide the progress bar"""
+    overwrite: bool = False
+    """clear the run files --run-dir holds (another run, finished or not) before training a new run there"""
 
 
 NOT_FLAGS = ("env_overrides", "hyperparams", "final_eval", "device", "fast", "progress_bar", "tensorboard")
 """TrainConfig fields without a flag: --set / --env.* give env_overrides, --hp the hyperparameters."""
 FLAGS = {"hyperparams_file": "--hyperparams"}
 RESUME_FLAGS = {"resume", "run_dir", "env_steps", "extend", "no_progress_bar", "verbose"}
-"""What --resume takes; the run's other options come from its config.yml."""
+"""What --resume takes (not --overwrite: a resume keeps the run); the run's other options come from its config.yml."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -105,6 +108,12 @@ def main(argv: list[str] | None = None) -> int:
             result = run_resume(plan, command=command)
         except KeyboardInterrupt:
             return _interrupted(args.run_dir)
+        except (FolderInUse, ValueError) as exc:  # another process took the folder, or changed it, meanwhile
+            parser.error(str(exc))
+        if result.get("result_written"):
+            print(f"{args.run_dir} had ended before its result.json was written: written from its final model "
+                  f"({result['env_steps']} env steps); the run is finished")
+            return 0
         if result.get("resumed") is False:
             print(f"{args.run_dir} is finished: {result['env_steps']} env steps ({result['timesteps']} SB3 timesteps); "
                   "nothing to do (to train it further: --resume --env-steps N --extend)")
@@ -127,15 +136,18 @@ def main(argv: list[str] | None = None) -> int:
         cfg = settings_from(TrainConfig, args, env_overrides=env_overrides_from_args(ns), hyperparams=hp_over,
                             progress_bar=not args.no_progress_bar)
         cfg, _ = resolve(cfg)
-        check_new_run(str(cfg.run_dir))
+        if not args.overwrite:
+            check_new_run(str(cfg.run_dir))
     except (ValueError, ConfigError, FileNotFoundError) as exc:
         parser.error(str(exc))
 
     # ---- train ----
     try:
-        return _report(train(cfg, command=command))
+        return _report(train(cfg, command=command, overwrite=args.overwrite))
     except KeyboardInterrupt:
         return _interrupted(str(cfg.run_dir))
+    except FolderInUse as exc:
+        parser.error(str(exc))
 
 
 def _interrupted(run_dir: str) -> int:

@@ -49,6 +49,7 @@ import importlib.metadata
 import json
 import logging
 import multiprocessing as mp
+import os
 import shutil
 import subprocess
 import sys
@@ -63,6 +64,7 @@ import yaml
 from tqdm import tqdm
 
 from fv_sb3.baselines import HEURISTICS
+from fv_sb3.checkpoints import has_state
 from fv_sb3.deploy import policy_from_model
 from fv_sb3.env.layout import EVAL_SEED_BASE, HEURISTIC_SEED_BASE
 from fv_sb3.env.presets import study_name
@@ -70,7 +72,8 @@ from fv_sb3.evaluation import evaluate
 from fv_sb3.hyperparams import read_yaml
 from fv_sb3.io import atomic_write_json
 from fv_sb3.policy_spec import load_policy_spec
-from fv_sb3.runtime import configure_process, exit_with_parent
+from fv_sb3.run_folder import EVAL_CSV, RunFileError, read_eval_csv
+from fv_sb3.runtime import configure_process, exit_with_parent, fault_point
 from fv_sb3.train import (
     FINAL_MODEL,
     HYPERPARAMS_DIR,
@@ -508,6 +511,12 @@ def plan_grid(jobs: Sequence[Job], settings: AblationSettings, overwrite: bool =
             data = read_result(job.folder)
             if data is not None:
                 diffs = settings_diff(recorded_settings(job, data), asked)
+                curve = _curve_problem(job, asked) if not diffs else None
+                if curve is not None:  # the learning curve of Fig. 4 is lost: only training again gives it back
+                    plan.corrupt[job.key] = curve
+                    plan.fresh.add(job.key)
+                    plan.todo.append(job)
+                    continue
                 if not diffs:
                     plan.skip.append(job)
                     if _recorded_code(job, data) != current:
@@ -530,6 +539,18 @@ def plan_grid(jobs: Sequence[Job], settings: AblationSettings, overwrite: bool =
                 plan.fresh.add(job.key)
         plan.todo.append(job)
     return plan
+
+
+def _curve_problem(job: Job, asked: Mapping[str, Any]) -> str | None:
+    """Why a finished train job's ``train/eval.csv`` cannot be read (empty, truncated, garbled), else None."""
+    path = Path(job.folder) / "train" / EVAL_CSV
+    if job.kind != "train" or not asked.get("eval_freq") or not path.is_file():
+        return None
+    try:
+        read_eval_csv(path)
+    except RunFileError as exc:
+        return str(exc)
+    return None
 
 
 def _show(value: Any) -> str:
@@ -559,9 +580,12 @@ class SettingsMismatch(ValueError):
 
 
 def has_checkpoint(run_dir: str | Path) -> bool:
-    """True when ``run_dir`` is a train run with a checkpoint to resume from (``checkpoints/model_<n>_steps.zip``)."""
+    """True when ``run_dir`` is a train run with something to resume from: a checkpoint
+    (``checkpoints/model_<n>_steps.zip``), or a final model carrying the run's state (the run was stopped
+    before its ``result.json``)."""
     run_dir = Path(run_dir)
-    return (run_dir / "config.yml").is_file() and any((run_dir / "checkpoints").glob("model_*_steps.zip"))
+    return (run_dir / "config.yml").is_file() and (any((run_dir / "checkpoints").glob("model_*_steps.zip"))
+                                                   or has_state(run_dir / FINAL_MODEL))
 
 
 def result_record(job: Job, settings: AblationSettings, kpis: Mapping[str, Any],
@@ -610,7 +634,8 @@ def _train_job(job: Job, st: AblationSettings) -> dict[str, Any]:
                 eval_seed_base=st.eval_seed_base, final_eval=False, checkpoint_freq=st.checkpoint_freq,
                 fast=st.fast, progress_bar=False, torch_threads=1, env_overrides=dict(st.env_overrides),
             )
-            train_result = train(cfg, command=[sys.executable, *sys.argv])
+            # the job owns its folder: what an earlier attempt left there without a checkpoint is cleared
+            train_result = train(cfg, command=[sys.executable, *sys.argv], overwrite=True)
         if train_result.get("status") != "finished":
             return {"status": "interrupted", "job": dataclasses.asdict(job)}
     saved = _read_json(prior)
@@ -660,11 +685,12 @@ def run_job(job: Job, settings: AblationSettings | None = None) -> dict[str, Any
     return result
 
 
-def _worker_init() -> None:
+def _worker_init(parent_pid: int) -> None:
     """One torch thread per worker process: small networks gain nothing from more, and two workers on
-    two cores stay steady. A worker ends with the grid's process (:func:`fv_sb3.runtime.exit_with_parent`)."""
+    two cores stay steady. A worker ends with the grid's process ``parent_pid``, taken before the worker
+    started (:func:`fv_sb3.runtime.exit_with_parent`)."""
+    exit_with_parent(parent_pid)
     configure_process(torch_threads=1)
-    exit_with_parent()
 
 
 def _pool_job(job: Job, settings: AblationSettings) -> tuple[str, dict[str, Any]]:
@@ -790,7 +816,8 @@ def run_grid(
 def _run_pool(todo: list[Job], st: AblationSettings, n_jobs: int, run: _GridRun) -> None:
     waiting = list(todo)
     running: dict[Any, Job] = {}
-    ex = ProcessPoolExecutor(max_workers=n_jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+    ex = ProcessPoolExecutor(max_workers=n_jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init,
+                             initargs=(os.getpid(),))
     try:
         while waiting or running:
             # keep at most n_jobs in flight so that a Ctrl-C has little to cancel and the order is kept
@@ -804,6 +831,7 @@ def _run_pool(todo: list[Job], st: AblationSettings, n_jobs: int, run: _GridRun)
                     waiting.remove(j)
                     run.start(j)
                     running[ex.submit(_pool_job, j, st)] = j
+                    fault_point("grid_submitted")  # the fault tests: the grid dies as its workers start
             if not running:
                 for j in waiting:
                     run.fail(j, f"dependency {j.depends_on} is not in the grid and not finished")

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import csv
 import io
+import logging
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -44,6 +45,7 @@ from fv_sb3.env.layout import (
 )
 from fv_sb3.evaluation import summarize
 from fv_sb3.io import atomic_write_png, atomic_write_text
+from fv_sb3.run_folder import RunFileError, read_eval_csv
 from fv_sb3.stats import bootstrap_diff_ci, compare
 
 __all__ = [
@@ -72,6 +74,8 @@ DISPLAY = {
     "cppo": "Centralized PPO", "mappo": "MARL (FieldVision, MAPPO)",
     "mappo_masked": "MAPPO + action mask (ours)", "mappo_lstm": "MAPPO + LSTM (ours)",
 }
+
+logger = logging.getLogger(__name__)
 
 
 def display_name(method: str) -> str:
@@ -197,10 +201,19 @@ def _paper(m: str, i: int, fmt: str = "{:.1f}") -> str:
 # ---- Table III ----------------------------------------------------------------------------------
 
 
-def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | None = None) -> tuple[str, list[dict[str, Any]]]:
-    """Markdown and CSV rows of Table III for one scenario's results."""
+def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | None = None,
+           failed: Sequence[Job] = ()) -> tuple[str, list[dict[str, Any]]]:
+    """Markdown and CSV rows of Table III for one scenario's results.
+
+    :param failed: jobs of this run of the grid that failed: their method's row says so (``FAILED``, with the
+        seeds), in the Markdown and in a ``failed`` column of the CSV
+    """
     rows = method_rows(res)
     csv_rows = [{"method": m, **_flatten(k)} for m, k in rows.items()]
+    failed_seeds: dict[str, list[str]] = {}
+    for j in failed:
+        if j.scenario == scenario and j.kind in ("train", "heuristic") and not j.eval_scenario:
+            failed_seeds.setdefault(j.method, []).append("" if j.seed is None else f"s{j.seed}")
     header = ["Method", "Completion %", "Reward (mean ± std)", "Median latency*", "Deadline violation %",
               "Battery usage %", "Actions L/E/C %", "True median latency†", "Decisions L/E/C %†", "n"]
     md_rows = []
@@ -223,6 +236,15 @@ def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | 
             _acts(k["decision_actions"]),
             n,
         ])
+    for m, seeds in failed_seeds.items():
+        what = "FAILED" + (f" ({', '.join(s for s in seeds if s)})" if any(seeds) else "")
+        if m in rows:  # its other seeds finished: the row stands on them, and says which failed
+            i = list(rows).index(m)
+            md_rows[i][-1] += f", {what}"
+            csv_rows[i]["failed"] = " ".join(s for s in seeds if s) or "failed"
+        else:
+            md_rows.append([display_name(m) + f" `{m}`", what, *["—"] * (len(header) - 2)])
+            csv_rows.append({"method": m, "failed": " ".join(s for s in seeds if s) or "failed"})
     st = dict(settings or {})
     lines = [
         f"# Table III on `{scenario}`",
@@ -511,10 +533,12 @@ def learning_curves(out: str | Path, scenario: str, method: str, seeds: Sequence
     for path in paths:
         if not path.is_file():
             continue
-        with path.open() as f:
-            rows = list(csv.DictReader(f))
-        if rows:
-            curves.append({int(float(r["env_steps"])): tuple(float(r[c]) for c in columns) for r in rows})
+        try:
+            rows = read_eval_csv(path, columns)
+        except RunFileError as exc:
+            logger.warning("warning: %s; its learning curve is left out", exc)
+            continue
+        curves.append({int(r["env_steps"]): tuple(r[c] for c in columns) for r in rows})
     if not curves:
         return None
     steps = sorted(set.intersection(*(set(c) for c in curves)))
@@ -628,22 +652,29 @@ def recorded_bootstrap_reps(root: str | Path) -> int | None:
 
 
 def build_reports(out: str | Path, scenario: str, settings: Mapping[str, Any] | None = None, reps: int = 2000,
-                  figures: bool = True, jobs: Sequence[Job] | None = None, stats: bool = True) -> dict[str, Path]:
+                  figures: bool = True, jobs: Sequence[Job] | None = None, stats: bool = True,
+                  failed: Sequence[Job] = ()) -> dict[str, Path]:
     """Write every report file of one scenario from its saved results; return name -> path of what was written.
 
     :param jobs: report only these jobs' results (the grid asked for); None: every result under ``out/scenario``
     :param stats: also write ``stats.md`` / ``stats.csv`` (False keeps the ones there)
+    :param failed: jobs that failed in this run of the grid, marked in Table III (:func:`table3`)
     """
     out = Path(out)
     root = study_dir(out, scenario)
     res = load_results(out, scenario, jobs)
     written: dict[str, Path] = {}
-    if not res["heuristic"] and not res["train"]:
+    failed = [j for j in failed if j.scenario == scenario]
+    if not res["heuristic"] and not res["train"] and not failed:
         return written
-    md, rows = table3(res, scenario, settings)
+    md, rows = table3(res, scenario, settings, failed)
     atomic_write_text(root / "table3.md", md)
     write_csv(root / "table3.csv", rows)
     written.update(table3_md=root / "table3.md", table3_csv=root / "table3.csv")
+    if not res["heuristic"] and not res["train"]:  # every job failed: nothing else stands on these results
+        for name in ("stats.md", "stats.csv", "generalization.md", "generalization.csv", "fig4_learning_curves.png"):
+            (root / name).unlink(missing_ok=True)
+        return written
     if stats:
         md, rows, _ = stats_table(res, reps=reps)
         atomic_write_text(root / "stats.md", md)
@@ -661,6 +692,10 @@ def build_reports(out: str | Path, scenario: str, settings: Mapping[str, Any] | 
                 int((settings or {}).get("eval_episodes_during_training", 10)),
                 {m: sorted(res["train"][m]) for m in learned}):
             written["fig4"] = root / "fig4_learning_curves.png"
+        elif (root / "fig4_learning_curves.png").exists():  # no curve to draw: never an old figure beside new tables
+            (root / "fig4_learning_curves.png").unlink()
+            logger.warning("warning: %s removed: no readable learning curve (eval.csv) to draw",
+                           root / "fig4_learning_curves.png")
         fig3_network(scenario, root / "fig3_network.png")
         written["fig3"] = root / "fig3_network.png"
     return written

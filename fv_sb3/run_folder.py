@@ -1,7 +1,9 @@
 """The files of a training run folder, each written so that a kill at any moment leaves a usable folder.
 
 - ``config.yml``, ``versions.json``, ``result.json``: written whole, atomically (:mod:`fv_sb3.io`).
-- ``command.txt``: one line per session (the first command, then each ``--resume``).
+- ``command.txt``: one line per session (the first command, then each ``--resume``), shell-quoted.
+- ``.lock``: held (``fcntl.flock``) by the process training in the folder, with its pid and command
+  (:mod:`fv_sb3.locks`): a second process is refused.
 - ``progress.csv``: SB3's scalars, one row per ``logger.dump``, through :class:`ProgressCSV`, which
   appends each row in one write (SB3's ``CSVOutputFormat`` rewrites the file from its start on every
   open), rewrites the file atomically when a new column appears, and on resume keeps the rows of
@@ -20,6 +22,7 @@ import csv
 import importlib.metadata as md
 import io
 import platform
+import shlex
 import subprocess
 import tempfile
 import warnings
@@ -57,6 +60,11 @@ class RunDirError(ValueError):
     """The run folder cannot be made or written."""
 
 
+class RunFileError(ValueError):
+    """A file of a run folder that cannot be read back (empty, truncated, not UTF-8, not CSV); the message
+    names it, in one line."""
+
+
 def prepare_run_dir(run_dir: str | Path, option: str = "run_dir") -> Path:
     """Make ``run_dir`` (and its parents) and check a file can be written in it.
 
@@ -85,9 +93,10 @@ def write_config(run_dir: Path, train: Mapping[str, Any], hyperparams: Mapping[s
 
 
 def append_command(run_dir: Path, command: Sequence[str]) -> None:
-    """Add a session's command line to ``command.txt`` (one line, one write)."""
+    """Add a session's command line to ``command.txt`` (one line, one write), each argument quoted as a shell
+    needs it (``shlex.join``), so that the line pastes back into a terminal."""
     with (run_dir / COMMAND).open("a", encoding="utf-8") as f:
-        f.write(" ".join(command) + "\n")
+        f.write(shlex.join(str(c) for c in command) + "\n")
 
 
 def versions() -> dict[str, str]:
@@ -138,6 +147,53 @@ def append_csv_row(path: Path, row: Mapping[str, Any]) -> None:
     atomic_write_bytes(path, old + buf.getvalue().encode("utf-8"))
 
 
+def read_eval_csv(path: str | Path, columns: Sequence[str] = ()) -> list[dict[str, float]]:
+    """The rows of an ``eval.csv`` (or any numeric CSV of a run), every value checked.
+
+    :param columns: columns the file must have (besides ``env_steps``)
+    :raises RunFileError: naming the file and what is wrong: empty, not UTF-8, a column missing, a row cut short
+        or too long (a truncated write), a value that is not a number
+    :raises FileNotFoundError: the file does not exist
+    """
+    path = Path(path)
+    raw = path.read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise RunFileError(f"{path}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start}): the file is "
+                           "garbled") from None
+    try:
+        table = list(csv.reader(io.StringIO(text, newline="")))
+    except csv.Error as exc:
+        raise RunFileError(f"{path}: not a readable CSV ({exc})") from None
+    if not table or not any(table[0]):
+        raise RunFileError(f"{path}: empty (no header, no rows)")
+    header = table[0]
+    missing = [c for c in ("env_steps", *columns) if c not in header]
+    if missing:
+        raise RunFileError(f"{path}: no column {', '.join(missing)} (its header: {','.join(header)[:120]})")
+    rows = []
+    for i, row in enumerate(table[1:], start=2):
+        if len(row) != len(header):
+            raise RunFileError(f"{path}, line {i}: {len(row)} values for {len(header)} columns (a row cut short)")
+        try:
+            rows.append({k: float(v) for k, v in zip(header, row, strict=True)})
+        except ValueError:
+            bad = next(v for v in row if not _is_number(v))
+            raise RunFileError(f"{path}, line {i}: {bad[:40]!r} is not a number") from None
+    if not rows:
+        raise RunFileError(f"{path}: a header and no rows")
+    return rows
+
+
+def _is_number(value: str) -> bool:
+    try:
+        float(value)
+    except ValueError:
+        return False
+    return True
+
+
 def keep_csv_rows(path: Path, rows: int, what: str = "") -> None:
     """Keep the header and the first ``rows`` data rows of the CSV ``path`` (atomically); warn if it has fewer."""
     if not rows:
@@ -173,8 +229,12 @@ class ProgressCSV(KVWriter):
         self.file = self.path.open("a", encoding="utf-8", newline="")
 
     def _read_rows(self, rows: int) -> list[list[str]]:
-        with self.path.open(encoding="utf-8", newline="") as f:
-            table = list(csv.reader(f))
+        try:
+            with self.path.open(encoding="utf-8", newline="") as f:
+                table = list(csv.reader(f))
+        except (UnicodeDecodeError, csv.Error) as exc:
+            raise RunFileError(f"{self.path}: not a readable CSV ({type(exc).__name__}: {str(exc)[:80]}); resume needs "
+                               "the run's progress.csv") from None
         if not table:
             raise ValueError(f"{self.path} is empty, the checkpoint counted {rows} rows: resume needs the run's progress.csv")
         header, data = table[0], table[1 : rows + 1]
@@ -285,6 +345,7 @@ def make_logger(run_dir: Path, tensorboard: bool, stdout: bool, resume: Mapping[
 
 __all__ = [
     "COMMAND", "CONFIG", "EVAL_CSV", "PROGRESS", "RESULT", "VERSIONS", "ProgressCSV", "PurgingTensorBoardFormat",
-    "RunDirError", "RunLogger", "append_command", "append_csv_row", "keep_csv_rows", "make_logger", "prepare_run_dir",
+    "RunDirError", "RunFileError", "RunLogger", "append_command", "append_csv_row", "keep_csv_rows", "make_logger",
+    "prepare_run_dir", "read_eval_csv",
     "versions", "write_config", "write_result", "write_versions",
 ]

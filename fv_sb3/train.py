@@ -43,6 +43,8 @@ import contextlib
 import dataclasses
 import json
 import math
+import shlex
+import shutil
 import sys
 import time
 import warnings
@@ -94,6 +96,7 @@ from fv_sb3.hyperparams import (
     read_yaml,
 )
 from fv_sb3.io import atomic_write_bytes, atomic_write_text
+from fv_sb3.locks import FolderInUse, folder_lock
 from fv_sb3.models import (
     METHOD_CLASSES,
     METHODS,
@@ -103,8 +106,10 @@ from fv_sb3.models import (
     obs_layout_of,
 )
 from fv_sb3.run_folder import (
+    COMMAND,
     CONFIG,
     EVAL_CSV,
+    PROGRESS,
     RESULT,
     VERSIONS,
     RunLogger,
@@ -117,7 +122,7 @@ from fv_sb3.run_folder import (
     write_result,
     write_versions,
 )
-from fv_sb3.runtime import torch_threads
+from fv_sb3.runtime import fault_point, torch_threads
 from fv_sb3.vec_env import BACKENDS, get_vec_env_state, make_vec_env, set_vec_env_state
 
 FINAL_MODEL = "final_model.zip"
@@ -389,35 +394,70 @@ def _session_command(command: Sequence[str] | None) -> list[str]:
 # ---- train / resume ----------------------------------------------------------------------------
 
 
-def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Sequence[str] | None = None) -> dict[str, Any]:
+def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Sequence[str] | None = None,
+          overwrite: bool = False) -> dict[str, Any]:
     """Train ``cfg.method`` and save everything in ``cfg.run_dir``; return the result dict.
 
     :param cfg: the run (see :class:`TrainConfig`)
     :param callbacks: extra SB3 callbacks, called after the KPI and evaluation callbacks (so that
         ``self.model.last_eval`` holds the newest held-out evaluation, with its ``env_steps``)
     :param command: the command line to record (default ``sys.argv``)
+    :param overwrite: clear the run files ``run_dir`` holds (:data:`RUN_FILES`) first, instead of refusing them
     :return: ``{"run_dir", "model_path", "env_steps", "timesteps", "wall_s", "status", "final_eval", "model"}``;
         the result (but the model) also goes to ``run_dir/result.json``. ``status`` is ``finished`` or
         ``interrupted`` (Ctrl-C: training stops at the next rollout start with a checkpoint, or at once
         on a second Ctrl-C, the newest checkpoint staying the run's state).
-    :raises ValueError: a bad option, or ``run_dir`` already holds a run's checkpoints (continue it with
-        :func:`resume`), before any work
+    :raises ValueError: a bad option, or ``run_dir`` already holds a run (continue it with :func:`resume`, or
+        pass ``overwrite``), before any work
+    :raises FolderInUse: another process is training in ``run_dir``
     """
     cfg, hp = resolve(cfg)
-    check_new_run(str(cfg.run_dir))
-    with torch_threads(cfg.torch_threads):  # restored on return
-        return _session(cfg, hp, None, callbacks, _session_command(command))
+    path = prepare_run_dir(str(cfg.run_dir))
+    cmd = _session_command(command)
+    with folder_lock(path, "run folder", shlex.join(cmd)):  # one owner for the life of the run
+        if overwrite:
+            clear_run_dir(path)
+        check_new_run(path)
+        with torch_threads(cfg.torch_threads):  # restored on return
+            return _session(cfg, hp, None, callbacks, cmd)
+
+
+RUN_FILES = (CONFIG, COMMAND, VERSIONS, PROGRESS, EVAL_CSV, RESULT, FINAL_MODEL, BEST_MODEL, BEST_MODEL_JSON, CHECKPOINTS)
+"""What makes a folder hold a run (with TensorBoard's ``events.out.tfevents.*``): a new run is refused there."""
+
+
+def run_files(run_dir: str | Path) -> list[str]:
+    """The names of the run files (:data:`RUN_FILES`, TensorBoard events, unfinished writes) in ``run_dir``."""
+    path = Path(run_dir)
+    found = [n for n in RUN_FILES if (path / n).exists()]
+    return found + sorted(p.name for pattern in ("events.out.tfevents.*", ".*.tmp") for p in path.glob(pattern))
+
+
+def clear_run_dir(run_dir: str | Path) -> list[str]:
+    """Delete the run files of ``run_dir`` (:func:`run_files`; other files stay); return their names."""
+    path = Path(run_dir)
+    names = run_files(path)
+    for name in names:
+        target = path / name
+        if target.is_dir() and not target.is_symlink():
+            shutil.rmtree(target)
+        else:
+            target.unlink(missing_ok=True)
+    return names
 
 
 def check_new_run(run_dir: str | Path) -> Path:
-    """Make ``run_dir`` and check it can take a new run: writable, and holding no run's checkpoints.
+    """Make ``run_dir`` and check it can take a new run: writable, and holding no run (finished or not, with
+    or without checkpoints: :func:`run_files`).
 
-    :raises ValueError: naming the folder and what to do instead
+    :raises ValueError: naming the folder, what it holds and what to do instead
     """
     path = prepare_run_dir(run_dir)
-    if list_checkpoints(path):
-        raise ValueError(f"run_dir={str(path)!r} already holds a run with checkpoints: continue it with resume "
-                         "(train.py --resume --run-dir), or choose another run_dir")
+    found = run_files(path)
+    if found:
+        shown = ", ".join(found[:4]) + (f" and {len(found) - 4} more" if len(found) > 4 else "")
+        raise ValueError(f"run_dir={str(path)!r} already holds a run ({shown}): continue it with --resume "
+                         "(resume()), clear it with --overwrite (overwrite=True), or choose another run_dir")
     return path
 
 
@@ -431,6 +471,11 @@ class ResumePlan:
     """the checkpoint to continue from and its state; None: the run is finished, nothing to do"""
     finished: dict[str, Any] | None = None
     """the finished run's ``result.json`` when there is nothing to do"""
+    write_result: bool = False
+    """the run ended with its final model but was stopped before ``result.json``: write it from the final model"""
+    extend: bool = False
+    changes: dict[str, Any] = field(default_factory=dict)
+    """what :func:`plan_resume` was asked (:func:`run_resume` checks the folder again under its lock)"""
 
 
 def plan_resume(run_dir: str | Path, extend: bool = False, **changes: Any) -> ResumePlan:
@@ -462,11 +507,24 @@ def plan_resume(run_dir: str | Path, extend: bool = False, **changes: Any) -> Re
                              "train a new run with the larger budget")
     start = newest_checkpoint(run_dir, extra=[final] if has_state(final) else [])
     done_steps = int(start[1]["env_steps"])
-    if budget < done_steps:
+    if done_steps and not _within_budget(cfg, hp, start[1]):
         raise ValueError(f"env_steps={budget} is below the {done_steps} env steps the checkpoint {start[0]} "
                          "trained: a run cannot be shortened")
     prepare_run_dir(run_dir)
-    return ResumePlan(cfg, hp, start)
+    saved = start[1].get("result")
+    if finished is None and start[0] == final and isinstance(saved, dict) and budget <= int(saved["env_steps"]):
+        # stopped between the final model and result.json: the final model holds the result
+        return ResumePlan(cfg, hp, None, saved, write_result=True, extend=extend, changes=dict(changes))
+    return ResumePlan(cfg, hp, start, extend=extend, changes=dict(changes))
+
+
+def _within_budget(cfg: TrainConfig, hp: Hyperparams, state: Mapping[str, Any]) -> bool:
+    """Whether a run with ``cfg.env_steps`` reaches the checkpoint ``state``: SB3 trains whole rollouts, so a
+    budget of 20000 env steps with rollouts of 1024 trains 20480, and a checkpoint at 20480 is within it."""
+    done_ts, done = int(state["timesteps"]), int(state["env_steps"])
+    n_agents = done_ts // done
+    rollout = int(hp.n_steps) * int(cfg.n_envs or hp.n_envs) * n_agents
+    return done_ts - rollout < int(cfg.env_steps or 0) * n_agents
 
 
 def resume(run_dir: str | Path, callbacks: Sequence[Any] | None = None, extend: bool = False,
@@ -483,18 +541,30 @@ def resume(run_dir: str | Path, callbacks: Sequence[Any] | None = None, extend: 
     :param changes: TrainConfig fields to change, among :data:`RESUME_CHANGES` (``env_steps``, ``progress_bar``,
         ``verbose``)
     :return: :func:`train`'s result; for a finished run left as it is, its ``result.json`` with
-        ``"resumed": False``
+        ``"resumed": False`` (and ``"result_written": True`` when the run had been stopped between its final
+        model and ``result.json``, which is then written from the final model)
     :raises ValueError: see :func:`plan_resume` (before any work)
     """
     return run_resume(plan_resume(run_dir, extend, **changes), callbacks, command)
 
 
 def run_resume(plan: ResumePlan, callbacks: Sequence[Any] | None = None, command: Sequence[str] | None = None) -> dict[str, Any]:
-    """Carry out a :func:`plan_resume`."""
-    if plan.start is None:
-        return {**(plan.finished or {}), "resumed": False}
-    with torch_threads(plan.cfg.torch_threads):
-        return _session(plan.cfg, plan.hp, plan.start, callbacks, _session_command(command))
+    """Carry out a :func:`plan_resume`, holding the run folder's lock (the folder is planned again under it,
+    in case another process changed it since).
+
+    :raises FolderInUse: another process is training in the run folder
+    """
+    run_dir = Path(str(plan.cfg.run_dir))
+    cmd = _session_command(command)
+    with folder_lock(run_dir, "run folder", shlex.join(cmd)):
+        plan = plan_resume(run_dir, plan.extend, **plan.changes)
+        if plan.start is None:
+            if plan.write_result and plan.finished is not None:
+                write_result(run_dir, plan.finished)
+                return {**plan.finished, "resumed": False, "result_written": True}
+            return {**(plan.finished or {}), "resumed": False}
+        with torch_threads(plan.cfg.torch_threads):
+            return _session(plan.cfg, plan.hp, plan.start, callbacks, cmd)
 
 
 def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any]] | None,
@@ -578,7 +648,8 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
         try:
             try:
                 with interrupt.installed():
-                    model.learn(max(0, total - done), callback=CallbackList(cbs), reset_num_timesteps=state is None)
+                    if total > done:  # else: resumed from the final model, stopped before its result
+                        model.learn(total - done, callback=CallbackList(cbs), reset_num_timesteps=state is None)
             finally:
                 for cb in cbs:  # after an interruption learn() has not ended its callbacks
                     if isinstance(cb, EnvStepsProgressBar):
@@ -606,11 +677,16 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
         if start is not None:
             result["resumed_from"] = int(state["env_steps"]) if state else 0
         if status == "finished":
-            save_checkpoint(run_dir / FINAL_MODEL, model, run_state())  # carries the run's state: extendable
+            fault_point("train_end")
+            final_state = run_state()  # the run's state at its end: extendable
             result["model_path"] = str(run_dir / FINAL_MODEL)
             if cfg.final_eval:
                 fe = evaluate_model(model, cfg.scenario, cfg.eval_episodes, cfg.eval_seed_base, cfg.env_overrides)
                 result["final_eval"] = {k: v for k, v in fe.items() if not isinstance(v, (list, dict)) or k in ("actions", "decision_actions")}
+            fault_point("final_eval_done")
+            # one step: the final model carries the result, so a kill before result.json loses nothing
+            save_checkpoint(run_dir / FINAL_MODEL, model, {**final_state, "result": result})
+            fault_point("final_model_saved")
         else:
             result["env_steps"] = int(model.num_timesteps // n_agents)
         write_result(run_dir, result)
@@ -666,8 +742,8 @@ def _log_hparams(model, cfg: TrainConfig, hp: Hyperparams) -> None:
 
 
 __all__ = [
-    "FINAL_MODEL", "HYPERPARAMS_DIR", "HYPERPARAM_KEYS", "LR_SCHEDULES", "METHODS", "REWARD_MODES", "RESUME_CHANGES",
-    "Hyperparams", "ResumePlan", "TrainConfig", "build_model", "check_new_run", "checkpoint_name", "evaluate_model", "evaluation_overrides",
-    "load_env_overrides", "load_hyperparams", "load_model", "plan_resume", "planned_env_steps", "read_run_config", "resolve", "resume", "run_resume",
+    "FINAL_MODEL", "FolderInUse", "HYPERPARAMS_DIR", "HYPERPARAM_KEYS", "LR_SCHEDULES", "METHODS", "REWARD_MODES", "RESUME_CHANGES", "RUN_FILES",
+    "Hyperparams", "ResumePlan", "TrainConfig", "build_model", "check_new_run", "checkpoint_name", "clear_run_dir", "evaluate_model", "evaluation_overrides",
+    "load_env_overrides", "load_hyperparams", "load_model", "plan_resume", "planned_env_steps", "read_run_config", "resolve", "resume", "run_files", "run_resume",
     "train", "validate_config", "_validate_hyperparams",
 ]

@@ -216,6 +216,8 @@ BAD_YAML = [
     ("repeated_option", b"n_drones: 4\nnetwork:\n  baseline_mbps: 5\nn_drones: 5\n", ["line 4", "'n_drones' given twice (lines 1 and 4)"]),
     ("repeated_section", b"network:\n  baseline_mbps: 5\nnetwork:\n  amplitude_mbps: 3\n", ["line 3", "section 'network' given twice"]),
     ("scenario_not_a_name", b"scenario: [easy]\n", ["line 1", "scenario=['easy']", "preset name"]),
+    ("empty", b"", ["holds no options", "empty"]),
+    ("comments_only", b"# only a comment\n", ["holds no options"]),
 ]
 
 
@@ -241,8 +243,6 @@ def test_env_config_path_that_is_not_a_file(tmp_path, kind, words):
 @pytest.mark.parametrize(
     "content, expected",
     [
-        (b"", {}),
-        (b"# only a comment\n", {}),
         (b"\xef\xbb\xbfn_drones: 6\n", {"n_drones": 6}),  # a UTF-8 byte-order mark
         (b"scenario: easy\nnetwork:\ntasks:\n  streaming: false\n", {"scenario": "easy", "streaming": False}),
         (b"n_drones: '6'\ndrone_classes: MPD,LPD,LPD,MPD,LPD,LPD\n", {"n_drones": "6", "drone_classes": "MPD,LPD,LPD,MPD,LPD,LPD"}),

@@ -17,6 +17,7 @@ import dataclasses
 import difflib
 import math
 import os
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -451,7 +452,8 @@ _TYPE_WORDS = {bool: "true or false", int: "an integer", float: "a number", tupl
 def unknown_option_error(name: str) -> ConfigError:
     close = difflib.get_close_matches(name, FIELDS, n=3)
     hint = f" Did you mean {', '.join(close)}?" if close else ""
-    return ConfigError(f"unknown option {name!r}.{hint} Options are listed by `python experiments/evaluate.py --help`.")
+    script = sys.argv[0] if sys.argv and sys.argv[0].endswith(".py") else "experiments/evaluate.py"
+    return ConfigError(f"unknown option {name!r}.{hint} Options are listed by `python {script} --help`.")
 
 
 def build_config(base: EnvConfig, overrides: Mapping[str, Any]) -> EnvConfig:
@@ -511,8 +513,9 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{where}{_yaml_problem(e)}") from None
     finally:
         loader.dispose()
-    if data is None:  # empty, or comments only
-        return {}
+    if data is None:  # empty, or comments only: a file given by mistake, refused like an empty --hyperparams
+        raise ConfigError(f"{where} holds no options (it is empty, or comments only): give lines of option: value, "
+                          "or leave the file out to use the preset")
     if not isinstance(data, Mapping):
         raise ConfigError(
             f"{where}: holds {_kind(data)}, expected a mapping of option: value "

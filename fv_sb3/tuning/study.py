@@ -23,7 +23,7 @@ from typing import Any
 import optuna
 from optuna.trial import TrialState
 
-from fv_sb3.runtime import configure_process
+from fv_sb3.runtime import configure_process, exit_with_parent
 from fv_sb3.tuning.objective import Objective, ObjectiveFactory
 from fv_sb3.tuning.settings import TuneSettings
 from fv_sb3.tuning.space import default_trial_params
@@ -232,7 +232,9 @@ def worker_main(spec: StudySpec, worker: int, n_trials: int, objective_factory: 
                    gc_after_trial=True)
 
 
-def _worker_entry(spec: StudySpec, worker: int, n_trials: int, objective_factory: ObjectiveFactory) -> None:
+def _worker_entry(spec: StudySpec, worker: int, n_trials: int, objective_factory: ObjectiveFactory,
+                  parent_pid: int) -> None:
+    exit_with_parent(parent_pid)  # the study's process, taken before this one started
     setup_process(torch_threads=1)
     try:
         worker_main(spec, worker, n_trials, objective_factory)
@@ -314,7 +316,7 @@ def run_study(spec: StudySpec, n_jobs: int = 1, objective_factory: ObjectiveFact
                 interrupted = True
         else:
             ctx = mp.get_context("spawn")
-            procs = [ctx.Process(target=_worker_entry, args=(spec, i, shares[i], objective_factory), name=f"hpo-worker-{i}")
+            procs = [ctx.Process(target=_worker_entry, args=(spec, i, shares[i], objective_factory, os.getpid()), name=f"hpo-worker-{i}")
                      for i in range(n_jobs) if shares[i] > 0]
             try:
                 for i, p in enumerate(procs):
