@@ -1,7 +1,11 @@
 """Running a study: samplers, pruners, the worker processes and :func:`run_study`.
 
 ``--trials`` is the study's target: a rerun with the same storage and name continues up to it and
-keeps every finished trial (:func:`count_finished`). Worker processes (``spawn``) share the study
+keeps every finished trial (:func:`count_finished`). Processes sharing the study (the same command on
+several machines) never finish more than ``--trials`` trials together: a trial starts only while fewer
+trials numbered below it are finished, running or waiting (:class:`SurplusTrial`); a trial lost meanwhile
+can leave the study short of its target, which a rerun completes. Each trial's sampler draws are seeded
+from ``--seed`` and the trial number (:func:`trial_seed`), so no two processes propose alike. Worker processes (``spawn``) share the study
 through its storage; each one records its host and pid on the trials it runs, so that a trial left
 RUNNING by a worker that was killed (kill -9) is marked FAIL at the next start
 (:func:`fail_lost_trials`) and redone.
@@ -20,7 +24,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import optuna
+from optuna.samplers._lazy_random_state import LazyRandomState
 from optuna.trial import TrialState
 
 from fv_sb3.runtime import configure_process, exit_with_parent
@@ -31,7 +37,7 @@ from fv_sb3.tuning.storage import create_study
 
 __all__ = [
     "PRUNERS", "SAMPLERS", "StopAtTotal", "StudySpec", "count_finished", "defaults_trials", "fail_lost_trials", "make_pruner",
-    "make_sampler", "run_study", "setup_process", "StudyLauncher", "worker_main",
+    "make_sampler", "run_study", "setup_process", "StudyLauncher", "trial_seed", "worker_main",
 ]
 
 SAMPLERS = ("tpe", "random", "cmaes")
@@ -43,16 +49,70 @@ def setup_process(torch_threads: int | None = None) -> None:
     configure_process(torch_threads=torch_threads)
 
 
+def trial_seed(seed: int, number: int) -> int:
+    """The sampler seed of trial ``number`` of a study seeded ``seed``: distinct for each trial number, which the
+    storage hands out once per study, so workers in other processes or on other machines never draw alike."""
+    return int(np.random.SeedSequence([int(seed), int(number)]).generate_state(1)[0])
+
+
+def _reseed(sampler: Any, seed: int) -> None:
+    """Give every random state of ``sampler`` (and of the samplers it holds) a new one seeded ``seed``."""
+    for name, value in list(vars(sampler).items()):
+        if isinstance(value, LazyRandomState):
+            setattr(sampler, name, LazyRandomState(seed))
+        elif isinstance(value, optuna.samplers.BaseSampler):
+            _reseed(value, seed + 1)
+
+
+class _TrialSeeded:
+    """A sampler seeded again at each trial from the study's seed and the trial number (:func:`trial_seed`,
+    recorded as the trial's system attr ``sampler_seed``): reproducible in one process, distinct across
+    processes and machines that share the study."""
+
+    study_seed: int
+
+    def before_trial(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        seed = trial_seed(self.study_seed, trial.number)
+        _reseed(self, seed)
+        study._storage.set_trial_system_attr(trial._trial_id, "sampler_seed", seed)
+        super().before_trial(study, trial)  # type: ignore[misc]
+
+
+class _TPE(_TrialSeeded, optuna.samplers.TPESampler):
+    pass
+
+
+class _Random(_TrialSeeded, optuna.samplers.RandomSampler):
+    pass
+
+
+class _CmaEs(_TrialSeeded, optuna.samplers.CmaEsSampler):
+    pass
+
+
 def make_sampler(name: str, seed: int | None, n_startup_trials: int, multi_objective: bool = False):
-    """The Optuna sampler ``name`` (tpe is multivariate; the first ``n_startup_trials`` are random)."""
+    """The Optuna sampler ``name`` (tpe is multivariate; the first ``n_startup_trials`` are random).
+
+    With a ``seed``, each trial's draws are seeded from it and the trial number (:func:`trial_seed`), so that
+    workers started with the same command (other processes, other machines) propose distinct trials; None:
+    Optuna's own seeding from the OS."""
+    sampler = _make_sampler(name, seed, n_startup_trials, multi_objective)
+    if seed is not None:
+        sampler.study_seed = int(seed)
+    return sampler
+
+
+def _make_sampler(name: str, seed: int | None, n_startup_trials: int, multi_objective: bool = False):
+    tpe, rnd, cma = (_TPE, _Random, _CmaEs) if seed is not None else (
+        optuna.samplers.TPESampler, optuna.samplers.RandomSampler, optuna.samplers.CmaEsSampler)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         if name == "tpe":
-            return optuna.samplers.TPESampler(n_startup_trials=n_startup_trials, seed=seed, multivariate=True)
+            return tpe(n_startup_trials=n_startup_trials, seed=seed, multivariate=True)
         if name == "random":
-            return optuna.samplers.RandomSampler(seed=seed)
+            return rnd(seed=seed)
         if name == "cmaes":
-            return optuna.samplers.CmaEsSampler(n_startup_trials=n_startup_trials, seed=seed, warn_independent_sampling=False)
+            return cma(n_startup_trials=n_startup_trials, seed=seed, warn_independent_sampling=False)
     raise ValueError(f"--sampler={name!r} is not allowed; allowed: {', '.join(SAMPLERS)}")
 
 
@@ -137,17 +197,38 @@ def _worker_gone(owner: Any) -> bool:
     return state in ("Z", "X") or (owner.get("started") is not None and started != owner["started"])
 
 
-class _Owned:
-    """The objective, recording first on each trial which process runs it (user attr ``worker``)."""
+class SurplusTrial(Exception):
+    """A trial started when the study already had its ``--trials`` trials finished or under way elsewhere."""
 
-    def __init__(self, objective, invocation: str = "") -> None:
+
+def trials_ahead(study: optuna.Study, number: int) -> int:
+    """Trials numbered below ``number`` that count towards ``--trials`` or may still: finished
+    (:func:`count_finished`), running or waiting."""
+    return sum(1 for t in study.get_trials(deepcopy=False)
+               if t.number < number and (_counts(t) or t.state in (TrialState.RUNNING, TrialState.WAITING)))
+
+
+class _Owned:
+    """The objective, recording first on each trial which process runs it (user attr ``worker``).
+
+    With a ``target`` (``--trials``), a trial whose lower-numbered trials already reach it (:func:`trials_ahead`:
+    finished, running or waiting, in any process) is not run: it ends FAIL with the user attr ``surplus`` (so
+    it does not count) and this worker stops. Trial numbers are handed out once by the storage, so however
+    many processes share the study, no more than ``target`` trials finish."""
+
+    def __init__(self, objective, invocation: str = "", target: int | None = None) -> None:
         self.objective = objective
         self.worker = _this_worker()
         self.invocation = invocation
+        self.target = target
 
     def __call__(self, trial: optuna.Trial):
         trial.set_user_attr("worker", self.worker)
         trial.set_user_attr("invocation", self.invocation)
+        if self.target is not None and trials_ahead(trial.study, trial.number) >= self.target:
+            trial.set_user_attr("surplus", f"the study had its {self.target} trials finished or under way")
+            trial.study.stop()
+            raise SurplusTrial(f"trial {trial.number} not run: the study has its {self.target} trials")
         return self.objective(trial)
 
 
@@ -200,8 +281,8 @@ class StudySpec:
 
 
 def _load_for_worker(spec: StudySpec, worker: int) -> optuna.Study:
-    seed = None if spec.seed is None else spec.seed + 1000 * worker  # distinct proposals per worker
-    sampler = make_sampler(spec.sampler, seed, spec.n_startup_trials, spec.settings.multi_objective)
+    # seeded per trial from the study's seed and the trial number (make_sampler): distinct in every worker
+    sampler = make_sampler(spec.sampler, spec.seed, spec.n_startup_trials, spec.settings.multi_objective)
     pruner = make_pruner(spec.pruner, spec.n_startup_trials)
     return create_study(spec.storage, spec.study_name, spec.settings.directions, sampler, pruner)
 
@@ -227,7 +308,8 @@ def worker_main(spec: StudySpec, worker: int, n_trials: int, objective_factory: 
     study = _load_for_worker(spec, worker)
     if n_trials <= 0:
         return
-    study.optimize(_Owned(objective_factory(spec.settings), spec.invocation), n_trials=n_trials, timeout=spec.timeout,
+    study.optimize(_Owned(objective_factory(spec.settings), spec.invocation, spec.n_trials_total), n_trials=n_trials,
+                   timeout=spec.timeout,
                    catch=(Exception,), callbacks=[StopAtTotal(spec.n_trials_total), _Progress(worker, spec.n_trials_total)],
                    gc_after_trial=True)
 
