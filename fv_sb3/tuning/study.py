@@ -13,6 +13,7 @@ RUNNING by a worker that was killed (kill -9) is marked FAIL at the next start
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 import signal
@@ -227,7 +228,8 @@ class _Owned:
         trial.set_user_attr("invocation", self.invocation)
         if self.target is not None and trials_ahead(trial.study, trial.number) >= self.target:
             trial.set_user_attr("surplus", f"the study had its {self.target} trials finished or under way")
-            trial.study.stop()
+            with contextlib.suppress(RuntimeError):  # outside study.optimize (ask and tell): nothing to stop
+                trial.study.stop()
             raise SurplusTrial(f"trial {trial.number} not run: the study has its {self.target} trials")
         return self.objective(trial)
 
