@@ -28,6 +28,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from fv_sb3.env import make_config
 from fv_sb3.env.layout import TUNING_SEED_BASE
+from fv_sb3.locks import folder_lock
 from fv_sb3.train import TrainConfig, evaluate_model, load_hyperparams, train
 from fv_sb3.tuning.settings import TRIAL_SEED_BASE, TuneSettings
 from fv_sb3.tuning.space import sample_ppo_params, sample_reward_params
@@ -86,6 +87,12 @@ class Objective:
         return self.evaluate_fn(model, self.s.scenario, self.s.eval_episodes, seed=TUNING_SEED_BASE, env_overrides={})
 
     def __call__(self, trial: optuna.Trial) -> float | tuple[float, ...]:
+        folder = Path(self.s.out) / "trials" / f"trial_{trial.number:04d}"
+        folder.mkdir(parents=True, exist_ok=True)
+        with folder_lock(folder, "trial folder"):  # one owner: a second process on the same --out is refused
+            return self._run(trial)
+
+    def _run(self, trial: optuna.Trial) -> float | tuple[float, ...]:
         reward = sample_reward_params(trial) if self.s.tune_reward else {}
         ppo = sample_ppo_params(trial, self.n_envs, self.n_agents) if self.s.tune_ppo else {}
         trial.set_user_attr("env_overrides", reward)
