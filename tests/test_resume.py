@@ -296,7 +296,7 @@ def test_resume_refuses_a_bad_config_yml_naming_the_file(reference, tmp_path, ca
     (["--extend", "--run-dir", "RUN"], "--extend goes with --resume"),
     (["--run-dir", "FILE/run"], "is a file, not a folder"),
     (["--run-dir", "/proc/fv_sb3_run"], "the folder cannot be made or written there"),
-    (["--run-dir", "RUN"], "already holds a run with checkpoints"),
+    (["--run-dir", "RUN"], "already holds a run (checkpoints): continue it with --resume"),
     (["--hyperparams", "BADYAML"], "flow sequence at line 2, column 13"),
     (["--hyperparams", "LATIN1"], "not UTF-8 text (byte 0xe9 on line 2)"),
 ])
