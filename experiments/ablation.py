@@ -90,6 +90,7 @@ from fv_sb3.cli import (
 from fv_sb3.env import ConfigError, list_presets, make_config, mixture_members
 from fv_sb3.env.config import SERVER_SCALINGS
 from fv_sb3.io import atomic_write_text
+from fv_sb3.lifecycle import ignore_interrupts
 from fv_sb3.locks import FolderInUse, folder_lock
 from fv_sb3.policy_spec import PolicySpecError, load_policy_spec
 from fv_sb3.record import compare_to_record
@@ -386,6 +387,12 @@ def validate(args: Args, given: set[str] | frozenset[str] = frozenset()) -> Grid
                 what = (f"--methods {configs[m]!r}" if m in configs else f"--hyperparams {args.hyperparams_file!r}"
                         if args.hyperparams_file else f"the {m} hyperparameters")
                 raise OptionError(f"{what} for method {m} on {sc}: {' '.join(str(exc).split())}") from None
+    for study in studies:  # where the tables and figures go, checked before any job runs
+        for sc in args.scenario:
+            problem = output_dir_problem(study_dir(study.out, sc))
+            if problem:
+                raise OptionError(f"--out {args.out!r}: the report folder {study_dir(study.out, sc)} {problem}; "
+                                  "allowed: a folder this user can write in (it is created)")
     policies = load_policies(args.policy)
     transfers = {} if args.fleet_sizes.strip() else transfer_plan(args, args.scenario)
     return Grid(methods, seeds, transfers, policies, settings, studies)
@@ -594,4 +601,4 @@ def _log_run(root: Path, argv: list[str] | None, args: Args, grid: Grid, n_jobs:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(ignore_interrupts(main()))  # a second Ctrl-C while the process ends is ignored

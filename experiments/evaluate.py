@@ -45,6 +45,7 @@ from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
 from fv_sb3.env.layout import ACTIONS, HEURISTIC_SEED_BASE
 from fv_sb3.evaluation import evaluate
 from fv_sb3.io import atomic_write_json
+from fv_sb3.lifecycle import ignore_interrupts
 from fv_sb3.models import ModelEnv, load_model, model_env
 from fv_sb3.onnx_policy import OnnxPolicy, check_actor_file
 from fv_sb3.policy_spec import is_policy_spec, load_policy_spec
@@ -195,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--scenario {args.scenario!r} is not a known preset; allowed: {', '.join(presets)}")
     if args.episodes < 1:
         parser.error(f"--episodes {args.episodes} must be >= 1")
+    problem = output_file_problem(args.json) if args.json else None
+    if problem:
+        parser.error(f"--json {args.json!r} {problem}; allowed: a file path in a folder this user can write in")
     try:
         policies = resolve_policies(args.policy)
     except ValueError as exc:
@@ -216,9 +220,6 @@ def main(argv: list[str] | None = None) -> int:
                 args.scenario, overrides = next(iter(envs.values()))
     except (ConfigError, ValueError) as exc:
         parser.error(str(exc))
-    problem = output_file_problem(args.json) if args.json else None
-    if problem:
-        parser.error(f"--json {args.json!r} {problem}; allowed: a file path in a folder this user can write in")
     for note in notes:
         print(note)
 
@@ -243,4 +244,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(ignore_interrupts(main()))  # a second Ctrl-C while the process ends is ignored

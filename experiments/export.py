@@ -18,7 +18,13 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from fv_sb3.cli import ShortUsageParser, add_dataclass_args, dataclass_from_namespace
+from fv_sb3.cli import (
+    ShortUsageParser,
+    add_dataclass_args,
+    dataclass_from_namespace,
+    output_dir_problem,
+    output_file_problem,
+)
 from fv_sb3.export import (
     EXPORTABLE_METHODS,
     ExportError,
@@ -27,6 +33,7 @@ from fv_sb3.export import (
     find_run_models,
     saved_method,
 )
+from fv_sb3.lifecycle import ignore_interrupts
 
 PROG = "export.py"
 
@@ -75,6 +82,9 @@ def main(argv: list[str] | None = None) -> int:
             return _fail(f"--out {args.out!r}: an actor file name must end in .onnx")
         if out.is_dir():
             return _fail(f"--out {args.out!r} is a folder; give the actor file PATH.onnx")
+        problem = output_file_problem(out)
+        if problem:
+            return _fail(f"--out {args.out!r} {problem}; allowed: a file path in a folder this user can write in")
         try:
             method = saved_method(model)
         except (FileNotFoundError, ExportError) as exc:
@@ -87,6 +97,9 @@ def main(argv: list[str] | None = None) -> int:
             return _fail(f"--runs {args.runs!r}: no such folder (give an ablation scenario folder, e.g. reports/network_aware)")
         if out.exists() and not out.is_dir():
             return _fail(f"--out {args.out!r} is a file; with --runs it is the folder of the actor files")
+        problem = output_dir_problem(out)
+        if problem:
+            return _fail(f"--out {args.out!r} {problem}; allowed: a folder this user can write in (it is created)")
         try:
             found = find_run_models(args.runs)
             for path in found.values():
@@ -109,9 +122,11 @@ def main(argv: list[str] | None = None) -> int:
         written = export_runs(args.runs, out)
     except ExportError as exc:  # a file that passed the checks above but does not load
         return _fail(str(exc))
+    except OSError as exc:  # the output folder changed since it was checked
+        return _fail(f"--out {args.out!r} cannot be written ({exc.strerror or exc})")
     print(f"{len(written)} actor files in {out}")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(ignore_interrupts(main()))  # a second Ctrl-C while the process ends is ignored

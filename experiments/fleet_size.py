@@ -16,6 +16,7 @@ import sys
 from fv_sb3.cli import ShortUsageParser, output_dir_problem
 from fv_sb3.env import list_presets
 from fv_sb3.fleet import FleetReportError, build_fleet_report, fleet_studies
+from fv_sb3.lifecycle import ignore_interrupts
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -53,4 +54,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(ignore_interrupts(main()))  # a second Ctrl-C while the process ends is ignored

@@ -24,14 +24,15 @@ from typing import Any
 
 import numpy as np
 
-from fv_sb3.cli import ShortUsageParser, add_dataclass_args, dataclass_from_namespace
+from fv_sb3.cli import ShortUsageParser, add_dataclass_args, dataclass_from_namespace, output_file_problem
 from fv_sb3.env import list_presets, make_config, parallel_env
 from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
 from fv_sb3.evaluation import _accepts_seed, run_episode
 from fv_sb3.io import atomic_path, atomic_write_bytes
+from fv_sb3.lifecycle import ignore_interrupts
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from evaluate import load_policy, resolve_policies  # noqa: E402  (the evaluation CLI's policy loading)
+from evaluate import load_models, load_policy, resolve_policies  # noqa: E402  (the evaluation CLI's policy loading)
 
 PROG = "render.py"
 FORMATS = (".gif", ".mp4")
@@ -136,6 +137,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--out {args.out!r}: allowed a file name ending in .gif or .mp4")
     if out.is_dir():
         parser.error(f"--out {args.out!r} is a folder; give the animation file PATH.gif or PATH.mp4")
+    problem = output_file_problem(out)
+    if problem:  # checked now, not once the episode is played
+        parser.error(f"--out {args.out!r} {problem}; allowed: a file path in a folder this user can write in")
     missing = missing_mp4_packages() if out.suffix.lower() == ".mp4" else []
     if missing:
         parser.error(f"--out {args.out!r}: writing MP4 needs the video extra ({', '.join(missing)} not installed): "
@@ -149,12 +153,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         overrides = env_overrides_from_args(ns)
         make_config(args.scenario, **overrides)
-    except ConfigError as exc:
+        models, _ = load_models(policies, args)  # a bad model file is named in one line, as evaluate.py does
+    except (ConfigError, ValueError) as exc:
         parser.error(str(exc))
 
-    policy = load_policy(policies[0], args)
+    policy = load_policy(policies[0], args, models)
     frames, kpis = record_episode(policy, args.scenario, args.seed, overrides)
-    (write_gif if out.suffix.lower() == ".gif" else write_mp4)(out, frames, args.fps)
+    try:
+        (write_gif if out.suffix.lower() == ".gif" else write_mp4)(out, frames, args.fps)
+    except OSError as exc:  # the folder changed while the episode played
+        parser.error(f"--out {args.out!r} cannot be written ({exc.strerror or exc})")
     h, w = frames[0].shape[:2]
     print(f"wrote {out}: {len(frames)} frames of {w}x{h} at {args.fps:g} fps; {policies[0]} on {args.scenario}, "
           f"env seed {args.seed}: completion {kpis['completion_rate']:.1f}%, episode reward {kpis['episode_reward']:.1f}")
@@ -162,4 +170,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(ignore_interrupts(main()))  # a second Ctrl-C while the process ends is ignored

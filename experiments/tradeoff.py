@@ -17,6 +17,7 @@ from fv_sb3.ablation import study_dir
 from fv_sb3.cli import ShortUsageParser, output_dir_problem
 from fv_sb3.env import list_presets
 from fv_sb3.env.presets import mixture_members
+from fv_sb3.lifecycle import ignore_interrupts
 from fv_sb3.tradeoff import TradeoffError, build_tradeoff_report
 
 
@@ -60,4 +61,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(ignore_interrupts(main()))  # a second Ctrl-C while the process ends is ignored

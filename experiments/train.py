@@ -38,6 +38,7 @@ from fv_sb3.cli import (
     settings_from,
 )
 from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
+from fv_sb3.lifecycle import ignore_interrupts
 from fv_sb3.locks import FolderInUse
 from fv_sb3.runtime import configure_process
 from fv_sb3.train import TrainConfig, check_new_run, plan_resume, resolve, run_resume, train
@@ -169,4 +170,4 @@ def _report(result: dict) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(ignore_interrupts(main()))  # a second Ctrl-C while the process ends is ignored

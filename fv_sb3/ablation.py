@@ -71,9 +71,9 @@ from fv_sb3.env.presets import study_name
 from fv_sb3.evaluation import evaluate
 from fv_sb3.hyperparams import read_yaml
 from fv_sb3.io import atomic_write_json
+from fv_sb3.lifecycle import fault_point, light_spawn_main, pool_worker_start
 from fv_sb3.policy_spec import load_policy_spec
 from fv_sb3.run_folder import EVAL_CSV, RunFileError, read_eval_csv
-from fv_sb3.runtime import configure_process, exit_with_parent, fault_point
 from fv_sb3.train import (
     FINAL_MODEL,
     HYPERPARAMS_DIR,
@@ -685,14 +685,6 @@ def run_job(job: Job, settings: AblationSettings | None = None) -> dict[str, Any
     return result
 
 
-def _worker_init(parent_pid: int) -> None:
-    """One torch thread per worker process: small networks gain nothing from more, and two workers on
-    two cores stay steady. A worker ends with the grid's process ``parent_pid``, taken before the worker
-    started (:func:`fv_sb3.runtime.exit_with_parent`)."""
-    exit_with_parent(parent_pid)
-    configure_process(torch_threads=1)
-
-
 def _pool_job(job: Job, settings: AblationSettings) -> tuple[str, dict[str, Any]]:
     res = run_job(job, settings)
     return job.key, {"status": res.get("status"), "wall_s": res.get("wall_s")}
@@ -814,46 +806,50 @@ def run_grid(
 
 
 def _run_pool(todo: list[Job], st: AblationSettings, n_jobs: int, run: _GridRun) -> None:
-    waiting = list(todo)
-    running: dict[Any, Job] = {}
-    ex = ProcessPoolExecutor(max_workers=n_jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init,
-                             initargs=(os.getpid(),))
-    try:
-        while waiting or running:
-            # keep at most n_jobs in flight so that a Ctrl-C has little to cancel and the order is kept
-            for j in list(waiting):
-                if len(running) >= n_jobs:
+    """Run ``todo`` in ``n_jobs`` spawned worker processes, which start from :mod:`fv_sb3.lifecycle` (not this
+    process's script) and are guarded before they import anything heavy: each ends with the grid's process,
+    this one, whenever that dies, during the workers' start-up included."""
+    with light_spawn_main():
+        waiting = list(todo)
+        running: dict[Any, Job] = {}
+        ex = ProcessPoolExecutor(max_workers=n_jobs, mp_context=mp.get_context("spawn"), initializer=pool_worker_start,
+                                 initargs=(os.getpid(), 1))
+        try:
+            while waiting or running:
+                # keep at most n_jobs in flight so that a Ctrl-C has little to cancel and the order is kept
+                for j in list(waiting):
+                    if len(running) >= n_jobs:
+                        break
+                    if run.blocked(j):
+                        waiting.remove(j)
+                        run.fail(j, f"dependency {j.depends_on} did not finish")
+                    elif run.ready(j):
+                        waiting.remove(j)
+                        run.start(j)
+                        running[ex.submit(_pool_job, j, st)] = j
+                        fault_point("grid_submitted")  # the fault tests: the grid dies as its workers start
+                if not running:
+                    for j in waiting:
+                        run.fail(j, f"dependency {j.depends_on} is not in the grid and not finished")
                     break
-                if run.blocked(j):
-                    waiting.remove(j)
-                    run.fail(j, f"dependency {j.depends_on} did not finish")
-                elif run.ready(j):
-                    waiting.remove(j)
-                    run.start(j)
-                    running[ex.submit(_pool_job, j, st)] = j
-                    fault_point("grid_submitted")  # the fault tests: the grid dies as its workers start
-            if not running:
-                for j in waiting:
-                    run.fail(j, f"dependency {j.depends_on} is not in the grid and not finished")
-                break
-            done, _ = wait(list(running), return_when=FIRST_COMPLETED)
-            for fut in done:
-                j = running.pop(fut)
-                try:
-                    _, res = fut.result()
-                except KeyboardInterrupt:
-                    raise
-                except BaseException as exc:  # noqa: BLE001 - a failing job must not stop the grid
-                    run.fail(j, f"{type(exc).__name__}: {exc}")
-                    print(f"job {j.label} failed: {type(exc).__name__}: {exc}", file=sys.stderr)
-                    continue
-                run.account(j, res)
-    except KeyboardInterrupt:
-        run.rep.interrupted = True
-        # the workers got the same SIGINT: train() saves a checkpoint and returns; wait for them
-        ex.shutdown(wait=True, cancel_futures=True)
-        raise
-    ex.shutdown(wait=True)
+                done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                for fut in done:
+                    j = running.pop(fut)
+                    try:
+                        _, res = fut.result()
+                    except KeyboardInterrupt:
+                        raise
+                    except BaseException as exc:  # noqa: BLE001 - a failing job must not stop the grid
+                        run.fail(j, f"{type(exc).__name__}: {exc}")
+                        print(f"job {j.label} failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+                        continue
+                    run.account(j, res)
+        except KeyboardInterrupt:
+            run.rep.interrupted = True
+            # the workers got the same SIGINT: train() saves a checkpoint and returns; wait for them
+            ex.shutdown(wait=True, cancel_futures=True)
+            raise
+        ex.shutdown(wait=True)
 
 
 # ---- the results store -------------------------------------------------------------------------

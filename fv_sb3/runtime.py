@@ -8,9 +8,9 @@
   and the tuning's worker pools, the benchmarks) set once, for their whole life: torch's threads and
   :func:`keep_freed_memory`. glibc's allocator settings cannot be read back, so they are never changed
   in a process the suite does not own.
-- :func:`exit_with_parent`: a worker process ends when the process that started it ends (kill -9, a
-  closed terminal), instead of going on with its job while a rerun redoes that job in the same folder.
-- :func:`fault_point`: a named point where the fault tests kill the process (``$FV_SB3_KILL_AT``).
+
+How processes start and end (a worker that ends with its parent, the fault tests' kill points) lives in
+:mod:`fv_sb3.lifecycle`, which imports no torch: a worker runs it first.
 
 Library calls such as :func:`fv_sb3.train.train` leave the caller's process as they found it.
 """
@@ -20,9 +20,6 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import os
-import signal
-import threading
-import time
 from collections.abc import Iterator
 
 import torch as th
@@ -90,42 +87,4 @@ def configure_process(torch_threads: int | None = None) -> None:
         th.set_num_threads(torch_threads)
 
 
-_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
-
-
-def exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
-    """End this process once the process ``parent_pid`` that started it has gone.
-
-    ``parent_pid`` is taken by the parent before the worker starts (``os.getpid()`` there, passed in), so a
-    parent that dies while the worker is still importing is seen too: the worker ends at once if its parent
-    is already another process. On Linux the kernel sends the worker SIGKILL when its parent ends
-    (``prctl(PR_SET_PDEATHSIG)``); elsewhere, and as a second guard, a daemon thread checks every ``poll_s``
-    seconds. What the worker was writing is left as a kill -9 leaves it (atomic files, checkpoints), which
-    the rerun resumes from."""
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    if os.getppid() != parent_pid:  # the parent died before the line above (or during start-up)
-        os._exit(1)
-
-    def watch() -> None:
-        while os.getppid() == parent_pid:
-            time.sleep(poll_s)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
-
-
-FAULT_ENV = "FV_SB3_KILL_AT"
-"""Environment variable naming the :func:`fault_point` at which the process kills itself (the fault tests)."""
-
-
-def fault_point(name: str) -> None:
-    """Kill this process with SIGKILL here when ``$FV_SB3_KILL_AT`` is ``name`` (a comma-separated list may name
-    several points): the fault tests stop a run at the exact moment they check, as a kill -9 or a power cut
-    would. Unset, it costs one dictionary lookup."""
-    wanted = os.environ.get(FAULT_ENV)
-    if wanted and name in wanted.split(","):
-        os.kill(os.getpid(), signal.SIGKILL)
-
-
-__all__ = ["FAULT_ENV", "configure_process", "exit_with_parent", "fault_point", "denormals_flushed", "flush_denormal", "keep_freed_memory", "torch_threads"]
+__all__ = ["configure_process", "denormals_flushed", "flush_denormal", "keep_freed_memory", "torch_threads"]

@@ -96,6 +96,7 @@ from fv_sb3.hyperparams import (
     read_yaml,
 )
 from fv_sb3.io import atomic_write_bytes, atomic_write_text
+from fv_sb3.lifecycle import fault_point
 from fv_sb3.locks import FolderInUse, folder_lock
 from fv_sb3.models import (
     METHOD_CLASSES,
@@ -122,7 +123,7 @@ from fv_sb3.run_folder import (
     write_result,
     write_versions,
 )
-from fv_sb3.runtime import fault_point, torch_threads
+from fv_sb3.runtime import torch_threads
 from fv_sb3.vec_env import BACKENDS, get_vec_env_state, make_vec_env, set_vec_env_state
 
 FINAL_MODEL = "final_model.zip"

@@ -42,6 +42,7 @@ from fv_sb3.env.layout import EVAL_SEED_BASE, TUNING_SEED_BASE  # noqa: E402
 from fv_sb3.evaluation import evaluate  # noqa: E402
 from fv_sb3.io import atomic_write_json, atomic_write_text  # noqa: E402
 from fv_sb3.launch_files import pack_folder  # noqa: E402
+from fv_sb3.lifecycle import ignore_interrupts  # noqa: E402
 from fv_sb3.train import FINAL_MODEL, METHODS, TrainConfig, load_model, train  # noqa: E402
 from fv_sb3.tuning import setup_process  # noqa: E402
 
@@ -278,4 +279,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(ignore_interrupts(main()))  # a second Ctrl-C while the process ends is ignored

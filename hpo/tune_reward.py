@@ -63,6 +63,7 @@ from fv_sb3.cli import (  # noqa: E402
     settings_from,
 )
 from fv_sb3.env import list_presets  # noqa: E402
+from fv_sb3.lifecycle import ignore_interrupts  # noqa: E402
 from fv_sb3.train import METHODS  # noqa: E402
 from fv_sb3.tuning import TuneSettings  # noqa: E402
 from fv_sb3.tuning.storage import cluster_storage_problem  # noqa: E402
@@ -278,4 +279,4 @@ def main(argv: Sequence[str] | None = None, objective_factory: tuning.ObjectiveF
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(ignore_interrupts(main()))  # a second Ctrl-C while the process ends is ignored

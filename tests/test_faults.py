@@ -20,10 +20,10 @@ from pathlib import Path
 import optuna
 import pytest
 
+from fv_sb3.lifecycle import FAULT_ENV
 from fv_sb3.locks import FolderInUse, folder_lock
 from fv_sb3.reports import learning_curves
 from fv_sb3.run_folder import RunFileError, append_command, read_eval_csv
-from fv_sb3.runtime import FAULT_ENV
 from fv_sb3.train import TrainConfig, check_new_run, plan_resume, resume, train
 from fv_sb3.tuning.study import SurplusTrial, _Owned, make_sampler, trial_seed
 
@@ -157,8 +157,8 @@ def test_killing_the_grid_leaves_no_worker(tmp_path, moment):
         time.sleep(0.5)
         p.send_signal(signal.SIGKILL)
     assert p.wait(timeout=120) == -signal.SIGKILL
-    # a worker still importing when its parent died ends as its start-up completes, before taking a job
-    end = time.time() + 30
+    # a worker is guarded from the start of its start-up (fv_sb3.lifecycle), before any heavy import
+    end = time.time() + 5
     while time.time() < end and _session_pids(p.pid):
         time.sleep(0.1)
     left = _session_pids(p.pid)
@@ -166,6 +166,29 @@ def test_killing_the_grid_leaves_no_worker(tmp_path, moment):
         os.kill(pid, signal.SIGKILL)
     assert not left, f"orphan workers {left}"
     assert not list((tmp_path / "grid").rglob("result.json")) or moment == "workers-running"
+
+
+MAIN_SCRIPT = """
+import concurrent.futures as cf, multiprocessing as mp, os, sys
+with open(sys.argv[1], "a") as f:
+    f.write(__name__ + "\\n")  # each import of this script as a main module leaves its name
+from fv_sb3.lifecycle import exit_with_parent, light_spawn_main
+if __name__ == "__main__":
+    with light_spawn_main() if sys.argv[2] == "light" else open(os.devnull):
+        with cf.ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"), initializer=exit_with_parent,
+                                    initargs=(os.getpid(),)) as ex:
+            assert ex.submit(os.getpid).result() != os.getpid()
+"""
+
+
+@pytest.mark.parametrize("how, imports", [("light", ["__main__"]), ("plain", ["__main__", "__mp_main__"])])
+def test_spawned_workers_start_without_importing_the_parent_script(tmp_path, how, imports):
+    (tmp_path / "script.py").write_text(MAIN_SCRIPT)
+    marker = tmp_path / "imports.txt"
+    out = subprocess.run([PY, str(tmp_path / "script.py"), str(marker), how], env=_env(), capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert marker.read_text().split() == imports  # plain spawn re-imports the script: the control case
 
 
 # ---- tuning: distinct trials, the target respected across processes ------------------------------
@@ -230,14 +253,110 @@ def test_a_readable_eval_csv_reads_back(tmp_path):
     assert [r["env_steps"] for r in read_eval_csv(path, ("completion_rate",))] == [512.0, 1024.0]
 
 
-def test_a_failed_job_marks_its_row_failed_in_table3():
+FAILED_ROW = "| MARL (FieldVision, MAPPO) `mappo` | FAILED ({seeds}) |" + " — |" * 8
+
+
+@pytest.mark.parametrize("failed, rows, csv_rows", [
+    ([("train", "mappo", 0)], [FAILED_ROW.format(seeds="s0")], [{"method": "mappo", "failed": "s0"}]),
+    ([("train", "mappo", 0), ("train", "mappo", 2), ("heuristic", "mmde", None)],
+     [FAILED_ROW.format(seeds="s0, s2"), "| Multi-Metric `mmde` | FAILED |" + " — |" * 8],
+     [{"method": "mappo", "failed": "s0 s2"}, {"method": "mmde", "failed": "failed"}]),
+], ids=["one-seed", "two-seeds-and-a-heuristic"])
+def test_a_failed_job_marks_its_row_failed_in_table3(failed, rows, csv_rows):
     from fv_sb3.ablation import Job
     from fv_sb3.reports import table3
 
     res = {"heuristic": {}, "train": {}, "transfer": {}, "transfer_heuristic": {}}
-    md, rows = table3(res, "network_aware", failed=[Job("train", "mappo", "network_aware", "f", seed=0)])
-    assert "| MARL (FieldVision) `mappo` | FAILED (s0) |" in md.replace("MAPPO", "MARL (FieldVision)") or "FAILED (s0)" in md
-    assert rows == [{"method": "mappo", "failed": "s0"}]
+    jobs = [Job(kind, m, "network_aware", "f", seed=seed) for kind, m, seed in failed]
+    md, got = table3(res, "network_aware", failed=jobs)
+    lines = md.splitlines()
+    header = next(i for i, line in enumerate(lines) if line.startswith("| Method |"))
+    assert lines[header + 2:header + 2 + len(rows)] == rows  # right under the header, one row per method
+    assert not lines[header + 2 + len(rows)].startswith("|")
+    assert got == csv_rows
+
+
+# ---- bad outputs and model files: one line, exit 2, before any work ------------------------------
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory) -> Path:
+    run_dir = tmp_path_factory.mktemp("model")
+    train(TrainConfig(env_steps=64, n_envs=1, run_dir=str(run_dir), eval_freq=0, final_eval=False, progress_bar=False,
+                      tensorboard=False, checkpoint_freq=0))
+    return run_dir / "final_model.zip"
+
+
+def _read_only_folder(tmp_path: Path) -> Path:
+    """A folder this process may not write in (root writes everywhere but in procfs)."""
+    if os.geteuid() == 0:
+        return Path("/proc/self")
+    folder = tmp_path / "read-only"
+    folder.mkdir(mode=0o500)
+    return folder
+
+
+@pytest.mark.parametrize("argv, named", [
+    (["render", "--policy", "NOTZIP"], "notzip.zip"),
+    (["render", "--out", "FILE/episode.gif"], "which is a file, not a folder"),
+    (["render", "--out", "RO/episode.gif"], "not writable"),
+    (["export", "MODEL", "--out", "RO/a.onnx"], "not writable"),
+    (["export", "MODEL", "--out", "FILE/a.onnx"], "which is a file, not a folder"),
+    (["export", "--runs", "TMP", "--out", "RO/actors"], "not writable"),
+    (["evaluate", "--policy", "mmde", "--episodes", "1", "--json", "RO/kpis.json"], "not writable"),
+    (["evaluate", "--policy", "mmde", "--episodes", "1", "--json", "FILE/kpis.json"], "which is a file, not a folder"),
+    (["ablation", "--methods", "mmde", "--heuristic-episodes", "1", "--out", "TMP", "--no-progress"],
+     "the report folder"),
+], ids=["render-not-a-zip", "render-under-a-file", "render-read-only", "export-read-only", "export-under-a-file",
+        "export-runs-read-only", "evaluate-json-read-only", "evaluate-json-under-a-file", "ablation-report-folder"])
+def test_a_bad_output_or_model_file_is_one_line_exit_2_before_any_work(tmp_path, tiny_model, argv, named):
+    (tmp_path / "FILE").write_text("a file")
+    (tmp_path / "notzip.zip").write_text("not a zip")
+    (tmp_path / "network_aware").write_text("a file where the ablation's report folder goes")
+    names = {"NOTZIP": str(tmp_path / "notzip.zip"), "MODEL": str(tiny_model), "TMP": str(tmp_path)}
+    args = [names.get(a, a.replace("FILE/", f"{tmp_path}/FILE/").replace("RO/", f"{_read_only_folder(tmp_path)}/"))
+            for a in argv[1:]]
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    out = subprocess.run([PY, f"experiments/{argv[0]}.py", *args], cwd=ROOT, env=_env(), capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert "Traceback" not in out.stderr and named in out.stderr, out.stderr
+    error = [line for line in out.stderr.splitlines() if "error:" in line]
+    assert len(error) == 1 and out.stdout == "", out.stdout + out.stderr  # no episode played, no job run
+    assert "cannot be written" not in out.stderr  # refused by the check before the work, not by the write
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before
+
+
+def test_render_into_a_missing_folder_makes_it(tmp_path):
+    out = tmp_path / "new" / "sub" / "episode.gif"
+    done = subprocess.run([PY, "experiments/render.py", "--policy", "mmde", "--set", "max_steps=3", "--out", str(out)],
+                          cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and f"wrote {out}: 3 frames" in done.stdout, done.stdout + done.stderr
+    assert out.read_bytes()[:6] == b"GIF89a"
+
+
+INTERRUPTED_AT_EXIT = """
+import atexit, os, runpy, signal, sys, time
+def interrupt():  # registered first, run last: a Ctrl-C while the interpreter ends
+    os.kill(os.getpid(), signal.SIGINT)
+    time.sleep(0.5)
+atexit.register(interrupt)
+sys.argv = sys.argv[1:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
+@pytest.mark.parametrize("argv", [
+    ["experiments/train.py", "--env-steps", "64", "--n-envs", "1", "--eval-freq", "0", "--no-progress-bar",
+     "--run-dir", "RUN"],
+    ["experiments/evaluate.py", "--policy", "mmde", "--episodes", "1", "--set", "max_steps=3"],
+], ids=["train", "evaluate"])
+def test_a_ctrl_c_while_the_process_ends_is_ignored_quietly(tmp_path, argv):
+    argv = [str(tmp_path / "run") if a == "RUN" else a for a in argv]
+    out = subprocess.run([PY, "-c", INTERRUPTED_AT_EXIT, *argv], cwd=ROOT, env=_env(), capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "KeyboardInterrupt" not in out.stderr and "Exception ignored" not in out.stderr, out.stderr
 
 
 # ---- command lines --------------------------------------------------------------------------------
@@ -268,7 +387,7 @@ def test_an_unknown_env_option_names_the_script_s_own_help(script, tmp_path):
 
 def test_fault_point_is_inert_unless_named():
     code = textwrap.dedent("""
-        from fv_sb3.runtime import fault_point
+        from fv_sb3.lifecycle import fault_point
         fault_point("elsewhere"); print("alive", flush=True); fault_point("here"); print("not reached")
     """)
     out = subprocess.run([PY, "-c", code], env=_env(**{FAULT_ENV: "x,here"}), capture_output=True, text=True, timeout=60)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import os
+import pickle
 import signal
 import socket
 import time
@@ -30,7 +31,8 @@ import optuna
 from optuna.samplers._lazy_random_state import LazyRandomState
 from optuna.trial import TrialState
 
-from fv_sb3.runtime import configure_process, exit_with_parent
+from fv_sb3.lifecycle import light_spawn_main, run_guarded
+from fv_sb3.runtime import configure_process
 from fv_sb3.tuning.objective import Objective, ObjectiveFactory
 from fv_sb3.tuning.settings import TuneSettings
 from fv_sb3.tuning.space import default_trial_params
@@ -316,9 +318,9 @@ def worker_main(spec: StudySpec, worker: int, n_trials: int, objective_factory: 
                    gc_after_trial=True)
 
 
-def _worker_entry(spec: StudySpec, worker: int, n_trials: int, objective_factory: ObjectiveFactory,
-                  parent_pid: int) -> None:
-    exit_with_parent(parent_pid)  # the study's process, taken before this one started
+def _worker_entry(spec: StudySpec, worker: int, n_trials: int, objective_factory: ObjectiveFactory) -> None:
+    """A worker process's loop, run through :func:`fv_sb3.lifecycle.run_guarded`: the worker ends with the
+    study's process from its start."""
     setup_process(torch_threads=1)
     try:
         worker_main(spec, worker, n_trials, objective_factory)
@@ -400,11 +402,14 @@ def run_study(spec: StudySpec, n_jobs: int = 1, objective_factory: ObjectiveFact
                 interrupted = True
         else:
             ctx = mp.get_context("spawn")
-            procs = [ctx.Process(target=_worker_entry, args=(spec, i, shares[i], objective_factory, os.getpid()), name=f"hpo-worker-{i}")
-                     for i in range(n_jobs) if shares[i] > 0]
+            # started from fv_sb3.lifecycle, guarded before the study's modules are imported (run_guarded)
+            procs = [ctx.Process(target=run_guarded, name=f"hpo-worker-{i}", args=(
+                os.getpid(), pickle.dumps((_worker_entry, (spec, i, shares[i], objective_factory)))))
+                for i in range(n_jobs) if shares[i] > 0]
             try:
                 for i, p in enumerate(procs):
-                    p.start()
+                    with light_spawn_main():
+                        p.start()
                     if i == 0:
                         _wait_no_waiting_trials(study, procs[0])
                 for p in procs:
