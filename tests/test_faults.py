@@ -222,6 +222,39 @@ def test_a_study_never_finishes_more_than_its_target(tmp_path):
     study.tell(running, 0.5)
 
 
+TUNE = ["hpo/tune_reward.py", "--quick", "--trials", "2", "--env-steps", "128", "--seeds-per-trial", "1",
+        "--n-evaluations", "1", "--eval-episodes", "1", "--n-envs", "1", "--no-tensorboard"]
+
+
+@pytest.mark.slow  # two tuning processes: about 20 s of CPU, minutes on a loaded 2-core machine
+def test_two_tuning_processes_on_one_out_run_distinct_trials_and_respect_the_target(tmp_path):
+    out = tmp_path / "H"
+    procs = [subprocess.Popen([PY, *TUNE, "--out", str(out)], cwd=ROOT, env=_env(), stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True) for _ in range(2)]
+    logs = [p.communicate(timeout=600)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], logs
+    assert all("Traceback" not in log for log in logs), logs
+    storage = f"sqlite:///{out / 'study.db'}"
+    (name,) = optuna.get_all_study_names(storage)
+    trials = optuna.load_study(study_name=name, storage=storage).get_trials()
+    finished = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(finished) == 2  # the target, across both processes
+    assert finished[0].params != finished[1].params
+    for t in trials:  # anything else was refused before it ran: a surplus or a repeated defaults trial
+        assert t in finished or {"surplus", "duplicate"} & set(t.user_attrs), (t.number, t.state, t.user_attrs)
+
+
+def test_a_defaults_trial_enqueued_twice_runs_once(tmp_path):
+    study = optuna.create_study(storage=f"sqlite:///{tmp_path / 's.db'}", study_name="s")
+    for _ in range(2):  # two processes starting the study at the same moment each enqueue the defaults
+        study.enqueue_trial({"x": 0.5})
+    study.optimize(_Owned(lambda t: t.suggest_float("x", 0, 1), "a", target=2), n_trials=3, catch=(Exception,))
+    trials = study.get_trials()
+    done = [t.params["x"] for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(done) == 2 and done[0] == 0.5 and done[1] != 0.5
+    assert "trial 0" in trials[1].user_attrs["duplicate"] and trials[1].state == optuna.trial.TrialState.FAIL
+
+
 # ---- corrupt files the reports read --------------------------------------------------------------
 
 

@@ -5,8 +5,9 @@ keeps every finished trial (:func:`count_finished`). Processes sharing the study
 several machines) never finish more than ``--trials`` trials together: a trial starts only while fewer
 trials numbered below it are finished, running or waiting (:class:`SurplusTrial`); a trial lost meanwhile
 can leave the study short of its target, which a rerun completes. Each trial's sampler draws are seeded
-from ``--seed`` and the trial number (:func:`trial_seed`), so no two processes propose alike. Worker processes (``spawn``) share the study
-through its storage; each one records its host and pid on the trials it runs, so that a trial left
+from ``--seed`` and the trial number (:func:`trial_seed`), so no two processes propose alike; the defaults
+trial, which each process starting a new study enqueues, runs once (:class:`DuplicateTrial`). Worker
+processes (``spawn``, guarded by :func:`fv_sb3.lifecycle.run_guarded`) share the study through its storage; each one records its host and pid on the trials it runs, so that a trial left
 RUNNING by a worker that was killed (kill -9) is marked FAIL at the next start
 (:func:`fail_lost_trials`) and redone.
 """
@@ -14,6 +15,7 @@ RUNNING by a worker that was killed (kill -9) is marked FAIL at the next start
 from __future__ import annotations
 
 import contextlib
+import logging
 import multiprocessing as mp
 import os
 import pickle
@@ -39,7 +41,7 @@ from fv_sb3.tuning.space import default_trial_params
 from fv_sb3.tuning.storage import create_study
 
 __all__ = [
-    "PRUNERS", "SAMPLERS", "StopAtTotal", "StudySpec", "count_finished", "defaults_trials", "fail_lost_trials", "make_pruner",
+    "PRUNERS", "SAMPLERS", "DuplicateTrial", "StopAtTotal", "StudySpec", "count_finished", "defaults_trials", "duplicate_of", "fail_lost_trials", "make_pruner",
     "make_sampler", "run_study", "setup_process", "StudyLauncher", "trial_seed", "worker_main",
 ]
 
@@ -211,8 +213,31 @@ def trials_ahead(study: optuna.Study, number: int) -> int:
                if t.number < number and (_counts(t) or t.state in (TrialState.RUNNING, TrialState.WAITING)))
 
 
+class DuplicateTrial(Exception):
+    """An enqueued trial whose fixed parameters an earlier trial of the study already has: two processes
+    starting a new study at once each enqueued the defaults trial."""
+
+
+def duplicate_of(study: optuna.Study, trial: optuna.Trial) -> int | None:
+    """The number of an earlier trial enqueued with ``trial``'s fixed parameters that counts or is still to run
+    (waiting or running), else None."""
+    trials = study.get_trials(deepcopy=False)
+    fixed = next((t.system_attrs.get("fixed_params") for t in trials if t.number == trial.number), None)
+    if fixed is None:
+        return None
+    for t in trials:
+        if t.number < trial.number and t.system_attrs.get("fixed_params") == fixed \
+                and (_counts(t) or t.state in (TrialState.WAITING, TrialState.RUNNING)):
+            return t.number
+    return None
+
+
 class _Owned:
     """The objective, recording first on each trial which process runs it (user attr ``worker``).
+
+    An enqueued trial that repeats an earlier one (:func:`duplicate_of`: two processes that start a new study
+    at the same moment both enqueue the defaults trial) is not run: it ends FAIL with the user attr
+    ``duplicate`` (so it does not count) and the worker goes on with a sampled trial.
 
     With a ``target`` (``--trials``), a trial whose lower-numbered trials already reach it (:func:`trials_ahead`:
     finished, running or waiting, in any process) is not run: it ends FAIL with the user attr ``surplus`` (so
@@ -228,10 +253,16 @@ class _Owned:
     def __call__(self, trial: optuna.Trial):
         trial.set_user_attr("worker", self.worker)
         trial.set_user_attr("invocation", self.invocation)
+        earlier = duplicate_of(trial.study, trial)
+        if earlier is not None:
+            trial.set_user_attr("duplicate", f"the parameters of trial {earlier}, enqueued by another process")
+            _REFUSED.add(trial.number)
+            raise DuplicateTrial(f"trial {trial.number} not run: it repeats trial {earlier}")
         if self.target is not None and trials_ahead(trial.study, trial.number) >= self.target:
             trial.set_user_attr("surplus", f"the study had its {self.target} trials finished or under way")
             with contextlib.suppress(RuntimeError):  # outside study.optimize (ask and tell): nothing to stop
                 trial.study.stop()
+            _REFUSED.add(trial.number)
             raise SurplusTrial(f"trial {trial.number} not run: the study has its {self.target} trials")
         return self.objective(trial)
 
@@ -291,6 +322,23 @@ def _load_for_worker(spec: StudySpec, worker: int) -> optuna.Study:
     return create_study(spec.storage, spec.study_name, spec.settings.directions, sampler, pruner)
 
 
+class _QuietRefusals(logging.Filter):
+    """Drops Optuna's warnings (with a traceback) about the trials :class:`_Owned` refused to run (a surplus or
+    a repeated trial): they are expected, and the worker's progress line says FAIL for them."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        if isinstance(exc, (SurplusTrial, DuplicateTrial)):
+            return False
+        message = record.getMessage()
+        return not (message.endswith("failed with value None.")
+                    and any(message.startswith(f"Trial {n} failed") for n in _REFUSED))
+
+
+_REFUSED: set[int] = set()
+"""Trials this process refused to run (their second Optuna warning names only the number)."""
+
+
 class _Progress:
     def __init__(self, worker: int, total: int) -> None:
         self.worker, self.total = worker, total
@@ -309,6 +357,9 @@ def worker_main(spec: StudySpec, worker: int, n_trials: int, objective_factory: 
     """
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    trial_log = logging.getLogger("optuna.study._optimize")  # where Optuna reports a failed trial
+    if not any(isinstance(f, _QuietRefusals) for f in trial_log.filters):
+        trial_log.addFilter(_QuietRefusals())
     study = _load_for_worker(spec, worker)
     if n_trials <= 0:
         return
