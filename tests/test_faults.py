@@ -7,6 +7,7 @@ draw the same trial, a corrupt curve file is named and left out.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import shlex
@@ -98,6 +99,32 @@ def test_a_folder_holding_another_run_is_refused_unless_overwritten(tmp_path, le
     assert res["status"] == "finished"
     assert (tmp_path / "notes.txt").read_text() == "mine"  # only run files are cleared
     assert leftover in ("config.yml", "result.json", "final_model.zip", "progress.csv") or not (tmp_path / leftover).exists()
+
+
+def _train_main(capsys, *argv: str) -> tuple[int, str]:
+    """experiments/train.py's exit code and stderr, run in this process."""
+    key = "experiments_train"
+    if key not in sys.modules:
+        spec = importlib.util.spec_from_file_location(key, ROOT / "experiments" / "train.py")
+        sys.modules[key] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(sys.modules[key])
+    try:
+        code = sys.modules[key].main(list(argv))
+    except SystemExit as exc:
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
+def test_train_cli_overwrite_clears_a_folder_holding_another_run(tmp_path, capsys):
+    run_dir = tmp_path / "mappo_s0"
+    argv = ["--method", "mappo", "--seed", "0", "--env-steps", "64", "--n-envs", "1", "--eval-freq", "0",
+            "--no-progress-bar", "--run-dir", str(run_dir)]
+    assert _train_main(capsys, *argv) == (0, "")
+    code, err = _train_main(capsys, *argv)
+    assert code == 2 and "already holds a run" in err and "--overwrite" in err, err
+    assert _train_main(capsys, *argv, "--overwrite") == (0, "")
+    assert len((run_dir / "command.txt").read_text().splitlines()) == 1  # the new run's session alone
+    assert json.loads((run_dir / "result.json").read_text())["status"] == "finished"
 
 
 # ---- the final save and the result, one step ----------------------------------------------------
