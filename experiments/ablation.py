@@ -43,6 +43,7 @@ this script: command, grid, wall-clock).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -94,6 +95,8 @@ from fv_sb3.cli import (
 from fv_sb3.env import ConfigError, list_presets, make_config, mixture_members
 from fv_sb3.env.config import SERVER_SCALINGS
 from fv_sb3.io import atomic_write_text
+from fv_sb3.lifecycle import ignore_interrupts
+from fv_sb3.locks import FolderInUse, folder_lock
 from fv_sb3.policy_spec import PolicySpecError, load_policy_spec
 from fv_sb3.record import compare_to_record
 from fv_sb3.reports import build_reports, recorded_bootstrap_reps, table3, write_csv
@@ -389,6 +392,12 @@ def validate(args: Args, given: set[str] | frozenset[str] = frozenset()) -> Grid
                 what = (f"--methods {configs[m]!r}" if m in configs else f"--hyperparams {args.hyperparams_file!r}"
                         if args.hyperparams_file else f"the {m} hyperparameters")
                 raise OptionError(f"{what} for method {m} on {sc}: {' '.join(str(exc).split())}") from None
+    for study in studies:  # where the tables and figures go, checked before any job runs
+        for sc in args.scenario:
+            problem = output_dir_problem(study_dir(study.out, sc))
+            if problem:
+                raise OptionError(f"--out {args.out!r}: the report folder {study_dir(study.out, sc)} {problem}; "
+                                  "allowed: a folder this user can write in (it is created)")
     policies = load_policies(args.policy)
     transfers = {} if args.fleet_sizes.strip() else transfer_plan(args, args.scenario)
     return Grid(methods, seeds, transfers, policies, settings, studies)
@@ -441,8 +450,12 @@ def main(argv: list[str] | None = None) -> int:
     args.portable_math = math_mode() == "portable"
     configure_process()  # this process is the suite's own (fv_sb3.runtime); its workers set it too
     planned: list[tuple[Args, AblationSettings, list[Job], GridPlan, str]] = []
+    owner = contextlib.ExitStack()  # the grid folder's lock, held until the grid ends (fv_sb3.locks)
     try:
         grid = validate(args, given)
+        if not args.report_only:
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+            owner.enter_context(folder_lock(args.out, "grid folder"))
         for study in grid.studies:  # every study planned and checked before any work
             st_args = dataclasses.replace(args, out=study.out)
             if study.label:
@@ -452,8 +465,15 @@ def main(argv: list[str] | None = None) -> int:
             plan = plan_grid(jobs, settings, overwrite=args.overwrite and not args.report_only)
             check_record(st_args, plan)
             planned.append((st_args, settings, jobs, plan, study.label))
-    except OptionError as exc:
+    except (OptionError, FolderInUse) as exc:
         parser.error(str(exc))
+    with owner:
+        return _run_studies(args, argv, parser, grid, planned)
+
+
+def _run_studies(args: Args, argv: list[str] | None, parser: argparse.ArgumentParser, grid: Grid,
+                 planned: list[tuple[Args, AblationSettings, list[Job], GridPlan, str]]) -> int:
+    """Run the planned studies one after the other; the exit status."""
     launcher, where = None, ""
     if args.launcher == "ray" and not args.report_only:
         from fv_sb3 import launch_ray  # Ray only with --launcher ray
@@ -491,10 +511,12 @@ def run_study(args: Args, argv: list[str] | None, grid: Grid, settings: Ablation
     report_settings = dataclasses.asdict(settings)
     verdicts: list[str | None] = []
 
+    failed: list[Job] = []
+
     def report() -> None:
         for sc in args.scenario:
             written = build_reports(out, sc, report_settings, reps=args.bootstrap_reps, figures=not args.no_figures,
-                                    jobs=jobs)
+                                    jobs=jobs, failed=failed)
             if written:
                 print(f"{sc}: wrote " + ", ".join(str(p) for p in written.values()))
         for sc in args.scenario:
@@ -536,6 +558,7 @@ def run_study(args: Args, argv: list[str] | None, grid: Grid, settings: Ablation
             print(f"  failed: {k}: {v}", file=sys.stderr)
         if rep.failed:
             status = 1
+        failed.extend(j for j in jobs if j.key in rep.failed)  # their rows say FAILED
     report()
     if status == 0 and "NOT consistent" in verdicts:
         status = 1
@@ -602,4 +625,4 @@ def _log_run(root: Path, argv: list[str] | None, args: Args, grid: Grid, n_jobs:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(ignore_interrupts(main()))  # a second Ctrl-C while the process ends is ignored

@@ -42,6 +42,8 @@ from fv_sb3.cli import (
     settings_from,
 )
 from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
+from fv_sb3.lifecycle import ignore_interrupts
+from fv_sb3.locks import FolderInUse
 from fv_sb3.runtime import configure_process
 from fv_sb3.train import TrainConfig, check_new_run, plan_resume, resolve, run_resume, train
 
@@ -61,13 +63,15 @@ class Args(TrainConfig):
     """hide the progress bar"""
     portable_math: bool = False
     """the portable math mode: the same bytes on every x86-64 CPU with AVX2, at a cost in speed (docs/results.md#reproducing-on-another-machine); FV_PORTABLE_MATH=1 does the same"""
+    overwrite: bool = False
+    """clear the run files --run-dir holds (another run, finished or not) before training a new run there"""
 
 
 NOT_FLAGS = ("env_overrides", "hyperparams", "final_eval", "device", "fast", "progress_bar", "tensorboard")
 """TrainConfig fields without a flag: --set / --env.* give env_overrides, --hp the hyperparameters."""
 FLAGS = {"hyperparams_file": "--hyperparams"}
 RESUME_FLAGS = {"resume", "run_dir", "env_steps", "extend", "no_progress_bar", "verbose", "portable_math"}
-"""What --resume takes; the run's other options come from its config.yml."""
+"""What --resume takes (not --overwrite: a resume keeps the run); the run's other options come from its config.yml."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -113,6 +117,12 @@ def main(argv: list[str] | None = None) -> int:
             result = run_resume(plan, command=command)
         except KeyboardInterrupt:
             return _interrupted(args.run_dir)
+        except (FolderInUse, ValueError) as exc:  # another process took the folder, or changed it, meanwhile
+            parser.error(str(exc))
+        if result.get("result_written"):
+            print(f"{args.run_dir} had ended before its result.json was written: written from its final model "
+                  f"({result['env_steps']} env steps); the run is finished")
+            return 0
         if result.get("resumed") is False:
             print(f"{args.run_dir} is finished: {result['env_steps']} env steps ({result['timesteps']} SB3 timesteps); "
                   "nothing to do (to train it further: --resume --env-steps N --extend)")
@@ -135,15 +145,18 @@ def main(argv: list[str] | None = None) -> int:
         cfg = settings_from(TrainConfig, args, env_overrides=env_overrides_from_args(ns), hyperparams=hp_over,
                             progress_bar=not args.no_progress_bar)
         cfg, _ = resolve(cfg)
-        check_new_run(str(cfg.run_dir))
+        if not args.overwrite:
+            check_new_run(str(cfg.run_dir))
     except (ValueError, ConfigError, FileNotFoundError) as exc:
         parser.error(str(exc))
 
     # ---- train ----
     try:
-        return _report(train(cfg, command=command))
+        return _report(train(cfg, command=command, overwrite=args.overwrite))
     except KeyboardInterrupt:
         return _interrupted(str(cfg.run_dir))
+    except FolderInUse as exc:
+        parser.error(str(exc))
 
 
 def _interrupted(run_dir: str) -> int:
@@ -165,4 +178,4 @@ def _report(result: dict) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(ignore_interrupts(main()))  # a second Ctrl-C while the process ends is ignored

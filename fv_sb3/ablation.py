@@ -49,6 +49,7 @@ import importlib.metadata
 import json
 import logging
 import multiprocessing as mp
+import os
 import shutil
 import subprocess
 import sys
@@ -62,16 +63,18 @@ from typing import Any
 import yaml
 
 from fv_sb3.baselines import HEURISTICS
+from fv_sb3.checkpoints import has_state
 from fv_sb3.deploy import policy_from_model
 from fv_sb3.env.layout import EVAL_SEED_BASE, HEURISTIC_SEED_BASE
 from fv_sb3.env.presets import study_name
 from fv_sb3.evaluation import evaluate
 from fv_sb3.hyperparams import read_yaml
 from fv_sb3.io import atomic_write_json
+from fv_sb3.lifecycle import fault_point, light_spawn_main, pool_worker_start
 from fv_sb3.machine import MathModeError, machine_info, math_mode
 from fv_sb3.policy_spec import load_policy_spec
 from fv_sb3.progress import WorkBar
-from fv_sb3.runtime import configure_process, exit_with_parent
+from fv_sb3.run_folder import EVAL_CSV, RunFileError, read_eval_csv
 from fv_sb3.train import (
     FINAL_MODEL,
     HYPERPARAMS_DIR,
@@ -518,6 +521,12 @@ def plan_grid(jobs: Sequence[Job], settings: AblationSettings, overwrite: bool =
             data = read_result(job.folder)
             if data is not None:
                 diffs = settings_diff(recorded_settings(job, data), asked)
+                curve = _curve_problem(job, asked) if not diffs else None
+                if curve is not None:  # the learning curve of Fig. 4 is lost: only training again gives it back
+                    plan.corrupt[job.key] = curve
+                    plan.fresh.add(job.key)
+                    plan.todo.append(job)
+                    continue
                 if not diffs:
                     plan.skip.append(job)
                     if _recorded_code(job, data) != current:
@@ -540,6 +549,18 @@ def plan_grid(jobs: Sequence[Job], settings: AblationSettings, overwrite: bool =
                 plan.fresh.add(job.key)
         plan.todo.append(job)
     return plan
+
+
+def _curve_problem(job: Job, asked: Mapping[str, Any]) -> str | None:
+    """Why a finished train job's ``train/eval.csv`` cannot be read (empty, truncated, garbled), else None."""
+    path = Path(job.folder) / "train" / EVAL_CSV
+    if job.kind != "train" or not asked.get("eval_freq") or not path.is_file():
+        return None
+    try:
+        read_eval_csv(path)
+    except RunFileError as exc:
+        return str(exc)
+    return None
 
 
 def _show(value: Any) -> str:
@@ -569,9 +590,12 @@ class SettingsMismatch(ValueError):
 
 
 def has_checkpoint(run_dir: str | Path) -> bool:
-    """True when ``run_dir`` is a train run with a checkpoint to resume from (``checkpoints/model_<n>_steps.zip``)."""
+    """True when ``run_dir`` is a train run with something to resume from: a checkpoint
+    (``checkpoints/model_<n>_steps.zip``), or a final model carrying the run's state (the run was stopped
+    before its ``result.json``)."""
     run_dir = Path(run_dir)
-    return (run_dir / "config.yml").is_file() and any((run_dir / "checkpoints").glob("model_*_steps.zip"))
+    return (run_dir / "config.yml").is_file() and (any((run_dir / "checkpoints").glob("model_*_steps.zip"))
+                                                   or has_state(run_dir / FINAL_MODEL))
 
 
 def result_record(job: Job, settings: AblationSettings, kpis: Mapping[str, Any],
@@ -621,7 +645,8 @@ def _train_job(job: Job, st: AblationSettings) -> dict[str, Any]:
                 eval_seed_base=st.eval_seed_base, final_eval=False, checkpoint_freq=st.checkpoint_freq,
                 fast=st.fast, progress_bar=False, torch_threads=1, env_overrides=dict(st.env_overrides),
             )
-            train_result = train(cfg, command=[sys.executable, *sys.argv])
+            # the job owns its folder: what an earlier attempt left there without a checkpoint is cleared
+            train_result = train(cfg, command=[sys.executable, *sys.argv], overwrite=True)
         if train_result.get("status") != "finished":
             return {"status": "interrupted", "job": dataclasses.asdict(job)}
     saved = _read_json(prior)
@@ -669,13 +694,6 @@ def run_job(job: Job, settings: AblationSettings | None = None) -> dict[str, Any
     if result.get("status") == "finished":
         atomic_write_json(Path(job.folder) / RESULT, result)
     return result
-
-
-def _worker_init() -> None:
-    """One torch thread per worker process: small networks gain nothing from more, and two workers on
-    two cores stay steady. A worker ends with the grid's process (:func:`fv_sb3.runtime.exit_with_parent`)."""
-    configure_process(torch_threads=1)
-    exit_with_parent()
 
 
 def _pool_job(job: Job, settings: AblationSettings) -> tuple[str, dict[str, Any]]:
@@ -835,44 +853,50 @@ def check_math_mode(settings: AblationSettings) -> None:
 
 
 def _run_pool(todo: list[Job], st: AblationSettings, n_jobs: int, run: _GridRun) -> None:
-    waiting = list(todo)
-    running: dict[Any, Job] = {}
-    ex = ProcessPoolExecutor(max_workers=n_jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init)
-    try:
-        while waiting or running:
-            # keep at most n_jobs in flight so that a Ctrl-C has little to cancel and the order is kept
-            for j in list(waiting):
-                if len(running) >= n_jobs:
+    """Run ``todo`` in ``n_jobs`` spawned worker processes, which start from :mod:`fv_sb3.lifecycle` (not this
+    process's script) and are guarded before they import anything heavy: each ends with the grid's process,
+    this one, whenever that dies, during the workers' start-up included."""
+    with light_spawn_main():
+        waiting = list(todo)
+        running: dict[Any, Job] = {}
+        ex = ProcessPoolExecutor(max_workers=n_jobs, mp_context=mp.get_context("spawn"), initializer=pool_worker_start,
+                                 initargs=(os.getpid(), 1))
+        try:
+            while waiting or running:
+                # keep at most n_jobs in flight so that a Ctrl-C has little to cancel and the order is kept
+                for j in list(waiting):
+                    if len(running) >= n_jobs:
+                        break
+                    if run.blocked(j):
+                        waiting.remove(j)
+                        run.fail(j, f"dependency {j.depends_on} did not finish")
+                    elif run.ready(j):
+                        waiting.remove(j)
+                        run.start(j)
+                        running[ex.submit(_pool_job, j, st)] = j
+                        fault_point("grid_submitted")  # the fault tests: the grid dies as its workers start
+                if not running:
+                    for j in waiting:
+                        run.fail(j, f"dependency {j.depends_on} is not in the grid and not finished")
                     break
-                if run.blocked(j):
-                    waiting.remove(j)
-                    run.fail(j, f"dependency {j.depends_on} did not finish")
-                elif run.ready(j):
-                    waiting.remove(j)
-                    run.start(j)
-                    running[ex.submit(_pool_job, j, st)] = j
-            if not running:
-                for j in waiting:
-                    run.fail(j, f"dependency {j.depends_on} is not in the grid and not finished")
-                break
-            done, _ = wait(list(running), return_when=FIRST_COMPLETED)
-            for fut in done:
-                j = running.pop(fut)
-                try:
-                    _, res = fut.result()
-                except KeyboardInterrupt:
-                    raise
-                except BaseException as exc:  # noqa: BLE001 - a failing job must not stop the grid
-                    run.fail(j, f"{type(exc).__name__}: {exc}")
-                    print(f"job {j.label} failed: {type(exc).__name__}: {exc}", file=sys.stderr)
-                    continue
-                run.account(j, res)
-    except KeyboardInterrupt:
-        run.rep.interrupted = True
-        # the workers got the same SIGINT: train() saves a checkpoint and returns; wait for them
-        ex.shutdown(wait=True, cancel_futures=True)
-        raise
-    ex.shutdown(wait=True)
+                done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                for fut in done:
+                    j = running.pop(fut)
+                    try:
+                        _, res = fut.result()
+                    except KeyboardInterrupt:
+                        raise
+                    except BaseException as exc:  # noqa: BLE001 - a failing job must not stop the grid
+                        run.fail(j, f"{type(exc).__name__}: {exc}")
+                        print(f"job {j.label} failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+                        continue
+                    run.account(j, res)
+        except KeyboardInterrupt:
+            run.rep.interrupted = True
+            # the workers got the same SIGINT: train() saves a checkpoint and returns; wait for them
+            ex.shutdown(wait=True, cancel_futures=True)
+            raise
+        ex.shutdown(wait=True)
 
 
 # ---- the results store -------------------------------------------------------------------------
