@@ -227,11 +227,12 @@ def test_an_unfinished_train_run_of_other_settings_is_a_mismatch(tmp_path):
 
 
 def test_the_committed_record_derives_the_default_settings():
-    """The committed results predate recorded settings: derived from their files, they match the default grid."""
+    """The committed results, whether they record their settings or predate that (the variants, the repaired model),
+    match the default grid."""
     out = ROOT / "reports"
     others = [p for p in list_presets(network_models=False) if p != "network_aware"]
-    jobs = build_grid(out, ["network_aware"], [*ablation.LEARNED, *ablation.VARIANTS, *HEURISTICS], range(5),
-                      {"network_aware": others})
+    jobs = build_grid(out, ["network_aware"], [*ablation.LEARNED, *HEURISTICS], range(5), {"network_aware": others})
+    jobs += build_grid(out / "variants", ["network_aware"], list(ablation.VARIANTS), range(5), {"network_aware": others})
     jobs += build_grid(out, ["paper_network_aware"], [*ablation.LEARNED, *HEURISTICS], range(5))
     plan = plan_grid(jobs, AblationSettings())
     assert not plan.mismatched and not plan.corrupt and not plan.todo
