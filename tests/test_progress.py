@@ -84,3 +84,16 @@ def test_the_remaining_time_follows_the_recent_rate(clock):
         bar.remaining()
     assert bar.remaining() == pytest.approx(40 * 5.0)
     bar.close()
+
+
+def test_a_tuning_workers_line_gives_the_time_left_at_the_studys_rate(monkeypatch, capsys):
+    from types import SimpleNamespace
+
+    from fv_sb3.tuning import study
+
+    times = iter([0.0, 100.0])
+    monkeypatch.setattr(study.time, "monotonic", lambda: next(times))
+    monkeypatch.setattr(study, "count_finished", lambda s: 4)
+    line = study._Progress(0, 10, finished_at_start=2)  # 2 trials finished by then, 4 after 100 s: 50 s a trial
+    line(None, SimpleNamespace(values=[1.0], number=3, state=SimpleNamespace(name="COMPLETE")))
+    assert "(4/10 finished; about 5:00 left)" in capsys.readouterr().out

@@ -340,13 +340,25 @@ _REFUSED: set[int] = set()
 
 
 class _Progress:
-    def __init__(self, worker: int, total: int) -> None:
+    """A worker's line per trial: its state and values, the study's finished count, and the time left at the rate
+    the whole study (every worker, every machine) has finished trials since this worker started."""
+
+    def __init__(self, worker: int, total: int, finished_at_start: int = 0) -> None:
         self.worker, self.total = worker, total
+        self.t0, self.f0 = time.monotonic(), finished_at_start
 
     def __call__(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
         vals = trial.values if trial.values is not None else "-"
+        finished = count_finished(study)
+        rate = (finished - self.f0) / max(time.monotonic() - self.t0, 1e-9)
+        left = f"; about {_clock(max(self.total - finished, 0) / rate)} left" if rate > 0 and finished < self.total else ""
         print(f"[worker {self.worker}] trial {trial.number} {trial.state.name} {vals} "
-              f"({count_finished(study)}/{self.total} finished)", flush=True)
+              f"({finished}/{self.total} finished{left})", flush=True)
+
+
+def _clock(seconds: float) -> str:
+    m, s = divmod(int(round(seconds)), 60)
+    return f"{m // 60}:{m % 60:02d}:{s:02d}" if m >= 60 else f"{m}:{s:02d}"
 
 
 def worker_main(spec: StudySpec, worker: int, n_trials: int, objective_factory: ObjectiveFactory = Objective) -> None:
@@ -365,7 +377,8 @@ def worker_main(spec: StudySpec, worker: int, n_trials: int, objective_factory: 
         return
     study.optimize(_Owned(objective_factory(spec.settings), spec.invocation, spec.n_trials_total), n_trials=n_trials,
                    timeout=spec.timeout,
-                   catch=(Exception,), callbacks=[StopAtTotal(spec.n_trials_total), _Progress(worker, spec.n_trials_total)],
+                   catch=(Exception,), callbacks=[StopAtTotal(spec.n_trials_total),
+                                                        _Progress(worker, spec.n_trials_total, count_finished(study))],
                    gc_after_trial=True)
 
 
