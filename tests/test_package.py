@@ -12,8 +12,10 @@ LAZY_ALLOWED = {"matplotlib", "onnx", "onnxruntime", "ray", "scipy", "psycopg2",
                 "torch.profiler", "optuna.visualization", "optuna.importance", "tensorboard", "rliable", "supersuit",
                 "tqdm.rich"}
 """Optional or heavy dependencies a module may import inside the function that needs them."""
-LAZY_MODULES = {"fv_sb3"}
-"""``import fv_sb3`` stays light: its ``load_model`` imports the training stack when called."""
+LAZY_MODULES = {"fv_sb3", "fv_sb3.machine", "fv_sb3.lifecycle"}
+"""Modules that stay light by design and import the training stack only when called: ``import fv_sb3`` (its
+``load_model``), ``fv_sb3.machine`` (the math mode is set before torch loads), ``fv_sb3.lifecycle`` (a worker's
+first module, which guards it before anything heavy loads)."""
 
 
 def _module_name(path: Path) -> str:
