@@ -6,11 +6,11 @@
 One decision is one drone choosing its action: its 16 local features in, the logits of its actor
 (batch 1), the most likely action out. Runtimes, all on one thread:
 
-- ``numpy``: :class:`fv_sb3.deploy.DroneActor` (the actor's weights as numpy arrays, float64);
-- ``torch``: the actor's layers (:func:`fv_sb3.export.actor_module`) under ``torch.no_grad()``,
+- ``numpy``: :class:`fv_sb3.deploy.actor.DroneActor` (the actor's weights as numpy arrays, float64);
+- ``torch``: the actor's layers (:func:`fv_sb3.deploy.onnx_export.actor_module`) under ``torch.no_grad()``,
   ``torch.set_num_threads(1)``;
-- ``onnxruntime``: the exported actor file (:func:`fv_sb3.export.export_bytes`) in an ONNX Runtime
-  session with one intra-op and one inter-op thread (:func:`fv_sb3.onnx_policy.make_session`).
+- ``onnxruntime``: the exported actor file (:func:`fv_sb3.deploy.onnx_export.export_bytes`) in an ONNX Runtime
+  session with one intra-op and one inter-op thread (:func:`fv_sb3.deploy.onnx_policy.make_session`).
 
 Each runtime is warmed up, then timed call by call with ``time.perf_counter_ns`` over ``--n`` calls,
 the runtimes taking turns in blocks of 1,000 calls so that a busy moment of the machine hits all of
@@ -24,7 +24,7 @@ them. The observations are the local features of one held-out episode, cycled. O
   ReLUs and the argmax not counted (comparisons).
 
 Latency does not depend on the weights' values, so the default actor is a freshly built, untrained
-MAPPO policy with the hidden sizes of ``fv_sb3/hyperparams/mappo.yml`` (the paper's [128, 128]).
+MAPPO policy with the hidden sizes of ``fv_sb3/marl/hyperparams/mappo.yml`` (the paper's [128, 128]).
 """
 
 from __future__ import annotations
@@ -41,10 +41,10 @@ import numpy as np
 import torch as th
 
 from fv_sb3.cli import ShortUsageParser
-from fv_sb3.deploy import DroneActor
+from fv_sb3.deploy.actor import DroneActor
+from fv_sb3.deploy.onnx_export import ExportError, actor_module, export_bytes, saved_method
 from fv_sb3.env import make_config, parallel_env
 from fv_sb3.env.layout import EVAL_SEED_BASE, ctde_obs_dim
-from fv_sb3.export import ExportError, actor_module, export_bytes, saved_method
 
 BLOCK = 1_000
 """calls per turn of one runtime"""
@@ -63,8 +63,8 @@ def untrained_mappo_policy():
     """A freshly built MAPPO policy for the ``network_aware`` fleet, sizes from the method's YAML."""
     from gymnasium import spaces
 
-    from fv_sb3.policies import CTDEActorCriticPolicy
-    from fv_sb3.train import load_hyperparams
+    from fv_sb3.marl.hyperparams import load_hyperparams
+    from fv_sb3.marl.policies import CTDEActorCriticPolicy
 
     hp = load_hyperparams("mappo", "network_aware")
     n = make_config("network_aware").n_drones
@@ -131,13 +131,13 @@ def main(argv: list[str] | None = None) -> int:
             return _fail(f"--model {args.model} is a {method} model; the benchmark times the feed-forward actor of "
                          "a mappo or ippo model (the one DroneActor runs)")
     try:
-        from fv_sb3.onnx_policy import make_session
+        from fv_sb3.deploy.onnx_policy import make_session
     except ImportError as exc:
         return _fail(str(exc))
 
     th.set_num_threads(1)
     if args.model is not None:
-        from fv_sb3.train import load_model
+        from fv_sb3.marl.saved_models import load_model
 
         policy = load_model(args.model).policy
     else:

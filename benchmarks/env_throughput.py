@@ -85,7 +85,7 @@ def parallel_steps_per_s(make, seconds: float, repeats: int) -> float:
 
 def vec_agent_steps_per_s(scenario: str, backend: str, seconds: float, repeats: int, n_envs: int = 8,
                           step_lists: bool = True) -> float:
-    from fv_sb3.vec_env import make_vec_env
+    from fv_sb3.marl.vec_env import make_vec_env
 
     venv = make_vec_env(scenario, n_envs=n_envs, seed=0, backend=backend)
     if backend == "native":

@@ -4,7 +4,7 @@
     python benchmarks/launchers.py --repeats 2                   # local, ray, local, ray: the medians
     python benchmarks/launchers.py --grid --quick --seeds 0      # another grid (experiments/ablation.py options)
 
-The Ray cluster has two nodes of one CPU each (``fv_sb3.launch_cluster.LocalCluster``, token
+The Ray cluster has two nodes of one CPU each (``fv_sb3.launch.cluster.LocalCluster``, token
 authentication on), so both launchers get two CPUs. Each run is ``experiments/ablation.py`` in its own
 process into a fresh ``--out``; the times are the grid's own (``wall_clock_s`` of ``ablation_log.jsonl``:
 from the first job submitted to the last result written, without the imports and the connection).
@@ -38,7 +38,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from fv_sb3.launch_cluster import LocalCluster  # noqa: E402
+from fv_sb3.launch.cluster import LocalCluster  # noqa: E402
 
 DEFAULT_GRID = ["--quick", "--env-steps", "8192"]
 TABLES = ("table3.csv", "stats.csv", "generalization.csv")

@@ -11,7 +11,7 @@ flat per drone gives the same agent-steps per second at every N.
   ParallelEnv API under pre-drawn random actions, resets included; the best of ``--repeats`` windows
   of ``--seconds`` (``benchmarks/env_throughput.py``'s loop); ``--obs-layout ctde`` builds the
   learners' observations (each drone's holds the global state, so that layout grows with N per drone).
-- ``train_agent_steps_per_s``: MAPPO with the paper's settings (``fv_sb3/hyperparams/mappo.yml``:
+- ``train_agent_steps_per_s``: MAPPO with the paper's settings (``fv_sb3/marl/hyperparams/mappo.yml``:
   8 envs x 128 steps, batch 256, 4 epochs, actor 128x128, critic 256x256), the fast path, one torch
   thread, no evaluation or checkpoints, for ``--env-steps`` simulator steps; agent-steps per second of
   every PPO iteration after the first (which pays the warm-up), with the rollout and update shares.
@@ -52,9 +52,9 @@ def train_rate(scenario: str, n: int, env_steps: int, n_envs: int | None) -> dic
     """Agent-steps per second of MAPPO (paper settings, fast path) on ``n`` drones, after the first iteration."""
     from stable_baselines3.common.callbacks import BaseCallback
 
+    from fv_sb3.marl.vec_env import make_vec_env
     from fv_sb3.runtime import configure_process
-    from fv_sb3.train import TrainConfig, build_model, resolve
-    from fv_sb3.vec_env import make_vec_env
+    from fv_sb3.training.session import TrainConfig, build_model, resolve
 
     configure_process(torch_threads=1)
     with tempfile.TemporaryDirectory() as tmp:
@@ -131,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         parser.error(str(exc))
     if not a.skip_train:
-        from fv_sb3.train import load_hyperparams
+        from fv_sb3.marl.hyperparams import load_hyperparams
 
         hp = load_hyperparams("mappo", a.scenario)
         per_iteration = (a.n_envs or hp.n_envs) * hp.n_steps

@@ -4,7 +4,7 @@
     python benchmarks/train_ab.py scripted_update --per-iteration --env-steps 200000   # one paper-budget run
     python benchmarks/train_ab.py defer_values --pairs 3 --method cppo
 
-Pieces (attributes of :class:`fv_sb3.fast.FastOnPolicyMixin`, toggled on the model): ``flat_adam``,
+Pieces (attributes of :class:`fv_sb3.marl.fast.FastOnPolicyMixin`, toggled on the model): ``flat_adam``,
 ``manual_mlp`` (off also turns off ``manual_loss``, ``defer_values`` and ``scripted_update``, which need it),
 ``manual_loss``, ``defer_values``, ``scripted_update``, ``flush_denormal``; and ``fast`` (the whole path).
 ``allocator`` measures what :func:`fv_sb3.runtime.keep_freed_memory` (glibc keeps freed memory in its heap)

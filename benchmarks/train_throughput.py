@@ -9,8 +9,8 @@ Variants, both run in the same process one after the other, or with ``--side-by-
 processes (the machine is shared and drifts by tens of percent within minutes: compare them by the
 ratio of one run, and prefer the side-by-side one, where the drift hits both variants alike):
 
-- ``fast`` (the default of fv_sb3.train): :class:`fv_sb3.fast.FastCTDEPPO`;
-- ``stock``: ``TrainConfig(fast=False)``, i.e. :class:`fv_sb3.algorithms.CTDEPPO`: SB3's own
+- ``fast`` (the default of fv_sb3.training.session): :class:`fv_sb3.marl.fast.FastCTDEPPO`;
+- ``stock``: ``TrainConfig(fast=False)``, i.e. :class:`fv_sb3.marl.algorithms.CTDEPPO`: SB3's own
   ``collect_rollouts`` / ``train`` and process settings (the same parameters come out).
 
 One agent-step is one VecEnv slot-step (one drone acting once), as SB3 counts. Metrics:
@@ -41,7 +41,7 @@ def emit(name: str, value: float, unit: str, **extra) -> None:
 def bench_vecenv(backend: str, seconds: float = 3.0) -> None:
     import numpy as np
 
-    from fv_sb3.vec_env import make_vec_env
+    from fv_sb3.marl.vec_env import make_vec_env
 
     venv = make_vec_env("network_aware", n_envs=8, seed=0, backend=backend)
     try:
@@ -59,8 +59,8 @@ def bench_vecenv(backend: str, seconds: float = 3.0) -> None:
 
 def build(method: str, env_steps: int, backend: str = "native", fast: bool = True):
     """The model a run of ``method`` at the paper defaults trains (seed 0), its VecEnv and its number of drones."""
-    from fv_sb3.train import TrainConfig, build_model, resolve
-    from fv_sb3.vec_env import make_vec_env
+    from fv_sb3.marl.vec_env import make_vec_env
+    from fv_sb3.training.session import TrainConfig, build_model, resolve
 
     cfg, hp = resolve(TrainConfig(method=method, env_steps=env_steps, run_dir="/tmp/unused", backend=backend, fast=fast))
     env = make_vec_env(cfg.scenario, n_envs=cfg.n_envs, seed=0, reward_mode=cfg.reward_mode, backend=backend)

@@ -22,7 +22,7 @@ import argparse
 import json
 
 FUNCTIONS = ("mlp_forward", "mlp_backward", "ppo_loss_grad", "clip_grad_norm_flat", "adam_foreach")
-"""The fast path's functions (:mod:`fv_sb3.fast.scripted`)."""
+"""The fast path's functions (:mod:`fv_sb3.marl.fast.scripted`)."""
 
 
 def emit(name: str, value: float, unit: str, **extra) -> None:

@@ -34,7 +34,7 @@ the record's 95% stratified-bootstrap CI of the IQM (``stats.csv``).
 
 Protocol: learned methods train for the paper's budget (200k env steps, the YAMLs), then their final
 model is evaluated on 10 held-out episodes (env seeds 10000 + i, sampled actions); heuristics on 30
-episodes (env seeds 42 + i). Reports (:mod:`fv_sb3.reports`): ``table3.md/.csv``, ``stats.md/.csv``
+episodes (env seeds 42 + i). Reports (:mod:`fv_sb3.analysis.reports`): ``table3.md/.csv``, ``stats.md/.csv``
 (IQM, stratified bootstrap CIs, probability of improvement), ``generalization.md/.csv``,
 ``fig4_learning_curves.png``, ``fig3_network.png``, and ``ablation_log.jsonl`` (one line per run of
 this script: command, grid, wall-clock).
@@ -55,7 +55,27 @@ from typing import Any
 
 import yaml
 
-from fv_sb3.ablation import (
+from fv_sb3.analysis.record import compare_to_record
+from fv_sb3.analysis.reports import build_reports, recorded_bootstrap_reps, table3, write_csv
+from fv_sb3.cli import (
+    ShortUsageParser,
+    add_dataclass_args,
+    apply_presets,
+    dataclass_from_namespace,
+    explicit_dests,
+    field_docs,
+    module_installed,
+    output_dir_problem,
+    settings_from,
+)
+from fv_sb3.env import ConfigError, list_presets, make_config, mixture_members
+from fv_sb3.env.config import SERVER_SCALINGS
+from fv_sb3.evaluation.heuristics import HEURISTICS
+from fv_sb3.evaluation.policy_spec import PolicySpecError, load_policy_spec
+from fv_sb3.io import atomic_write_text
+from fv_sb3.marl.saved_models import METHODS
+from fv_sb3.runtime import configure_process
+from fv_sb3.study.grid import (
     LEARNED,
     VARIANTS,
     AblationSettings,
@@ -74,26 +94,6 @@ from fv_sb3.ablation import (
     study_dir,
     training_settings,
 )
-from fv_sb3.baselines import HEURISTICS
-from fv_sb3.cli import (
-    ShortUsageParser,
-    add_dataclass_args,
-    apply_presets,
-    dataclass_from_namespace,
-    explicit_dests,
-    field_docs,
-    module_installed,
-    output_dir_problem,
-    settings_from,
-)
-from fv_sb3.env import ConfigError, list_presets, make_config, mixture_members
-from fv_sb3.env.config import SERVER_SCALINGS
-from fv_sb3.io import atomic_write_text
-from fv_sb3.policy_spec import PolicySpecError, load_policy_spec
-from fv_sb3.record import compare_to_record
-from fv_sb3.reports import build_reports, recorded_bootstrap_reps, table3, write_csv
-from fv_sb3.runtime import configure_process
-from fv_sb3.train import METHODS
 
 DEFAULT_METHODS = "default"
 LAUNCHERS = ("local", "ray")
@@ -101,14 +101,14 @@ LAUNCHERS = ("local", "ray")
 
 @dataclass
 class Args(AblationSettings):
-    """The command line: :class:`fv_sb3.ablation.AblationSettings`'s options (defined there), then this script's own."""
+    """The command line: :class:`fv_sb3.study.grid.AblationSettings`'s options (defined there), then this script's own."""
 
     scenario: list[str] = field(default_factory=lambda: ["network_aware"])
     """training scenario(s), each its own study in <out>/<scenario>/ (fv_sb3.env.list_presets())"""
     methods: str = DEFAULT_METHODS
     """comma-separated methods and groups: mappo, ippo, cppo, mappo_masked, mappo_lstm, any heuristic, the groups learned (mappo,ippo,cppo), variants (mappo_masked,mappo_lstm), heuristics (all nine), default (learned + heuristics), all; or a configuration file NAME.yml (a hyperparameter YAML with a top-level method: key), trained as its own row <method>+NAME"""
     policy: list[str] = field(default_factory=list)
-    """a policy of your own, package.module:Name (a class or factory called with no arguments, with obs_layout, reset(env, seed=None) and act(observations) as in fv_sb3.baselines), evaluated as a heuristic row named by its name attribute; repeatable"""
+    """a policy of your own, package.module:Name (a class or factory called with no arguments, with obs_layout, reset(env, seed=None) and act(observations) as in fv_sb3.evaluation.heuristics), evaluated as a heuristic row named by its name attribute; repeatable"""
     seeds: str = "0-4"
     """training seeds: a range 0-4 and/or a comma list 0,1,7"""
     jobs: int = min(2, os.cpu_count() or 1)
@@ -448,13 +448,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
     launcher, where = None, ""
     if args.launcher == "ray" and not args.report_only:
-        from fv_sb3 import launch_ray  # Ray only with --launcher ray
+        from fv_sb3.launch import ray_tasks  # Ray only with --launcher ray
 
         try:
-            cluster = launch_ray.connect(args.ray_address)
-        except launch_ray.RayUnavailable as exc:
+            cluster = ray_tasks.connect(args.ray_address)
+        except ray_tasks.RayUnavailable as exc:
             parser.error(str(exc))
-        launcher = launch_ray.RayLauncher()
+        launcher = ray_tasks.RayExecutor
         where = f"Ray tasks on {cluster['nodes']} node(s), {cluster['cpus']} CPUs"
     status = 0
     try:
@@ -467,7 +467,7 @@ def main(argv: list[str] | None = None) -> int:
                 break
     finally:
         if launcher is not None:
-            launch_ray.shutdown()
+            ray_tasks.shutdown()
     if any(s.label for s in grid.studies) and status != 130:
         print(f"fleet-size report across N: python experiments/fleet_size.py --from {args.out} --out <folder>")
     return status
@@ -477,7 +477,8 @@ def run_study(args: Args, argv: list[str] | None, grid: Grid, settings: Ablation
               plan: GridPlan, launcher: Any = None, launcher_where: str = "") -> int:
     """Run (or, with --report-only, only report) one study's planned jobs into ``args.out``; the exit status.
 
-    :param launcher: the Ray launcher (``--launcher ray``, connected), None for the local process pool
+    :param launcher: makes the Ray executor of the settings (``--launcher ray``, connected), None for the local
+        process pool
     :param launcher_where: where the Ray launcher's jobs run, for the first line"""
     out = Path(args.out)
     report_settings = dataclasses.asdict(settings)
@@ -506,9 +507,10 @@ def run_study(args: Args, argv: list[str] | None, grid: Grid, settings: Ablation
         print(f"warning: {reason}; the job is redone", file=sys.stderr)
     t0 = time.perf_counter()
     status, rep = 0, None
+    executor = launcher(settings) if launcher is not None else None
     try:
         # tables refresh as train jobs finish (cheap); statistics and figures at the end
-        rep = run_grid(jobs, settings, n_jobs=args.jobs, progress=not args.no_progress, plan=plan, launcher=launcher,
+        rep = run_grid(jobs, settings, n_jobs=args.jobs, progress=not args.no_progress, plan=plan, executor=executor,
                        on_result=lambda j: j.kind == "train" and _refresh_table(out, j.scenario, report_settings, jobs))
     except KeyboardInterrupt:
         print("\ninterrupted: finished results are kept; running trainings saved checkpoints; "
@@ -517,8 +519,8 @@ def run_study(args: Args, argv: list[str] | None, grid: Grid, settings: Ablation
     wall = time.perf_counter() - t0
     for sc in args.scenario:
         _log_run(study_dir(out, sc), argv, args, grid, len(jobs), rep, wall, status)
-    if launcher is not None:
-        print("\n".join(launcher.stats.lines()))
+    if executor is not None:
+        print("\n".join(executor.stats.lines()))
     if rep is not None:
         print(summary_line(rep, wall))
         for k, v in rep.failed.items():

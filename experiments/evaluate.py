@@ -10,7 +10,7 @@ Episode ``i`` runs on env seed ``seed + i``; KPIs come from the env's infos only
 
 A policy of your own is ``package.module:Name``: a class or factory importable from ``PYTHONPATH``,
 called with no arguments, building an object with ``obs_layout``, ``reset(env, seed=None)`` and
-``act(observations)`` (the protocol of :mod:`fv_sb3.baselines`). Every option is checked before the
+``act(observations)`` (the protocol of :mod:`fv_sb3.evaluation.heuristics`). Every option is checked before the
 first episode, ``--json`` included.
 
 A saved model is evaluated on the env it was trained on (its scenario and env options, its fleet
@@ -18,7 +18,7 @@ size; not its reward coefficients: KPIs use the default reward) unless ``--scena
 ``--env.*`` say otherwise; a MAPPO or IPPO actor runs on any fleet size (a line says so), a model
 reading the CTDE observation (CPPO, masked, LSTM) only on its own (else exit 2 before any episode).
 
-``--json`` writes the KPI dict of :func:`fv_sb3.evaluation.evaluate` for one policy, or a mapping
+``--json`` writes the KPI dict of :func:`fv_sb3.evaluation.protocol.evaluate` for one policy, or a mapping
 ``{policy name: KPI dict}`` when several are evaluated (``all`` or a comma-separated list).
 """
 
@@ -31,7 +31,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from fv_sb3.baselines import HEURISTICS, make_policy
 from fv_sb3.cli import (
     ShortUsageParser,
     add_dataclass_args,
@@ -39,15 +38,16 @@ from fv_sb3.cli import (
     explicit_dests,
     output_file_problem,
 )
-from fv_sb3.deploy import evaluation_env, policy_from_model
+from fv_sb3.deploy.model_policy import evaluation_env, policy_from_model
+from fv_sb3.deploy.onnx_policy import OnnxPolicy, check_actor_file
 from fv_sb3.env import list_presets, make_config
 from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
 from fv_sb3.env.layout import ACTIONS, HEURISTIC_SEED_BASE
-from fv_sb3.evaluation import evaluate
+from fv_sb3.evaluation.heuristics import HEURISTICS, make_policy
+from fv_sb3.evaluation.policy_spec import is_policy_spec, load_policy_spec
+from fv_sb3.evaluation.protocol import evaluate
 from fv_sb3.io import atomic_write_json
-from fv_sb3.models import ModelEnv, load_model, model_env
-from fv_sb3.onnx_policy import OnnxPolicy, check_actor_file
-from fv_sb3.policy_spec import is_policy_spec, load_policy_spec
+from fv_sb3.marl.saved_models import ModelEnv, load_model, model_env
 
 
 @dataclass
@@ -114,7 +114,7 @@ def resolve_policies(spec: str) -> list[str]:
 
 def load_policy(name: str, args: Args, models: dict[str, Any] | None = None) -> Any:
     """A heuristic by name, a policy of the user's own, an exported actor, or a saved model through
-    ``fv_sb3.deploy.policy_from_model`` (``models``: those loaded by :func:`load_models`)."""
+    ``fv_sb3.deploy.model_policy.policy_from_model`` (``models``: those loaded by :func:`load_models`)."""
     if models and name in models:
         loaded = models[name]
         if name.endswith(".onnx"):
@@ -131,7 +131,7 @@ def load_policy(name: str, args: Args, models: dict[str, Any] | None = None) -> 
 
 def load_models(policies: list[str], args: Args) -> tuple[dict[str, Any], dict[str, Any]]:
     """The saved models (``.zip``) and exported actors (``.onnx``) among ``policies``, loaded, and the env
-    settings each carries (:class:`fv_sb3.models.ModelEnv`); a bad file raises ValueError naming it."""
+    settings each carries (:class:`fv_sb3.marl.saved_models.ModelEnv`); a bad file raises ValueError naming it."""
     loaded: dict[str, Any] = {}
     envs: dict[str, Any] = {}
     for name in policies:

@@ -7,7 +7,7 @@
 The first form exports one model (mappo, ippo, mappo_masked or mappo_lstm); the second every
 ``DIR/**/train/final_model.zip`` (the ablation's ``<scenario>/runs/<method>_s<seed>/train/``) as
 ``OUT/<method>_s<seed>.onnx``, skipping CPPO, whose actor reads the global state. Files are written
-atomically. The graph, its inputs and outputs and its metadata are described in ``fv_sb3.export``
+atomically. The graph, its inputs and outputs and its metadata are described in ``fv_sb3.deploy.onnx_export``
 and docs/deploy.md.
 """
 
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fv_sb3.cli import ShortUsageParser, add_dataclass_args, dataclass_from_namespace
-from fv_sb3.export import (
+from fv_sb3.deploy.onnx_export import (
     EXPORTABLE_METHODS,
     ExportError,
     export_actor,

@@ -5,7 +5,7 @@
 
 Reads ``<from>/n<N>/<scenario>/runs/*/result.json`` for every N found (nothing is trained or evaluated)
 and writes ``fleet_size.csv``, ``fleet_size.md`` and ``fleet_size.png`` into ``--out``
-(:mod:`fv_sb3.fleet`); the same results give the same files byte for byte.
+(:mod:`fv_sb3.analysis.fleet_size`); the same results give the same files byte for byte.
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+from fv_sb3.analysis.fleet_size import FleetReportError, build_fleet_report, fleet_studies
 from fv_sb3.cli import ShortUsageParser, output_dir_problem
 from fv_sb3.env import list_presets
-from fv_sb3.fleet import FleetReportError, build_fleet_report, fleet_studies
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -27,7 +27,7 @@ import numpy as np
 from fv_sb3.cli import ShortUsageParser, add_dataclass_args, dataclass_from_namespace
 from fv_sb3.env import list_presets, make_config, parallel_env
 from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
-from fv_sb3.evaluation import _accepts_seed, run_episode
+from fv_sb3.evaluation.protocol import _accepts_seed, run_episode
 from fv_sb3.io import atomic_path, atomic_write_bytes
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -64,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 class _Recorder:
-    """The env as :func:`fv_sb3.evaluation.run_episode` plays it, keeping the frame of every step."""
+    """The env as :func:`fv_sb3.evaluation.protocol.run_episode` plays it, keeping the frame of every step."""
 
     def __init__(self, env: Any) -> None:
         self.env = env

@@ -5,7 +5,7 @@
 
 Reads ``<from>/<scenario>/runs/*/result.json`` (nothing is trained or evaluated) and writes
 ``tradeoff.csv``, ``tradeoff.md`` and ``tradeoff.png`` into ``--out`` (default: the study's own folder,
-``<from>/<scenario>/``), :mod:`fv_sb3.tradeoff`; the same results give the same files byte for byte.
+``<from>/<scenario>/``), :mod:`fv_sb3.analysis.tradeoff`; the same results give the same files byte for byte.
 """
 
 from __future__ import annotations
@@ -13,11 +13,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from fv_sb3.ablation import study_dir
+from fv_sb3.analysis.tradeoff import TradeoffError, build_tradeoff_report
 from fv_sb3.cli import ShortUsageParser, output_dir_problem
 from fv_sb3.env import list_presets
 from fv_sb3.env.presets import mixture_members
-from fv_sb3.tradeoff import TradeoffError, build_tradeoff_report
+from fv_sb3.study.grid import study_dir
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -9,7 +9,7 @@ Counting: --env-steps counts simulator steps (every drone of one env copy acts o
 (N drones; 4 by default: the paper's 200k env steps are 800k SB3 timesteps), rounded up to whole
 rollouts of n_envs x N x n_steps.
 
-Hyperparameters: fv_sb3/hyperparams/<method>.yml (the paper's Section V-D defaults: 8 envs x 128
+Hyperparameters: fv_sb3/marl/hyperparams/<method>.yml (the paper's Section V-D defaults: 8 envs x 128
 steps, batch 256, 4 epochs, gamma 0.99, GAE 0.95, clip 0.2, entropy 0.02, value coef 0.5, grad norm
 0.5, actor/critic lr 3e-4/5e-4); --hyperparams FILE replaces it, --hp KEY=VALUE overrides one key.
 Checkpoints: checkpoints/model_<env_steps>_env_steps.zip every --checkpoint-freq env steps. Ctrl-C
@@ -29,7 +29,6 @@ from dataclasses import dataclass
 
 import yaml
 
-from fv_sb3.checkpoints import CheckpointWarning
 from fv_sb3.cli import (
     ShortUsageParser,
     add_dataclass_args,
@@ -39,12 +38,13 @@ from fv_sb3.cli import (
 )
 from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
 from fv_sb3.runtime import configure_process
-from fv_sb3.train import TrainConfig, check_new_run, plan_resume, resolve, run_resume, train
+from fv_sb3.training.checkpoints import CheckpointWarning
+from fv_sb3.training.session import TrainConfig, check_new_run, plan_resume, resolve, run_resume, train
 
 
 @dataclass
 class Args(TrainConfig):
-    """The command line: :class:`fv_sb3.train.TrainConfig`'s options (defined there), then this script's own."""
+    """The command line: :class:`fv_sb3.training.session.TrainConfig`'s options (defined there), then this script's own."""
 
     hp: list[str] = dataclasses.field(default_factory=list)
     """override one hyperparameter, repeatable, e.g. --hp n_epochs=10 --hp normalize_value=true"""

@@ -3,7 +3,7 @@
 - :func:`torch_threads`: torch's intra-op thread count for a block (training runs use one thread: small
   networks gain nothing from more, and the timings stay steady).
 - :func:`flush_denormal`: the CPU flushes denormal floats to zero for a block (the fast path's
-  ``learn``; see :class:`fv_sb3.fast.FastOnPolicyMixin`).
+  ``learn``; see :class:`fv_sb3.marl.fast.FastOnPolicyMixin`).
 - :func:`configure_process`: what the suite's own processes (its command-line entry points, the ablation's
   and the tuning's worker pools, the benchmarks) set once, for their whole life: torch's threads and
   :func:`keep_freed_memory`. glibc's allocator settings cannot be read back, so they are never changed
@@ -11,7 +11,7 @@
 - :func:`exit_with_parent`: a worker process ends when the process that started it ends (kill -9, a
   closed terminal), instead of going on with its job while a rerun redoes that job in the same folder.
 
-Library calls such as :func:`fv_sb3.train.train` leave the caller's process as they found it.
+Library calls such as :func:`fv_sb3.training.session.train` leave the caller's process as they found it.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@
     python hpo/compare_tuned.py --study-dir runs/hpo/mappo_network_aware_reward_v3 --launcher ray   # a Ray cluster
 
 Trains the tuned settings (best.yaml: PPO hyperparameters and the tuned reward weights as training
-reward) and the defaults (fv_sb3/hyperparams/<method>.yml, Table II reward) for --seeds run seeds
+reward) and the defaults (fv_sb3/marl/hyperparams/<method>.yml, Table II reward) for --seeds run seeds
 0..S-1 at --env-steps, unless a run folder already holds its final model (a rerun only evaluates), or
 --defaults-from names a folder with default runs to reuse (any */final_model.zip below it, e.g. the
 ablation's MAPPO runs). Every final policy is evaluated under the DEFAULT reward with the ablation's
@@ -22,7 +22,6 @@ the tuned YAML and a reused run's folder travel with the task, and the run folde
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -34,15 +33,17 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from fv_sb3 import stats  # noqa: E402
+from fv_sb3.analysis import stats  # noqa: E402
 from fv_sb3.cli import ShortUsageParser, module_installed  # noqa: E402
-from fv_sb3.deploy import policy_from_model  # noqa: E402
+from fv_sb3.deploy.model_policy import policy_from_model  # noqa: E402
 from fv_sb3.env import list_presets  # noqa: E402
 from fv_sb3.env.layout import EVAL_SEED_BASE, TUNING_SEED_BASE  # noqa: E402
-from fv_sb3.evaluation import evaluate  # noqa: E402
+from fv_sb3.evaluation.protocol import evaluate  # noqa: E402
 from fv_sb3.io import atomic_write_json, atomic_write_text  # noqa: E402
-from fv_sb3.launch_files import pack_folder  # noqa: E402
-from fv_sb3.train import FINAL_MODEL, METHODS, TrainConfig, load_model, train  # noqa: E402
+from fv_sb3.launch.files import pack_folder  # noqa: E402
+from fv_sb3.marl.saved_models import METHODS, load_model  # noqa: E402
+from fv_sb3.scheduler import PoolExecutor, map_tasks  # noqa: E402
+from fv_sb3.training.session import FINAL_MODEL, TrainConfig, train  # noqa: E402
 from fv_sb3.tuning import setup_process  # noqa: E402
 
 METRICS = ("episode_reward_mean", "completion_rate", "on_time_rate", "battery_usage", "mean_latency")
@@ -80,7 +81,7 @@ def _job(args: tuple) -> dict:
 def compare(rows: Sequence[dict], seed: int = 0, stratified: bool = True) -> dict:
     """Per metric: mean and IQM over runs of each variant with bootstrap CIs, the tuned - default difference
     of means with its CI (one generator seeded ``seed``, drawn in that order), and, if ``stratified``, the
-    ablation's episode-level statistics (:func:`fv_sb3.stats.compare`)."""
+    ablation's episode-level statistics (:func:`fv_sb3.analysis.stats.compare`)."""
     rng = np.random.default_rng(seed)
     out: dict = {}
     for m in METRICS:
@@ -117,7 +118,7 @@ def to_markdown(res: dict, info: dict) -> str:
                      f"{ci(d['tuned']['mean_ci'])} | {f(d['default']['iqm'])} {ci(d['default']['iqm_ci'])} | "
                      f"{f(d['tuned']['iqm'])} {ci(d['tuned']['iqm_ci'])} | {d['diff_mean']:+.2f} {ci(d['diff_ci'])} |")
     if all("stratified" in d for d in res.values()):
-        lines += ["", "Episode-level statistics as in the ablation (`fv_sb3.stats`: IQM over all episodes with the "
+        lines += ["", "Episode-level statistics as in the ablation (`fv_sb3.analysis.stats`: IQM over all episodes with the "
                   "two-stage stratified bootstrap, seeds then episodes; P(tuned > default) per episode pair):", "",
                   "| metric | default IQM [CI] | tuned IQM [CI] | P(tuned > default) [CI] |", "|-|-|-|-|"]
         for m, d in res.items():
@@ -172,8 +173,12 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _label(job: tuple) -> str:
+    return f"{job[0]} seed {job[1]}" if isinstance(job[0], str) else f"{job[0][0][0]} seed {job[0][0][1]}"
+
+
 def _ray_call(job: tuple) -> tuple[tuple, dict[str, bytes | None], dict[str, bytes], list[str]]:
-    """``job`` as :func:`fv_sb3.launch_ray.map_calls` takes it: the folders and files it needs, the ones it writes."""
+    """``job`` as :func:`fv_sb3.launch.ray_tasks.map_calls` takes it: the folders and files it needs, the ones it writes."""
     run_dir, hp_file, eval_dir = job[2], job[6], job[9]
     folders: dict[str, bytes | None] = {run_dir: pack_folder(run_dir) if (Path(run_dir) / FINAL_MODEL).is_file() else None}
     if eval_dir != run_dir:
@@ -242,28 +247,26 @@ def main(argv: Sequence[str] | None = None) -> int:
                 run_dir = cand
                 reused.append(str(cand))
         jobs.append(("default", s, str(run_dir), a.method, a.scenario, a.env_steps, None, {}, a.episodes, str(eval_dir)))
-    defaults_desc = (f"fv_sb3/hyperparams/{a.method}.yml and the Table II reward; "
+    defaults_desc = (f"fv_sb3/marl/hyperparams/{a.method}.yml and the Table II reward; "
                      + (f"{len(reused)} of {a.seeds} runs reused from {a.defaults_from} (`{a.defaults_pattern}`), "
                         f"the others trained here" if a.defaults_from else "trained here"))
     jobs.sort(key=lambda j: (j[1], j[0]))  # interleave variants
     if a.launcher == "ray":
-        from fv_sb3 import launch_ray  # Ray only with --launcher ray
+        from fv_sb3.launch import ray_tasks  # Ray only with --launcher ray
 
         try:
-            cluster = launch_ray.connect(a.ray_address)
-        except launch_ray.RayUnavailable as exc:
+            cluster = ray_tasks.connect(a.ray_address)
+        except ray_tasks.RayUnavailable as exc:
             p.error(str(exc))
         print(f"{len(jobs)} runs as Ray tasks on {cluster['nodes']} node(s), {cluster['cpus']} CPUs", flush=True)
-        rows = launch_ray.map_calls(_job, [_ray_call(j) for j in jobs])
-        launch_ray.shutdown()
+        rows = map_tasks(_job, [_ray_call(j) for j in jobs], ray_tasks.RayCalls(_job), label=_label)
+        ray_tasks.shutdown()
         for r in rows:
             print(f"{r['variant']} seed {r['seed']}: reward {r['episode_reward_mean']:.1f}, completion "
                   f"{r['completion_rate']:.1f}%" + (f" ({r['wall_s']:.0f} s)" if r["wall_s"] else " (reused)"), flush=True)
-    elif a.n_jobs == 1:
-        rows = [_job(j) for j in jobs]
-    else:
-        with mp.get_context("spawn").Pool(a.n_jobs, maxtasksperchild=1, initializer=setup_process) as pool:
-            rows = pool.map(_job, jobs, chunksize=1)
+    else:  # one fresh process per run, as each run starts from the same process state
+        pool = PoolExecutor(_job, a.n_jobs, initializer=setup_process, max_tasks_per_child=1) if a.n_jobs > 1 else None
+        rows = map_tasks(_job, jobs, pool, label=_label)
     res = compare(rows)
     info = {"seeds": a.seeds, "env_steps": a.env_steps, "episodes": a.episodes, "best": str(best), "trial": trial,
             "defaults": defaults_desc, "wall_s": {r["variant"] + f"_{r['seed']}": r["wall_s"] for r in rows}}

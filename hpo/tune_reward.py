@@ -63,7 +63,7 @@ from fv_sb3.cli import (  # noqa: E402
     settings_from,
 )
 from fv_sb3.env import list_presets  # noqa: E402
-from fv_sb3.train import METHODS  # noqa: E402
+from fv_sb3.marl.saved_models import METHODS  # noqa: E402
 from fv_sb3.tuning import TuneSettings  # noqa: E402
 from fv_sb3.tuning.storage import cluster_storage_problem  # noqa: E402
 
@@ -232,15 +232,15 @@ def main(argv: Sequence[str] | None = None, objective_factory: tuning.ObjectiveF
                             invocation=f"{socket.gethostname()}:{os.getpid()}:{time.time():.6f}")
     launcher = None
     if args.launcher == "ray":
-        from fv_sb3 import launch_ray  # Ray only with --launcher ray
+        from fv_sb3.launch import ray_tasks  # Ray only with --launcher ray
 
         try:
-            launch_ray.connect(args.ray_address)
-        except launch_ray.RayUnavailable as exc:
+            ray_tasks.connect(args.ray_address)
+        except ray_tasks.RayUnavailable as exc:
             parser.error(str(exc))
-        if problem := cluster_storage_problem(storage, launch_ray.alive_node_ips()):
+        if problem := cluster_storage_problem(storage, ray_tasks.alive_node_ips()):
             parser.error(problem)
-        launcher = launch_ray.StudyWorkers()
+        launcher = ray_tasks.StudyWorkers()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     try:  # reaches the storage, creates the study once (and a new database's schema), checks its directions
         tuning.create_study(storage, study_name, settings.directions)
@@ -255,7 +255,7 @@ def main(argv: Sequence[str] | None = None, objective_factory: tuning.ObjectiveF
     started = time.strftime("%Y-%m-%d %H:%M:%S")
     res = tuning.run_study(spec, n_jobs=args.n_jobs, objective_factory=objective_factory, launcher=launcher)
     if launcher is not None:
-        launch_ray.shutdown()
+        ray_tasks.shutdown()
         print("ray: worker loops per node: " + ", ".join(f"{ip}: {n}" for ip, n in launcher.per_node.items()), flush=True)
 
     # ---- outputs (also after Ctrl-C: the study is consistent) ----

@@ -16,8 +16,11 @@ from pathlib import Path
 import pytest
 import yaml
 
-from fv_sb3 import ablation
-from fv_sb3.ablation import (
+from fv_sb3.env import list_presets
+from fv_sb3.evaluation.heuristics import HEURISTICS
+from fv_sb3.io import atomic_write_json
+from fv_sb3.study import grid
+from fv_sb3.study.grid import (
     AblationSettings,
     Job,
     build_grid,
@@ -28,10 +31,7 @@ from fv_sb3.ablation import (
     run_grid,
     run_job,
 )
-from fv_sb3.baselines import HEURISTICS
-from fv_sb3.env import list_presets
-from fv_sb3.io import atomic_write_json
-from fv_sb3.train import TrainConfig, resolve, resume, train
+from fv_sb3.training.session import TrainConfig, resolve, resume, train
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "ablation.py"
@@ -96,7 +96,7 @@ def test_transfer_of_a_failed_train_job_is_not_run(tmp_path):
 
 
 def test_interrupted_training_writes_no_result(tmp_path, monkeypatch):
-    monkeypatch.setattr(ablation, "train", lambda cfg, **kw: {"status": "interrupted"})
+    monkeypatch.setattr(grid, "train", lambda cfg, **kw: {"status": "interrupted"})
     job = build_grid(tmp_path, ["network_aware"], ["mappo"], [0])[0]
     assert run_job(job, AblationSettings(env_steps=1024))["status"] == "interrupted"
     assert not is_finished(job)
@@ -113,7 +113,7 @@ def test_interrupted_job_with_checkpoint_goes_through_resume(tmp_path, monkeypat
                       final_eval=False, checkpoint_freq=512, progress_bar=False, tensorboard=False))
     (run_dir / "final_model.zip").unlink()
     (run_dir / "result.json").unlink()
-    assert ablation.has_checkpoint(run_dir)
+    assert grid.has_checkpoint(run_dir)
     calls = {"resume": 0, "train": 0}
     real_resume, real_train = resume, train
 
@@ -125,8 +125,8 @@ def test_interrupted_job_with_checkpoint_goes_through_resume(tmp_path, monkeypat
         calls["train"] += 1
         return real_train(*a, **kw)
 
-    monkeypatch.setattr(ablation, "resume", spy_resume)
-    monkeypatch.setattr(ablation, "train", spy_train)
+    monkeypatch.setattr(grid, "resume", spy_resume)
+    monkeypatch.setattr(grid, "train", spy_train)
     res = run_job(job, st)
     assert calls == {"resume": 1, "train": 0}
     assert res["status"] == "finished" and res["train"]["how"] == "resumed"
@@ -170,7 +170,7 @@ def test_a_corrupt_result_is_named_and_its_job_redone(how, tmp_path, caplog):
         _finish(j)
     bad = Path(jobs[0].folder) / "result.json"
     _corrupt(bad, how)
-    with caplog.at_level(logging.WARNING, logger="fv_sb3.ablation"):
+    with caplog.at_level(logging.WARNING, logger="fv_sb3.study.grid"):
         res = load_results(tmp_path, "network_aware", jobs)
     assert list(res["heuristic"]) == ["random"] and str(bad) in caplog.text
     plan = plan_grid(jobs, AblationSettings())
@@ -198,7 +198,7 @@ def test_results_of_other_settings_are_refused_or_overwritten(tmp_path):
     train, transfer = jobs[1].key, jobs[2].key
     assert set(plan.mismatched) == {train, transfer}  # the heuristic's protocol did not change
     assert plan.mismatched[train] == [("env_steps", 2048, 8192)]
-    with pytest.raises(ablation.SettingsMismatch, match="env_steps 2048 \\(recorded\\) vs 8192 \\(asked\\)"):
+    with pytest.raises(grid.SettingsMismatch, match="env_steps 2048 \\(recorded\\) vs 8192 \\(asked\\)"):
         run_grid(jobs, asked, n_jobs=0, progress=False, runner=lambda j, s: {"status": "finished"})
     calls: list[str] = []
 
@@ -230,9 +230,9 @@ def test_the_committed_record_derives_the_default_settings():
     """The committed results predate recorded settings: derived from their files, they match the default grid."""
     out = ROOT / "reports"
     others = [p for p in list_presets(network_models=False) if p != "network_aware"]
-    jobs = build_grid(out, ["network_aware"], [*ablation.LEARNED, *ablation.VARIANTS, *HEURISTICS], range(5),
+    jobs = build_grid(out, ["network_aware"], [*grid.LEARNED, *grid.VARIANTS, *HEURISTICS], range(5),
                       {"network_aware": others})
-    jobs += build_grid(out, ["paper_network_aware"], [*ablation.LEARNED, *HEURISTICS], range(5))
+    jobs += build_grid(out, ["paper_network_aware"], [*grid.LEARNED, *HEURISTICS], range(5))
     plan = plan_grid(jobs, AblationSettings())
     assert not plan.mismatched and not plan.corrupt and not plan.todo
     assert len(plan.skip) == len(jobs) == len(plan.other_code)  # usable, and reported as another code version
@@ -246,7 +246,7 @@ def test_the_committed_record_derives_the_default_settings():
 
 def test_no_fast_reaches_every_training_job(tmp_path, monkeypatch):
     seen = []
-    monkeypatch.setattr(ablation, "train", lambda cfg, **kw: seen.append(cfg.fast) or {"status": "interrupted"})
+    monkeypatch.setattr(grid, "train", lambda cfg, **kw: seen.append(cfg.fast) or {"status": "interrupted"})
     mod = _script()
     args = mod.parse_args(["--no-fast", "--methods", "mappo"])
     st = mod.settings_from(AblationSettings, args)
@@ -254,7 +254,7 @@ def test_no_fast_reaches_every_training_job(tmp_path, monkeypatch):
     job = build_grid(tmp_path, ["network_aware"], ["mappo"], [0])[0]
     run_job(job, st)
     assert seen == [False]
-    assert ablation.job_settings(job, st)["fast"] is False
+    assert grid.job_settings(job, st)["fast"] is False
 
 
 @pytest.mark.parametrize("key", sorted(_script().QUICK))

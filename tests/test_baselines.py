@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from fv_sb3.baselines import HEURISTICS, MMDEPolicy, make_policy
 from fv_sb3.env import parallel_env
 from fv_sb3.env.presets import REFERENCE_PRESETS
-from fv_sb3.evaluation import evaluate
+from fv_sb3.evaluation.heuristics import HEURISTICS, MMDEPolicy, make_policy
+from fv_sb3.evaluation.protocol import evaluate
 
 EPISODES, SEED = 30, 42  # the reference protocol
 

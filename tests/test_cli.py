@@ -9,7 +9,6 @@ from pathlib import Path
 
 import pytest
 
-from fv_sb3.ablation import AblationSettings
 from fv_sb3.cli import (
     dataclass_from_namespace,
     field_docs,
@@ -17,7 +16,8 @@ from fv_sb3.cli import (
     output_file_problem,
     settings_from,
 )
-from fv_sb3.train import TrainConfig
+from fv_sb3.study.grid import AblationSettings
+from fv_sb3.training.session import TrainConfig
 from fv_sb3.tuning import TuneSettings
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 from tuning_fakes import load_script
 
-from fv_sb3.ablation import (
+from fv_sb3.analysis.reports import display_name
+from fv_sb3.study.grid import (
     AblationSettings,
     base_method,
     build_grid,
@@ -19,7 +20,6 @@ from fv_sb3.ablation import (
     plan_grid,
     training_settings,
 )
-from fv_sb3.reports import display_name
 
 CONFIG = """\
 method: mappo

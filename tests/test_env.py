@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
-from fv_sb3.deploy import mask_from_local
+from fv_sb3.deploy.model_policy import mask_from_local
 from fv_sb3.env import (
     GLOBAL_EXTRA_DIM,
     LOCAL_OBS_DIM,
@@ -290,7 +290,7 @@ def test_bad_options_are_rejected_with_their_name(kwargs, words):
 @pytest.mark.parametrize("scenario", ["network_aware", "paper_network_aware"])
 @pytest.mark.parametrize("layout", ["local", "ctde"])
 def test_step_lists_is_step_without_the_dicts(scenario, layout):
-    """The list API that fv_sb3.vec_env uses plays the same episodes: observations, rewards, flags, infos."""
+    """The list API that fv_sb3.marl.vec_env uses plays the same episodes: observations, rewards, flags, infos."""
     a, b = (parallel_env(scenario, obs_layout=layout) for _ in range(2))
     for seed in (0, 1):
         obs, _ = a.reset(seed=seed)

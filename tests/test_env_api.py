@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import fv_sb3.baselines as baselines
 import fv_sb3.env as env_pkg
 import fv_sb3.env.fieldvision as fieldvision
+import fv_sb3.evaluation.heuristics as baselines
 from fv_sb3.env import ConfigError, UnknownAgentError, load_yaml, parallel_env
 from fv_sb3.env import layout as L
 

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 from user_policies import EdgeWhenConnected
 
-from fv_sb3.evaluation import KPI_KEYS, evaluate
-from fv_sb3.policy_spec import PolicySpecError, load_policy_spec
+from fv_sb3.evaluation.policy_spec import PolicySpecError, load_policy_spec
+from fv_sb3.evaluation.protocol import KPI_KEYS, evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "evaluate.py"

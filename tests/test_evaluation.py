@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from test_models import save_models
 
-from fv_sb3.evaluation import KPI_KEYS, evaluate, summarize
+from fv_sb3.evaluation.protocol import KPI_KEYS, evaluate, summarize
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "evaluate.py"
@@ -117,7 +117,7 @@ def test_evaluate_applies_env_overrides():
 
 def test_cli_evaluates_a_saved_model(tmp_path):
     pytest.importorskip("torch")
-    from fv_sb3.train import TrainConfig, train
+    from fv_sb3.training.session import TrainConfig, train
 
     run = train(TrainConfig(
         method="mappo", env_steps=256, n_envs=2, run_dir=str(tmp_path / "run"), eval_freq=0, final_eval=False,

@@ -22,13 +22,14 @@ pytest.importorskip("onnxruntime", reason="running an exported actor needs onnxr
 import onnx  # noqa: E402
 from stable_baselines3.common.policies import BasePolicy  # noqa: E402
 
-from fv_sb3.deploy import mask_from_local, policy_from_model  # noqa: E402
+from fv_sb3.deploy.model_policy import mask_from_local, policy_from_model  # noqa: E402
+from fv_sb3.deploy.onnx_export import INPUTS, OUTPUTS, actor_kind, export_actor, read_metadata  # noqa: E402
+from fv_sb3.deploy.onnx_policy import OnnxPolicy  # noqa: E402
 from fv_sb3.env import parallel_env  # noqa: E402
 from fv_sb3.env.layout import ACTIONS, EVAL_SEED_BASE, LOCAL_FEATURES, LOCAL_OBS_DIM  # noqa: E402
-from fv_sb3.evaluation import evaluate  # noqa: E402
-from fv_sb3.export import INPUTS, OUTPUTS, actor_kind, export_actor, read_metadata  # noqa: E402
-from fv_sb3.onnx_policy import OnnxPolicy  # noqa: E402
-from fv_sb3.train import TrainConfig, load_model, train  # noqa: E402
+from fv_sb3.evaluation.protocol import evaluate  # noqa: E402
+from fv_sb3.marl.saved_models import load_model  # noqa: E402
+from fv_sb3.training.session import TrainConfig, train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 METHODS = ("mappo", "ippo", "mappo_masked", "mappo_lstm")

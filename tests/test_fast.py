@@ -1,4 +1,4 @@
-"""The fast path (fv_sb3.fast) against SB3's own loops and each piece against what it replaces, bit for bit;
+"""The fast path (fv_sb3.marl.fast) against SB3's own loops and each piece against what it replaces, bit for bit;
 and the process settings it changes, restored after ``learn`` and ``train``."""
 
 from __future__ import annotations
@@ -11,14 +11,14 @@ from test_train import TINY, tiny, tiny_model
 from torch.nn import functional as F
 
 from fv_sb3 import load_model
-from fv_sb3.algorithms import CTDEPPO, CTDEMaskablePPO
-from fv_sb3.fast import FastCTDEMaskablePPO, FastCTDEPPO, scripted
-from fv_sb3.fast.algorithms import _categorical, _entropy
-from fv_sb3.fast.mlp_grad import ReluMLP, clip_grad_norm_
-from fv_sb3.fast.ppo_grad import PPOLossGrad
+from fv_sb3.marl.algorithms import CTDEPPO, CTDEMaskablePPO
+from fv_sb3.marl.fast import FastCTDEMaskablePPO, FastCTDEPPO, scripted
+from fv_sb3.marl.fast.algorithms import _categorical, _entropy
+from fv_sb3.marl.fast.mlp_grad import ReluMLP, clip_grad_norm_
+from fv_sb3.marl.fast.ppo_grad import PPOLossGrad
+from fv_sb3.marl.vec_env import make_vec_env
 from fv_sb3.runtime import denormals_flushed, flush_denormal
-from fv_sb3.train import build_model, resolve, train
-from fv_sb3.vec_env import make_vec_env
+from fv_sb3.training.session import build_model, resolve, train
 
 
 class Seen(BaseCallback):
@@ -194,7 +194,7 @@ def test_ppo_loss_gradient_by_hand_is_autograds_bit_for_bit(n):
 @pytest.mark.parametrize("batch_size, target_kl", [(96, None), (64, 1e-7)])
 @pytest.mark.usefixtures("one_torch_thread")
 def test_scripted_update_is_the_python_loop_bit_for_bit(tmp_path, batch_size, target_kl):
-    """The TorchScript epoch (fv_sb3.fast.scripted) learns and logs exactly what the Python loop does, with a
+    """The TorchScript epoch (fv_sb3.marl.fast.scripted) learns and logs exactly what the Python loop does, with a
     last minibatch shorter than the others (256 = 2 x 96 + 64) and with early stopping on the KL."""
 
     def trained(on: bool):
@@ -216,7 +216,7 @@ def test_scripted_update_is_the_python_loop_bit_for_bit(tmp_path, batch_size, ta
 
 
 def test_scripted_update_falls_back_to_python_when_torchscript_fails(tmp_path, monkeypatch):
-    from fv_sb3.fast import algorithms
+    from fv_sb3.marl.fast import algorithms
 
     def broken(name):
         raise RuntimeError("no TorchScript here")

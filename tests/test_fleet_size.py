@@ -1,5 +1,5 @@
 """The fleet-size study: the server_scaling env option, ablation.py --fleet-sizes (one study per N),
-the learners at N = 32, and the report across N (experiments/fleet_size.py, fv_sb3.fleet)."""
+the learners at N = 32, and the report across N (experiments/fleet_size.py, fv_sb3.analysis.fleet_size)."""
 
 from __future__ import annotations
 
@@ -14,12 +14,13 @@ import pytest
 from pettingzoo.test import parallel_api_test
 from tuning_fakes import load_script
 
+from fv_sb3.analysis.fleet_size import KPIS, build_fleet_report, fleet_rows
 from fv_sb3.env import ConfigError, list_presets, make_config, parallel_env
 from fv_sb3.env.config import REFERENCE_FLEET
 from fv_sb3.env.layout import ctde_obs_dim
-from fv_sb3.evaluation import evaluate
-from fv_sb3.fleet import KPIS, build_fleet_report, fleet_rows
-from fv_sb3.train import TrainConfig, load_model, train
+from fv_sb3.evaluation.protocol import evaluate
+from fv_sb3.marl.saved_models import load_model
+from fv_sb3.training.session import TrainConfig, train
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -107,7 +108,7 @@ def test_mappo_and_ippo_train_and_evaluate_at_32_drones(method, obs_dim, tmp_pat
     model = load_model(tmp_path / "final_model.zip")
     if obs_dim is not None:  # MAPPO's drones see the CTDE layout: 17 N + 23 features
         assert model.observation_space.shape == (obs_dim,)
-    from fv_sb3.deploy import policy_from_model
+    from fv_sb3.deploy.model_policy import policy_from_model
 
     k = evaluate(policy_from_model(model), "network_aware", episodes=1, seed=10_000, env_overrides={"n_drones": 32})
     assert k["per_episode"][0]["chunks_total"] > 0 and 0.0 <= k["completion_rate"] <= 100.0

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from fv_sb3.record import CellDiff, compare_to_record
+from fv_sb3.analysis.record import CellDiff, compare_to_record
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "ablation.py"

@@ -21,7 +21,7 @@ from fv_sb3.env import (
     parallel_env,
     study_name,
 )
-from fv_sb3.vec_env import make_vec_env
+from fv_sb3.marl.vec_env import make_vec_env
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -37,21 +37,21 @@ def _import_graph() -> dict[str, set[str]]:
 
 def test_model_loading_lives_in_one_module_that_train_and_deploy_share():
     graph = _import_graph()
-    assert "fv_sb3.models" in graph["fv_sb3.train"] and "fv_sb3.models" in graph["fv_sb3.deploy"]
-    assert "fv_sb3.train" not in graph["fv_sb3.deploy"]
-    import fv_sb3.deploy
-    import fv_sb3.models
-    import fv_sb3.train
+    assert "fv_sb3.marl.saved_models" in graph["fv_sb3.training.session"] and "fv_sb3.marl.saved_models" in graph["fv_sb3.deploy.model_policy"]
+    assert "fv_sb3.training.session" not in graph["fv_sb3.deploy.model_policy"]
+    import fv_sb3.deploy.model_policy
+    import fv_sb3.marl.saved_models
+    import fv_sb3.training.session
 
-    assert fv_sb3.train.load_model is fv_sb3.models.load_model is fv_sb3.deploy.load_model
+    assert fv_sb3.training.session.load_model is fv_sb3.marl.saved_models.load_model is fv_sb3.deploy.model_policy.load_model
 
 
 # ---- model files ------------------------------------------------------------------------------------
 
 def save_models(folder: Path) -> dict[str, Path]:
     """Untrained models saved as training saves them: method -> path (easy, 3 drones, 20-step episodes)."""
-    from fv_sb3.train import TrainConfig, build_model, resolve
-    from fv_sb3.vec_env import make_vec_env
+    from fv_sb3.marl.vec_env import make_vec_env
+    from fv_sb3.training.session import TrainConfig, build_model, resolve
 
     paths = {}
     for method in ("mappo", "ippo", "cppo", "mappo_masked", "mappo_lstm"):
@@ -88,7 +88,7 @@ BAD_FILES = {
 
 @pytest.mark.parametrize("kind", list(BAD_FILES))
 def test_a_bad_model_file_is_named_with_what_is_wrong(tmp_path, saved_models, kind):
-    from fv_sb3.models import ModelFileError, load_model
+    from fv_sb3.marl.saved_models import ModelFileError, load_model
 
     make, why = BAD_FILES[kind]
     path = tmp_path / "model.zip"
@@ -103,7 +103,7 @@ def test_a_bad_model_file_is_named_with_what_is_wrong(tmp_path, saved_models, ki
 @pytest.mark.parametrize("method,layout", [("mappo", "local"), ("ippo", "local"), ("cppo", "ctde"),
                                             ("mappo_masked", "ctde"), ("mappo_lstm", "ctde")])
 def test_a_saved_model_carries_the_env_it_was_trained_on(saved_models, method, layout):
-    from fv_sb3.models import load_model, model_env
+    from fv_sb3.marl.saved_models import load_model, model_env
 
     env = model_env(load_model(saved_models[method]))
     assert (env.method, env.scenario, env.n_drones, env.obs_layout) == (method, "easy", 3, layout)

@@ -25,7 +25,7 @@ from fv_sb3.env.network import MarkovNetwork, PathLossNetwork, survey_positions
 from fv_sb3.env.network.markov import stationary_bad_share
 from fv_sb3.env.network.pathloss import range_m, shannon_rate_mbps, station_distance_m
 from fv_sb3.env.network.tracefile import read_trace
-from fv_sb3.evaluation import evaluate
+from fv_sb3.evaluation.protocol import evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = {"sinusoid": "network_aware", "markov": "network_markov", "trace": "network_trace", "pathloss": "network_pathloss"}
@@ -330,7 +330,7 @@ def test_bad_network_options_are_refused_naming_the_option(kwargs, words):
 
 @pytest.mark.parametrize("scenario", NETWORK_PRESETS)
 def test_fig3_draws_the_network_of_each_network_preset(scenario, tmp_path):
-    from fv_sb3.reports import fig3_network, network_trace
+    from fv_sb3.analysis.reports import fig3_network, network_trace
 
     tr = network_trace(scenario, seed=3, steps=60)
     assert tr["bandwidth"].shape == (60, 4) and np.isfinite(tr["bandwidth"]).all()

@@ -44,7 +44,7 @@ def _imports(path: Path) -> list[tuple[str, bool]]:
             base = node.module or ""
             if node.level:
                 base = ".".join(package.split(".")[: len(package.split(".")) - node.level + 1] + ([base] if base else []))
-            for a in node.names:  # `from fv_sb3 import fast` imports the module fv_sb3.fast
+            for a in node.names:  # `from fv_sb3.marl import fast` imports the module fv_sb3.marl.fast
                 sub = f"{base}.{a.name}"
                 out.append((sub if sub in MODULES else base, id(node) not in in_function))
     return out
@@ -89,5 +89,5 @@ def test_the_graph_sees_known_edges():
     """The checks above read real imports (a parser that found none would pass them)."""
     graph = _graph()
     assert "fv_sb3.env.config" in graph["fv_sb3.env.fieldvision"]
-    assert "fv_sb3.fast.flat_adam" in graph["fv_sb3.fast.algorithms"]
-    assert "fv_sb3.algorithms" in graph["fv_sb3.fast.algorithms"]
+    assert "fv_sb3.marl.fast.flat_adam" in graph["fv_sb3.marl.fast.algorithms"]
+    assert "fv_sb3.marl.algorithms" in graph["fv_sb3.marl.fast.algorithms"]

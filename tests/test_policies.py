@@ -7,9 +7,10 @@ import pytest
 import torch as th
 from mock_env import MockFieldVision
 
-from fv_sb3.algorithms import CTDEPPO, CTDEMaskablePPO, CTDERecurrentPPO, current_learning_rates
-from fv_sb3.policies import CTDEActorCriticPolicy, CTDEMaskablePolicy, CTDERecurrentPolicy, obs_slices
-from fv_sb3.vec_env import make_vec_env
+from fv_sb3.env.layout import obs_slices
+from fv_sb3.marl.algorithms import CTDEPPO, CTDEMaskablePPO, CTDERecurrentPPO, current_learning_rates
+from fv_sb3.marl.policies import CTDEActorCriticPolicy, CTDEMaskablePolicy, CTDERecurrentPolicy
+from fv_sb3.marl.vec_env import make_vec_env
 
 N = 4
 ALGOS = {

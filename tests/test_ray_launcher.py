@@ -21,8 +21,8 @@ from pathlib import Path
 
 import pytest
 
-from fv_sb3.launch_cluster import LocalCluster
-from fv_sb3.launch_files import pack_folder, rewrite_event_file, rewrite_paths, unpack_folder
+from fv_sb3.launch.cluster import LocalCluster
+from fv_sb3.launch.files import pack_folder, rewrite_event_file, rewrite_paths, unpack_folder
 from fv_sb3.tuning.storage import cluster_storage_problem
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -137,7 +137,7 @@ def _one_error_line(p: subprocess.CompletedProcess) -> str:
 def test_a_local_grid_never_imports_ray(tmp_path):
     code = ("import runpy, sys; sys.argv = sys.argv[1:]\n"
             "try:\n    runpy.run_path(sys.argv[0], run_name='__main__')\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
-            "print('RAY', sorted(m for m in sys.modules if m == 'ray' or m.startswith(('ray.', 'fv_sb3.launch_ray'))))")
+            "print('RAY', sorted(m for m in sys.modules if m == 'ray' or m.startswith(('ray.', 'fv_sb3.launch.ray_tasks'))))")
     p = subprocess.run([sys.executable, "-c", code, str(SCRIPT), "--methods", "onboard", "--seeds", "0",
                         "--heuristic-episodes", "1", "--generalization", "none", "--jobs", "0", "--no-figures",
                         "--no-progress", "--compare-to", "none", "--out", str(tmp_path / "out")],
@@ -225,10 +225,11 @@ def test_tune_reward_on_a_cluster_of_two_machines_refuses_its_default_sqlite_in_
     pytest.importorskip("ray")
     from tuning_fakes import FakeObjective, load_script
 
-    from fv_sb3 import launch_ray, runtime
+    from fv_sb3 import runtime
+    from fv_sb3.launch import ray_tasks
 
-    monkeypatch.setattr(launch_ray, "connect", lambda address: {"nodes": 2, "cpus": 2})
-    monkeypatch.setattr(launch_ray, "alive_node_ips", lambda: ["10.0.0.1", "10.0.0.2"])
+    monkeypatch.setattr(ray_tasks, "connect", lambda address: {"nodes": 2, "cpus": 2})
+    monkeypatch.setattr(ray_tasks, "alive_node_ips", lambda: ["10.0.0.1", "10.0.0.2"])
     monkeypatch.setattr(runtime, "keep_freed_memory", lambda: False)  # this test process keeps its allocator
     with pytest.raises(SystemExit) as exc:
         load_script("hpo/tune_reward.py").main(["--launcher", "ray", "--trials", "2", "--out", str(tmp_path / "study")],
@@ -310,24 +311,24 @@ def test_a_failing_job_is_reported_with_its_traceback_and_the_others_finish(clus
 def test_a_configuration_file_travels_with_its_training_job(tmp_path, monkeypatch):
     """The task trains from the file's bytes, not from its path (which does not exist where it runs here), and
     its results record the driver's path."""
-    launch_ray = pytest.importorskip("fv_sb3.launch_ray")
-    from fv_sb3.ablation import AblationSettings, Job
+    ray_tasks = pytest.importorskip("fv_sb3.launch.ray_tasks")
+    from fv_sb3.study.grid import AblationSettings, Job
 
     fake_ray = types.SimpleNamespace(get_runtime_context=lambda: types.SimpleNamespace(get_node_id=lambda: "n0"),
                                      util=types.SimpleNamespace(get_node_ip_address=lambda: "127.0.0.1"))
-    monkeypatch.setattr(launch_ray, "ray", fake_ray)
+    monkeypatch.setattr(ray_tasks, "ray", fake_ray)
     driver_path = str(tmp_path / "driver-only" / "lean.yml")  # never created
     text = b"method: mappo\ndefault:\n  n_steps: 64\nenv_overrides:\n  battery_coef: 1.5\n"
     job = Job("train", "mappo+lean", "network_aware", str(tmp_path / "out" / "runs" / "mappo+lean_s0"), seed=0)
     settings = AblationSettings(env_steps=512, episodes=1, eval_freq=0, checkpoint_freq=0, configs={"mappo+lean": driver_path})
-    res = launch_ray.run_task(job, settings, [sys.executable, "ablation.py"], hyperparams=(driver_path, text))
+    res = ray_tasks.run_task(job, settings, [sys.executable, "ablation.py"], hyperparams=(driver_path, text))
     assert res["status"] == "finished", res["traceback"]
     unpack_folder(res["folder"], Path(job.folder))
     recorded = json.loads((Path(job.folder) / "result.json").read_text())["settings"]
     assert recorded["hyperparams_file"] == driver_path and recorded["env_overrides"] == {"battery_coef": 1.5}
     assert recorded["hyperparams"]["n_steps"] == 64
     assert f"hyperparams_file: {driver_path}" in (Path(job.folder) / "train" / "config.yml").read_text()
-    plain = launch_ray.run_task(job, settings, [sys.executable, "ablation.py"])  # without the bytes: the path is read
+    plain = ray_tasks.run_task(job, settings, [sys.executable, "ablation.py"])  # without the bytes: the path is read
     assert plain["status"] == "error" and "does not exist" in plain["error"]
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fv_sb3.reports import reference_gaps
+from fv_sb3.analysis.reports import reference_gaps
 
 
 def _run(rewards: list[float]) -> dict:

@@ -21,8 +21,8 @@ import pandas as pd
 import pytest
 from stable_baselines3.common.callbacks import BaseCallback
 
-from fv_sb3.checkpoints import CheckpointError, CheckpointWarning, list_checkpoints, read_state
-from fv_sb3.train import TrainConfig, resume, train
+from fv_sb3.training.checkpoints import CheckpointError, CheckpointWarning, list_checkpoints, read_state
+from fv_sb3.training.session import TrainConfig, resume, train
 
 ROOT = Path(__file__).resolve().parents[1]
 ROLLOUT = 2 * 4 * 32  # SB3 timesteps per PPO iteration: 2 copies x 4 drones x 32 steps (64 env steps)
@@ -90,7 +90,7 @@ def _child(cfg: TrainConfig, stop: tuple | None, resume_dir: str | None) -> None
 def forks():
     """Run ``_child`` in a fresh fork of a process that has imported the suite; return its exit code."""
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["fv_sb3.train", "torch._dynamo", "test_resume"])
+    ctx.set_forkserver_preload(["fv_sb3.training.session", "torch._dynamo", "test_resume"])
 
     def run(cfg: TrainConfig | None = None, stop: tuple | None = None, resume_dir: Path | None = None) -> int:
         p = ctx.Process(target=_child, args=(cfg, stop, None if resume_dir is None else str(resume_dir)))
@@ -316,7 +316,7 @@ def test_cli_refuses_bad_input_in_one_line_before_any_work(tmp_path, capsys, arg
 
 
 def test_a_bad_hyperparameter_file_names_itself_and_the_line(tmp_path):
-    from fv_sb3.hyperparams import load_hyperparams
+    from fv_sb3.marl.hyperparams import load_hyperparams
 
     f = tmp_path / "hp.yml"
     f.write_text("default:\n  n_steps: 16\n   batch_size: 8\n")

@@ -1,11 +1,11 @@
-"""fv_sb3.stats on inputs with known answers: IQM, stratified bootstrap CIs, probability of improvement."""
+"""fv_sb3.analysis.stats on inputs with known answers: IQM, stratified bootstrap CIs, probability of improvement."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from fv_sb3 import stats
+from fv_sb3.analysis import stats
 
 
 def test_iqm_of_known_array_is_mean_of_middle_half():

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from tuning_fakes import load_script
 
-from fv_sb3.tradeoff import (
+from fv_sb3.analysis.tradeoff import (
     KPIS,
     build_tradeoff_report,
     dominance,

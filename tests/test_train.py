@@ -13,9 +13,10 @@ import pytest
 import torch as th
 
 from fv_sb3 import load_model
-from fv_sb3.checkpoints import list_checkpoints
-from fv_sb3.deploy import DroneActor, policy_from_model
-from fv_sb3.train import TrainConfig, resume, train, validate_config
+from fv_sb3.deploy.actor import DroneActor
+from fv_sb3.deploy.model_policy import policy_from_model
+from fv_sb3.training.checkpoints import list_checkpoints
+from fv_sb3.training.session import TrainConfig, resume, train, validate_config
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = dict(n_steps=16, batch_size=128)
@@ -32,8 +33,8 @@ def tiny(tmp_path, name="run", **kw) -> TrainConfig:
 def tiny_model(tmp_path, name: str, env_overrides: dict | None = None, **kw):
     """The model (not trained) and its resolved config that ``train(tiny(tmp_path, name, **kw))`` would train,
     on 4 ``easy`` copies seeded 0."""
-    from fv_sb3.train import build_model, resolve
-    from fv_sb3.vec_env import make_vec_env
+    from fv_sb3.marl.vec_env import make_vec_env
+    from fv_sb3.training.session import build_model, resolve
 
     cfg, hp = resolve(tiny(tmp_path, name, **kw))
     return build_model(cfg, hp, make_vec_env("easy", n_envs=4, seed=0, env_overrides=env_overrides)), cfg
@@ -70,7 +71,7 @@ def test_every_method_trains_saves_and_loads(tmp_path, method):
 
 def test_resume_continues_to_the_budget(tmp_path):
     cfg = tiny(tmp_path, env_steps=4 * 4 * 16 * 4)
-    import fv_sb3.train as T
+    import fv_sb3.training.session as T
 
     # a run "interrupted" half way: train half, keep only its checkpoint
     half = train(tiny(tmp_path, env_steps=4 * 4 * 16 * 2, checkpoint_freq=4 * 16))
@@ -121,7 +122,7 @@ def test_ctrl_c_checkpoints_at_the_next_iteration_and_resumes_to_the_uninterrupt
 @pytest.mark.parametrize("env_steps", [100, 128])
 def test_progress_bar_ends_at_the_steps_done(tmp_path, monkeypatch, env_steps):
     """SB3 trains whole rollouts (4 copies x 16 steps = 64 env steps): the bar's total is the steps done."""
-    import fv_sb3.callbacks as C
+    import fv_sb3.training.callbacks as C
 
     bars = []
 
@@ -159,7 +160,7 @@ def test_drone_actor_reads_only_its_local_features(tmp_path):
 
 
 def test_evaluation_protocol_runs_saved_models(tmp_path):
-    from fv_sb3.evaluation import evaluate
+    from fv_sb3.evaluation.protocol import evaluate
 
     res = train(tiny(tmp_path))
     a = evaluate(policy_from_model(res["model_path"]), scenario="easy", episodes=2, seed=10_000)
@@ -198,7 +199,7 @@ def test_cli_smoke_and_help(tmp_path):
 
 def test_short_training_on_easy_beats_random(tmp_path):
     """A real learning test: 30k env steps of MAPPO on `easy` against the random heuristic, same seeds."""
-    from fv_sb3.evaluation import evaluate
+    from fv_sb3.evaluation.protocol import evaluate
 
     res = train(TrainConfig(method="mappo", scenario="easy", env_steps=30_000, seed=0, run_dir=str(tmp_path / "easy"),
                             eval_freq=0, eval_episodes=20, checkpoint_freq=0, progress_bar=False, tensorboard=False))
@@ -211,7 +212,8 @@ def test_hyperparams_yaml_env_overrides_train_but_never_score(tmp_path):
     """best.yaml's tuned reward weights apply to training; evaluation keeps the default reward."""
     import yaml
 
-    from fv_sb3.train import TrainConfig, evaluation_overrides, resolve
+    from fv_sb3.marl.saved_models import evaluation_overrides
+    from fv_sb3.training.session import TrainConfig, resolve
 
     f = tmp_path / "best.yaml"
     f.write_text(yaml.safe_dump({"default": {"n_epochs": 3}, "env_overrides": {"reward_offload": 12.0, "n_drones": 3}}))

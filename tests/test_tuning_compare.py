@@ -1,4 +1,4 @@
-"""hpo/compare_tuned.py and the bootstrap of fv_sb3.stats it uses: same seed, same intervals; where it writes."""
+"""hpo/compare_tuned.py and the bootstrap of fv_sb3.analysis.stats it uses: same seed, same intervals; where it writes."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from scipy.stats import trim_mean
 from tuning_fakes import load_script
 
-from fv_sb3 import stats
+from fv_sb3.analysis import stats
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORD = ROOT / "reports" / "hpo" / "mappo_network_aware_reward_v2" / "comparison.json"

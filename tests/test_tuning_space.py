@@ -7,7 +7,7 @@ import pytest
 
 from fv_sb3 import tuning
 from fv_sb3.env import make_config
-from fv_sb3.train import load_hyperparams
+from fv_sb3.marl.hyperparams import load_hyperparams
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 

@@ -8,7 +8,7 @@ import torch as th
 from mock_env import MockFieldVision
 
 from fv_sb3.env.layout import EVAL_SEED_BASE, train_episode_seed
-from fv_sb3.vec_env import FieldVisionVecEnv, make_vec_env
+from fv_sb3.marl.vec_env import FieldVisionVecEnv, make_vec_env
 
 
 def _roll(venv, steps, seed=0):
@@ -101,7 +101,7 @@ def test_both_backends_step_through_the_same_episodes():
 @pytest.mark.usefixtures("one_torch_thread")
 def test_mappo_learns_the_same_parameters_on_both_backends(tmp_path):
     """Four rollouts of 2 copies x 32 steps, episodes of at most 10 steps: every parameter is equal."""
-    from fv_sb3.train import TrainConfig, build_model, resolve
+    from fv_sb3.training.session import TrainConfig, build_model, resolve
 
     params = []
     for backend in ("native", "supersuit"):

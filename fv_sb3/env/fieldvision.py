@@ -19,7 +19,6 @@ from fv_sb3.env.layout import (
     CLOUD,
     DRAIN_SCALE,
     EDGE,
-    GLOBAL_EXTRA_DIM,
     LATENCY_SCALE_MS,
     LOCAL,
     LOCAL_OBS_DIM,
@@ -38,8 +37,7 @@ from fv_sb3.env.render import FrameRenderer, FrameState, ansi_frame
 from fv_sb3.env.tasks import Chunk, schedule
 
 __all__ = [
-    "ACTIONS", "CLOUD", "EDGE", "GLOBAL_EXTRA_DIM", "LOCAL", "LOCAL_OBS_DIM", "OBS_LAYOUTS", "FieldVisionEnv",
-    "UnknownAgentError", "link_block", "parallel_env",
+    "FieldVisionEnv", "UnknownAgentError", "link_block", "parallel_env",
 ]
 
 # the count features are multiplied by these reciprocals, which equal the literals 0.1 exactly
@@ -402,7 +400,7 @@ class FieldVisionEnv(ParallelEnv):
     def step_lists(self, acts: list[int]) -> tuple[np.ndarray, list[float], bool, bool, list[dict[str, Any]]]:
         """:meth:`step` without the dicts: the drones' actions in agent order (checked as :meth:`step`
         checks them); returns the observations as the rows of one array, the rewards, terminated,
-        truncated and the infos, in agent order. For vectorised wrappers (``fv_sb3.vec_env``), which
+        truncated and the infos, in agent order. For vectorised wrappers (``fv_sb3.marl.vec_env``), which
         would otherwise build and unpack five dicts per step."""
         if not self.agents:
             raise self._not_running("step_lists")

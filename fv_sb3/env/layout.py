@@ -96,7 +96,7 @@ def n_agents_from_obs_dim(obs_dim: int) -> int:
     if n < 1 or rest != 0:
         raise ValueError(
             f"observation size {obs_dim} is not a CTDE layout 16 + N + (16N + 7) = 17N + 23 for any N >= 1; "
-            "build the env with obs_layout='ctde' (fv_sb3.vec_env.make_vec_env does)"
+            "build the env with obs_layout='ctde' (fv_sb3.marl.vec_env.make_vec_env does)"
         )
     return n
 

@@ -28,7 +28,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from fv_sb3.env import make_config
 from fv_sb3.env.layout import TUNING_SEED_BASE
-from fv_sb3.train import TrainConfig, evaluate_model, load_hyperparams, train
+from fv_sb3.marl.hyperparams import load_hyperparams
+from fv_sb3.training.session import TrainConfig, evaluate_model, train
 from fv_sb3.tuning.settings import TRIAL_SEED_BASE, TuneSettings
 from fv_sb3.tuning.space import sample_ppo_params, sample_reward_params
 
@@ -66,8 +67,8 @@ class Objective:
     """The Optuna objective: sample, train ``seeds_per_trial`` runs, score under the default reward.
 
     :param settings: what a trial does
-    :param train_fn: :func:`fv_sb3.train.train` (replaceable in tests)
-    :param evaluate_fn: :func:`fv_sb3.train.evaluate_model` (replaceable in tests); always called with
+    :param train_fn: :func:`fv_sb3.training.session.train` (replaceable in tests)
+    :param evaluate_fn: :func:`fv_sb3.training.session.evaluate_model` (replaceable in tests); always called with
         ``env_overrides={}`` and ``seed=TUNING_SEED_BASE``
     """
 

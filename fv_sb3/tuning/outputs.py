@@ -21,7 +21,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from fv_sb3.env.layout import TUNING_SEED_BASE
 from fv_sb3.io import atomic_path, atomic_write_json, atomic_write_text
-from fv_sb3.train import load_hyperparams
+from fv_sb3.marl.hyperparams import load_hyperparams
 from fv_sb3.tuning.settings import TRIAL_SEED_BASE, TuneSettings
 from fv_sb3.tuning.study import defaults_trials
 

@@ -17,7 +17,7 @@ OBJECTIVES: dict[str, tuple[str, str]] = {
     "on_time": ("on_time_rate", "maximize"),
     "battery": ("battery_usage", "minimize"),
 }
-"""``--objective`` name -> (KPI key of :func:`fv_sb3.evaluation.evaluate`, direction)."""
+"""``--objective`` name -> (KPI key of :func:`fv_sb3.evaluation.protocol.evaluate`, direction)."""
 MULTI_OBJECTIVE: tuple[tuple[str, str], ...] = (("completion_rate", "maximize"), ("battery_usage", "minimize"))
 """``--multi-objective``: completion (max) against battery usage (min)."""
 
@@ -74,7 +74,7 @@ class TuneSettings:
 
     @property
     def metric_keys(self) -> list[str]:
-        """KPI keys of :func:`fv_sb3.evaluation.evaluate` that make the trial's value(s)."""
+        """KPI keys of :func:`fv_sb3.evaluation.protocol.evaluate` that make the trial's value(s)."""
         if self.multi_objective:
             return [k for k, _ in MULTI_OBJECTIVE]
         return [OBJECTIVES[self.objective][0]]

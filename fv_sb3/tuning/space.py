@@ -1,7 +1,7 @@
 """The search space: pure Optuna sampler functions of a trial (rl-baselines3-zoo's ``sample_ppo_params`` style).
 
 :func:`sample_reward_params` returns env-option overrides of the reward and :func:`sample_ppo_params`
-:class:`~fv_sb3.train.Hyperparams` overrides; transformed values (``w_energy = 1 - w_latency``, layer
+:class:`~fv_sb3.training.session.Hyperparams` overrides; transformed values (``w_energy = 1 - w_latency``, layer
 lists, the batch size after its constraint) are recorded with ``trial.set_user_attr``.
 """
 
@@ -74,7 +74,7 @@ def sample_reward_params(trial: optuna.Trial) -> dict[str, float]:
 
 
 def sample_ppo_params(trial: optuna.Trial, n_envs: int = 8, n_agents: int = 4) -> dict[str, Any]:
-    """:class:`~fv_sb3.train.Hyperparams` overrides of PPO (zoo-style ``sample_ppo_params``).
+    """:class:`~fv_sb3.training.session.Hyperparams` overrides of PPO (zoo-style ``sample_ppo_params``).
 
     Log-scale learning rates and entropy coefficient; rollout length, batch size, GAE lambda, clip
     range and layer widths from categoricals (two hidden layers each). The minibatch is at most one

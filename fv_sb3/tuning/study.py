@@ -269,7 +269,7 @@ def _stop_workers(procs: list) -> None:
 
 
 StudyLauncher = Callable[[StudySpec, Sequence[int], ObjectiveFactory, Callable[[], int]], list[str]]
-"""Runs the worker loops elsewhere (:class:`fv_sb3.launch_ray.StudyWorkers`): called with the spec, each
+"""Runs the worker loops elsewhere (:class:`fv_sb3.launch.ray_tasks.StudyWorkers`): called with the spec, each
 loop's trial share, the objective factory and a count of the study's WAITING trials; returns the failures."""
 
 

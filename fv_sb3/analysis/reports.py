@@ -1,0 +1,666 @@
+"""Tables and figures of the ablation, built from saved run outputs only (``result.json``, ``eval.csv``).
+
+Nothing here trains or reads training internals, so ``experiments/ablation.py --report-only`` rebuilds
+every report from the run folders. Files written into ``<out>/<scenario>/``:
+
+- ``table3.md`` / ``table3.csv``: Table III, one row per method in the paper's order (then this
+  project's sb3-contrib variants), the paper's value beside each number in the markdown;
+- ``stats.md`` / ``stats.csv``: IQM with 95% stratified bootstrap CIs of episode reward and completion,
+  and P(MAPPO improves on X) with CIs (:mod:`fv_sb3.analysis.stats`), with a plain verdict;
+- ``generalization.md`` / ``generalization.csv``: the scenario's trained models on the other presets;
+- ``fig4_learning_curves.png``: held-out reward and completion vs env steps, mean and 95% band over seeds;
+- ``fig3_network.png``: the scenario's per-drone bandwidth, aggregate bandwidth, latency, connectivity.
+
+Aggregation of a learned method: its seeds' per-episode KPIs are pooled (5 seeds x 10 episodes = 50
+episodes) and summarised by :func:`fv_sb3.evaluation.protocol.summarize`, exactly as one 50-episode evaluation;
+the pooled chunk latencies are not saved per episode, so its ``true_median_latency`` and
+``pooled_mean_latency`` are the median and mean over seeds of each seed's pooled value.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fv_sb3.analysis.stats import bootstrap_diff_ci, compare
+from fv_sb3.env import list_presets, parallel_env
+from fv_sb3.env.layout import (
+    ACTIONS,
+    BANDWIDTH_SCALE_MBPS,
+    EVAL_SEED_BASE,
+    F_BANDWIDTH,
+    F_CONNECTED,
+    F_LATENCY,
+    HEURISTIC_SEED_BASE,
+    LATENCY_SCALE_MS,
+)
+from fv_sb3.evaluation.heuristics import make_policy
+from fv_sb3.evaluation.protocol import summarize
+from fv_sb3.io import atomic_write_png, atomic_write_text
+from fv_sb3.study.grid import CONFIG_MARK, LEARNED, VARIANTS, Job, base_method, load_results, study_dir
+
+__all__ = [
+    "DISPLAY",
+    "PAPER_TABLE3",
+    "TABLE3_ORDER",
+    "aggregate_learned",
+    "build_reports",
+    "fig3_network",
+    "fig4_learning_curves",
+    "generalization_table",
+    "method_scores",
+    "recorded_bootstrap_reps",
+    "stats_table",
+    "table3",
+]
+
+TABLE3_ORDER = ("onboard", "edge", "cloud", "random", "round_robin", "latency_greedy", "mmde", "mmde_bw",
+                "mmde_urgent", "ippo", "cppo", "mappo")
+"""Table III's rows, by the names of ``experiments/evaluate.py`` / ``fv_sb3.training.session.METHODS``."""
+
+DISPLAY = {
+    "onboard": "Onboard-Only", "edge": "Edge-Only", "cloud": "Cloud-Only", "random": "Random",
+    "round_robin": "Round-Robin", "latency_greedy": "Latency-Greedy", "mmde": "Multi-Metric",
+    "mmde_bw": "Multi-Metric (BW)", "mmde_urgent": "Multi-Metric (Urgent)", "ippo": "Single-Agent PPO",
+    "cppo": "Centralized PPO", "mappo": "MARL (FieldVision, MAPPO)",
+    "mappo_masked": "MAPPO + action mask (ours)", "mappo_lstm": "MAPPO + LSTM (ours)",
+}
+
+
+def display_name(method: str) -> str:
+    """A row's name in the tables: the paper's for its methods, ``<method's> [NAME]`` for a configuration row
+    ``<method>+NAME``, the row name itself otherwise."""
+    if CONFIG_MARK not in method:
+        return DISPLAY.get(method, method)
+    base = base_method(method)
+    return DISPLAY.get(base, base) + f" [{method[len(base) + len(CONFIG_MARK):]}]"
+
+
+# completion, reward mean, reward std, "median" latency, deadline violation, battery, local, edge, cloud
+PAPER_TABLE3: dict[str, tuple[float, ...]] = {
+    "onboard": (83.3, -6693.2, 0.0, 1.2, 16.7, 92.0, 100, 0, 0),
+    "edge": (21.7, -235.4, 71.6, 19.9, 78.3, 0.0, 0, 100, 0),
+    "cloud": (21.7, -381.4, 60.5, 19.9, 78.3, 0.0, 0, 0, 100),
+    "random": (50.3, -184.5, 71.2, 5.7, 49.7, 45.3, 34, 33, 33),
+    "round_robin": (55.3, -413.3, 53.7, 4.1, 44.7, 51.1, 34, 33, 33),
+    "latency_greedy": (21.8, -381.4, 60.5, 21.7, 78.3, 0.0, 0, 0, 100),
+    "mmde": (59.3, -5.7, 61.4, 3.4, 40.7, 47.5, 51, 49, 0),
+    "mmde_bw": (48.4, -84.7, 58.9, 4.9, 51.6, 36.8, 37, 63, 0),
+    "mmde_urgent": (59.9, 1.0, 58.0, 3.3, 40.1, 48.1, 52, 46, 2),
+    "ippo": (66.5, 105, 45, 3.0, 33.3, 52.6, 54, 46, 0),
+    "cppo": (69.7, 125, 40, 2.7, 30.3, 59.2, 59, 41, 0),
+    "mappo": (68.0, 135, 42, 2.9, 31.8, 55.7, 56, 44, 0),
+}
+RELEASE_MAPPO = {"completion_rate": 68.5, "episode_reward_mean": 133.5, "episode_reward_std": 58.0}
+"""The release's own MAPPO reference run on network_aware (5 seeds x 10 episodes)."""
+
+METRICS = {"episode_reward": "episode reward", "completion_rate": "completion %"}
+_REPS_TEXT = "two-stage stratified bootstrap ({reps} replications"
+"""How ``stats.md`` states its bootstrap replications (read back by :func:`recorded_bootstrap_reps`)."""
+
+
+# ---- aggregation --------------------------------------------------------------------------------
+
+
+def aggregate_learned(seeds: Mapping[int, Mapping[str, Any]]) -> dict[str, Any]:
+    """One KPI dict for a learned method from its seeds' results (see the module docstring)."""
+    episodes = [dict(e) for s in sorted(seeds) for e in seeds[s]["per_episode"]]
+    out = summarize(episodes)
+    out.pop("per_episode", None)
+    for k in ("true_median_latency", "pooled_mean_latency"):
+        vals = [float(seeds[s]["kpis"][k]) for s in seeds]
+        out[k] = float(np.median(vals)) if k.startswith("true") else float(np.mean(vals))
+    out["seeds"] = len(seeds)
+    out["episodes"] = len(episodes)
+    out["policy"] = next(iter(seeds.values()))["job"]["method"]
+    out["scenario"] = next(iter(seeds.values()))["job"]["scenario"]
+    return out
+
+
+def method_rows(res: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """Method -> KPI dict, in table order (Table III's rows, then the variants, then anything else)."""
+    rows: dict[str, dict[str, Any]] = {}
+    extras = [m for m in list(res["heuristic"]) + list(res["train"]) if m not in TABLE3_ORDER + VARIANTS]
+    for m in (*TABLE3_ORDER, *VARIANTS, *extras):
+        if m in res["heuristic"]:
+            k = dict(res["heuristic"][m]["kpis"])
+            k["seeds"] = 0
+            rows[m] = k
+        elif m in res["train"] and res["train"][m]:
+            rows[m] = aggregate_learned(res["train"][m])
+    return rows
+
+
+def method_scores(res: Mapping[str, Any], metric: str) -> dict[str, list[np.ndarray]]:
+    """Method -> strata of per-episode ``metric`` (one array per training seed; one for a heuristic), in
+    table order (Table III's rows, the variants, then anything else, e.g. a user's policy)."""
+    out: dict[str, list[np.ndarray]] = {}
+    extras = [m for m in list(res["heuristic"]) + list(res["train"]) if m not in TABLE3_ORDER + VARIANTS]
+    for m in (*TABLE3_ORDER, *VARIANTS, *extras):
+        if m in res["heuristic"]:
+            out[m] = [np.array([float(e[metric]) for e in res["heuristic"][m]["per_episode"]])]
+        elif m in res["train"] and res["train"][m]:
+            seeds = res["train"][m]
+            out[m] = [np.array([float(e[metric]) for e in seeds[s]["per_episode"]]) for s in sorted(seeds)]
+    return out
+
+
+# ---- formatting ---------------------------------------------------------------------------------
+
+
+def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, Mapping):
+            flat.update(_flatten(v, f"{prefix}{k}."))
+        elif isinstance(v, (list, tuple)):
+            continue
+        else:
+            flat[f"{prefix}{k}"] = v
+    return flat
+
+
+def write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
+    keys: list[str] = []
+    for r in rows:
+        keys.extend(k for k in r if k not in keys)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=keys, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    atomic_write_text(path, buf.getvalue())
+
+
+def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" if i == 0 else "---:" for i in range(len(header))) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _acts(shares: Mapping[str, float]) -> str:
+    return "/".join(f"{shares[a]:.0f}" for a in ACTIONS)
+
+
+def _paper(m: str, i: int, fmt: str = "{:.1f}") -> str:
+    p = PAPER_TABLE3.get(m)
+    return f" ({fmt.format(p[i])})" if p else ""
+
+
+# ---- Table III ----------------------------------------------------------------------------------
+
+
+def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | None = None) -> tuple[str, list[dict[str, Any]]]:
+    """Markdown and CSV rows of Table III for one scenario's results."""
+    rows = method_rows(res)
+    csv_rows = [{"method": m, **_flatten(k)} for m, k in rows.items()]
+    header = ["Method", "Completion %", "Reward (mean ± std)", "Median latency*", "Deadline violation %",
+              "Battery usage %", "Actions L/E/C %", "True median latency†", "Decisions L/E/C %†", "n"]
+    md_rows = []
+    for m, k in rows.items():
+        p = PAPER_TABLE3.get(m)
+        name = display_name(m) + f" `{m}`"
+        reward = f"{k['episode_reward_mean']:.1f} ± {k['episode_reward_std']:.1f}"
+        if p:
+            reward += f" ({p[1]:g} ± {p[2]:g})"
+        n = f"{k['seeds']}×{k['episodes'] // max(1, k['seeds'])}" if k.get("seeds") else f"{k['episodes']}"
+        md_rows.append([
+            name,
+            f"{k['completion_rate']:.1f}" + _paper(m, 0),
+            reward,
+            f"{k['median_latency']:.1f}" + _paper(m, 3),
+            f"{k['deadline_violation']:.1f}" + _paper(m, 4),
+            f"{k['battery_usage']:.1f}" + _paper(m, 5),
+            _acts(k["actions"]) + (f" ({p[6]:g}/{p[7]:g}/{p[8]:g})" if p else ""),
+            f"{k['true_median_latency']:.1f}",
+            _acts(k["decision_actions"]),
+            n,
+        ])
+    st = dict(settings or {})
+    lines = [
+        f"# Table III on `{scenario}`",
+        "",
+        "Ours, with the paper's value in parentheses. Learned methods: "
+        f"{_seeds_text(res)} held-out episodes each (env seeds {st.get('eval_seed_base', EVAL_SEED_BASE)} + i, sampled "
+        "actions, final model); heuristics: episode i on env seed "
+        f"{st.get('heuristic_seed', HEURISTIC_SEED_BASE)} + i. Reward std over all episodes (ddof 1).",
+        "",
+        _md_table(header, md_rows),
+        "",
+        "\\* The paper's \"median latency\" column, computed as the release does: the mean over episodes of each "
+        "episode's mean chunk latency (steps). † Corrected columns (this project): the true median latency, "
+        "pooled over every processed chunk (learned methods: median over seeds of each seed's pooled median), and "
+        "the action shares over decisions only (drone-steps with a non-empty queue); the uncorrected action "
+        "column counts every drone's action at every step, empty queues included, as the paper does.",
+        "",
+        "Notes: the paper's Latency-Greedy row is the release's bug (it read the wrong feature and always "
+        "offloaded to the cloud, hence its Cloud-Only numbers); ours is the working heuristic (docs/simulator.md#heuristics), which "
+        "on these slow links stays local almost always. "
+        + ("Rows marked (ours) are this project's sb3-contrib additions (MaskablePPO with the env's action mask, "
+           "RecurrentPPO), not in the paper. " if any(m in rows for m in VARIANTS) else "")
+        + ("Rows `<method>+NAME` are configuration rows: the method trained with the hyperparameters and env "
+           "overrides of the file NAME.yml its results record (docs/ablation.md#configuration-rows); a tuned reward "
+           "changes the training only, and every row is evaluated under the scenario's default reward. "
+           if any(CONFIG_MARK in m for m in rows) else "")
+        + ("The release's own MAPPO reference run gave 68.5% completion and 133.5 ± 58.0 reward (5 seeds × 10 "
+           "episodes)." if scenario == "network_aware" else ""),
+    ]
+    if "mappo" in rows and scenario == "network_aware":
+        k = rows["mappo"]
+        heur = {m: rows[m]["episode_reward_mean"] for m in rows if m in res["heuristic"]}
+        best_h = max(heur, key=lambda m: heur[m]) if heur else None
+        ok_r = k["episode_reward_mean"] >= RELEASE_MAPPO["episode_reward_mean"]
+        ok_c = k["completion_rate"] >= RELEASE_MAPPO["completion_rate"]
+        lines += ["", "Against the release's MAPPO (133.5 reward, 68.5% completion): ours "
+                  f"{k['episode_reward_mean']:.1f} reward ({'at least' if ok_r else 'below'} the release) and "
+                  f"{k['completion_rate']:.1f}% completion ({'at least' if ok_c else 'below'} the release)"
+                  + (f"; best heuristic by reward: {display_name(best_h)} at {heur[best_h]:.1f}"
+                     f" ({'below' if heur[best_h] < k['episode_reward_mean'] else 'NOT below'} MAPPO)." if best_h else ".")]
+    return "\n".join(lines) + "\n", csv_rows
+
+
+def _seeds_text(res: Mapping[str, Any]) -> str:
+    counts = {(len(v), len(next(iter(v.values()))["per_episode"])) for v in res["train"].values() if v}
+    if len(counts) == 1:
+        s, e = counts.pop()
+        return f"{s} seeds × {e}"
+    return "their seeds' ×"
+
+
+# ---- statistics ---------------------------------------------------------------------------------
+
+
+def stats_table(res: Mapping[str, Any], reps: int = 2000) -> tuple[str, list[dict[str, Any]], dict[str, Any]]:
+    """Markdown and CSV rows of the IQM / CI / probability-of-improvement study, and the raw numbers."""
+    raw: dict[str, Any] = {}
+    csv_rows: list[dict[str, Any]] = []
+    sections = []
+    for metric, label in METRICS.items():
+        scores = method_scores(res, metric)
+        if not scores:
+            continue
+        c = compare(scores, "mappo", reps=reps)
+        raw[metric] = c
+        rows = []
+        for m, v in c["iqm"].items():
+            p = c["poi"].get(m)
+            rows.append([display_name(m) + f" `{m}`", f"{v['iqm']:.1f}", f"[{v['low']:.1f}, {v['high']:.1f}]",
+                         f"{v['mean']:.1f}", f"{v['strata']}×{v['n'] // v['strata']}",
+                         f"{p['poi']:.2f} [{p['low']:.2f}, {p['high']:.2f}]" if p else "—"])
+            csv_rows.append({"metric": metric, "method": m, "iqm": v["iqm"], "iqm_low": v["low"], "iqm_high": v["high"],
+                             "mean": v["mean"], "n": v["n"], "seeds": v["strata"],
+                             "p_mappo_better": p["poi"] if p else "", "p_low": p["low"] if p else "",
+                             "p_high": p["high"] if p else ""})
+        sections += [f"## {label}", "", _md_table(
+            ["Method", "IQM", "95% CI", "mean", "seeds×episodes", "P(MAPPO > method) [95% CI]"], rows), ""]
+    verdict = learned_verdict(raw)
+    text = "\n".join([
+        "# Statistics the paper lacks",
+        "",
+        "IQM = interquartile mean (25% trimmed mean) of all episode scores pooled over seeds; 95% CI by a "
+        f"{_REPS_TEXT.format(reps=reps)}: training seeds resampled with replacement, then "
+        "each drawn seed's episodes resampled with replacement within it; a heuristic is one stratum). "
+        "P(MAPPO > method) = probability that an episode of MAPPO scores higher than an episode of the other "
+        "method (ties count one half; rliable's probability of improvement), CI by the same bootstrap on both. "
+        "A CI of P containing 0.5 means the two methods do not separate at this sample size.",
+        "",
+        "## Verdict: do the learned methods separate?",
+        "",
+        *verdict,
+        "",
+        *sections,
+    ])
+    return text + "\n", csv_rows, raw
+
+
+def learned_verdict(raw: Mapping[str, Any]) -> list[str]:
+    """Plain sentences on MAPPO against IPPO and CPPO (and the variants), per metric."""
+    lines = []
+    for metric, c in raw.items():
+        for m in ("ippo", "cppo", *VARIANTS):
+            if m in c["poi"]:
+                lines.append(f"- {METRICS[metric]}: {c['poi'][m]['verdict']}.")
+    if not lines:
+        return ["- (MAPPO and at least one other learned method are needed for a verdict.)"]
+    c0 = next(iter(raw.values()))["iqm"].get("mappo", {})
+    size = f"{c0.get('strata', '?')} seeds × {c0.get('n', 0) // max(1, c0.get('strata', 1))} episodes"
+    summary, marginal, n_tests = [], False, 0
+    for m in ("ippo", "cppo", *VARIANTS):
+        parts = []
+        for metric, c in raw.items():
+            if m not in c["poi"]:
+                continue
+            p = c["poi"][m]
+            n_tests += 1
+            if p["low"] > 0.5:
+                parts.append(f"MAPPO better on {METRICS[metric]}")
+                marginal |= p["low"] < 0.56
+            elif p["high"] < 0.5:
+                parts.append(f"{m.upper()} better on {METRICS[metric]}")
+                marginal |= p["high"] > 0.44
+            else:
+                parts.append(f"within noise on {METRICS[metric]}")
+            overlap = c["iqm"][m]["low"] <= c0_high(c) and c["iqm"][m]["high"] >= c0_low(c)
+            parts[-1] += " (IQM CIs overlap)" if overlap else " (IQM CIs disjoint)"
+        if parts:
+            summary.append(f"MAPPO vs {m.upper()}: " + "; ".join(parts))
+    lines.append("")
+    if not any("better" in s_ for s_ in summary):
+        lines.append(f"**In short: the learned methods do not separate: every P(MAPPO > X) CI contains 0.5 at {size}, "
+                     "as in the release.**")
+    else:
+        lines.append(f"**In short ({size}): " + ". ".join(summary) + ".**")
+        if marginal:
+            lines.append("")
+            lines.append(f"The separations found are marginal (a CI bound within 0.06 of 0.5) and {n_tests} comparisons "
+                         "are made at 95% each, so read them as weak evidence: the learned methods are close, and none "
+                         "dominates the others on both metrics.")
+    return lines
+
+
+# ---- generalization -----------------------------------------------------------------------------
+
+
+def c0_low(c: Mapping[str, Any]) -> float:
+    return float(c["iqm"].get("mappo", {}).get("low", math.nan))
+
+
+def c0_high(c: Mapping[str, Any]) -> float:
+    return float(c["iqm"].get("mappo", {}).get("high", math.nan))
+
+
+def generalization_table(res: Mapping[str, Any], scenario: str, reps: int = 2000) -> tuple[str, list[dict[str, Any]]]:
+    """Each learned method trained on ``scenario``, evaluated on the other presets (reward and completion), then
+    its reward against each reference heuristic's (:func:`reference_gaps`; ``reps`` bootstrap resamples)."""
+    tr = res["transfer"]
+    if not tr:
+        return "", []
+    evals: list[str] = []
+    for m in tr:
+        evals.extend(e for e in tr[m] if e not in evals)
+    order = [p for p in list_presets() if p in evals]
+    cols = [scenario, *order]
+    csv_rows, md_rows = [], []
+    extras = [m for m in dict.fromkeys([*res["train"], *tr]) if m not in (*LEARNED, *VARIANTS)]  # configuration rows
+    learned_rows = [m for m in (*LEARNED, *VARIANTS, *extras) if m in tr or m in res["train"]]
+    for m in learned_rows:
+        cells = [display_name(m) + f" `{m}`"]
+        for ev in cols:
+            seeds = _learned_cell(res, m, ev, scenario)
+            if not seeds:
+                cells.append("—")
+                continue
+            k = aggregate_learned(seeds)
+            cells.append(f"{k['episode_reward_mean']:.0f} ± {k['episode_reward_std']:.0f} / {k['completion_rate']:.1f}%")
+            csv_rows.append({"method": m, "train_scenario": scenario, "eval_scenario": ev, "seeds": k["seeds"],
+                             **{kk: v for kk, v in _flatten(k).items() if kk not in ("policy", "scenario", "seeds")}})
+        md_rows.append(cells)
+    for m in res.get("transfer_heuristic", {}):
+        cells = [display_name(m) + f" `{m}` (heuristic, reference)"]
+        for ev in cols:
+            kpis = (_heuristic_cell(res, m, ev, scenario) or {}).get("kpis")
+            if not kpis:
+                cells.append("—")
+                continue
+            cells.append(f"{kpis['episode_reward_mean']:.0f} ± {kpis['episode_reward_std']:.0f} / {kpis['completion_rate']:.1f}%")
+            csv_rows.append({"method": m, "train_scenario": "", "eval_scenario": ev, "seeds": 0,
+                             **{kk: v for kk, v in _flatten(kpis).items() if kk not in ("policy", "scenario", "seeds")}})
+        md_rows.append(cells)
+    gaps = reference_gaps(res, scenario, cols, learned_rows, reps)
+    text = "\n".join([
+        f"# Generalization: policies trained on `{scenario}`",
+        "",
+        "Each cell: episode reward mean ± std / completion %, over the trained seeds × held-out episodes "
+        f"(env seeds {EVAL_SEED_BASE} + i) of that preset; first column: the training scenario itself. No retraining. The "
+        f"heuristic reference row (no training) uses its 30-episode protocol (env seeds {HEURISTIC_SEED_BASE} + i) on each preset.",
+        "",
+        _md_table(["Method (trained on " + scenario + ")", *[f"`{c}`" for c in cols]], md_rows),
+        *gaps,
+    ])
+    return text + "\n", csv_rows
+
+
+def _learned_cell(res: Mapping[str, Any], method: str, ev: str, scenario: str) -> Mapping[int, Any]:
+    """Seed -> result of a learned row on ``ev``: its own evaluation on the training ``scenario``, else its transfer."""
+    return res["train"].get(method, {}) if ev == scenario else res["transfer"].get(method, {}).get(ev, {})
+
+
+def _heuristic_cell(res: Mapping[str, Any], method: str, ev: str, scenario: str) -> Mapping[str, Any] | None:
+    """The result of a reference heuristic on ``ev`` (its own protocol on the training ``scenario``), or None."""
+    return res["heuristic"].get(method) if ev == scenario else res["transfer_heuristic"].get(method, {}).get(ev)
+
+
+def reference_gaps(res: Mapping[str, Any], scenario: str, cols: Sequence[str], learned: Sequence[str],
+                   reps: int = 2000) -> list[str]:
+    """The generalization table's second part: each learned row's episode reward minus each reference heuristic's, per preset.
+
+    Each cell is the difference of the means with its 95% percentile-bootstrap interval, the training
+    seeds' mean rewards (one value per seed) resampled against the heuristic's episodes
+    (:func:`fv_sb3.analysis.stats.bootstrap_diff_ci`, seed 0). The last two columns count the cells (the training
+    scenario's included) where the learned mean is at least the heuristic's, and where the whole interval
+    lies above zero.
+
+    :return: the Markdown lines (none without a reference heuristic)
+    """
+    lines: list[str] = []
+    for h in res.get("transfer_heuristic", {}):
+        rows = []
+        for m in learned:
+            cells, at_least, above, n = [f"`{m}`"], 0, 0, 0
+            for ev in cols:
+                seeds, ref = _learned_cell(res, m, ev, scenario), _heuristic_cell(res, h, ev, scenario)
+                if not seeds or not ref:
+                    cells.append("—")
+                    continue
+                mine = [float(np.mean([e["episode_reward"] for e in seeds[s]["per_episode"]])) for s in sorted(seeds)]
+                theirs = [float(e["episode_reward"]) for e in ref["per_episode"]]
+                diff = float(np.mean(mine) - np.mean(theirs))
+                low, high = bootstrap_diff_ci(mine, theirs, reps=reps, seed=0)
+                mark = "▲" if low > 0 else "▼" if high < 0 else "·"
+                cells.append(f"{diff:+.0f} [{low:+.0f}, {high:+.0f}] {mark}")
+                n += 1
+                at_least += diff >= 0
+                above += low > 0
+            rows.append([*cells, f"{at_least} of {n}", f"{above} of {n}"])
+        lines += [
+            "",
+            f"## Against {display_name(h)} (`{h}`)",
+            "",
+            f"Episode reward, learned minus `{h}`: difference of the means [95% bootstrap interval: the training "
+            "seeds' mean rewards resampled against the heuristic's episodes]. ▲ the interval lies above zero, "
+            "▼ below, · it contains zero.",
+            "",
+            _md_table(["Method", *[f"`{c}`" for c in cols], "mean ≥", "▲"], rows),
+        ]
+    return lines
+
+
+# ---- figures ------------------------------------------------------------------------------------
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def learning_curves(out: str | Path, scenario: str, method: str, seeds: Sequence[int] | None = None,
+                    columns: Sequence[str] = ("episode_reward_mean", "completion_rate"),
+                    ) -> tuple[np.ndarray, np.ndarray] | None:
+    """(env_steps, [seeds x evals x columns]) from each seed's ``train/eval.csv``, at the steps every seed
+    reached; None if absent.
+
+    :param seeds: the training seeds to read (default: every ``<method>_s<seed>`` folder)
+    :param columns: the ``eval.csv`` columns to read (default: reward and completion)
+    """
+    curves = []
+    runs = study_dir(out, scenario) / "runs"
+    paths = (sorted(p for p in runs.glob(f"{method}_s*/train/eval.csv")
+                    if p.parent.parent.name[len(method) + 2:].isdigit())  # not the runs of a row <method>_s<suffix>
+             if seeds is None else sorted(runs / f"{method}_s{s}" / "train" / "eval.csv" for s in seeds))
+    for path in paths:
+        if not path.is_file():
+            continue
+        with path.open() as f:
+            rows = list(csv.DictReader(f))
+        if rows:
+            curves.append({int(float(r["env_steps"])): tuple(float(r[c]) for c in columns) for r in rows})
+    if not curves:
+        return None
+    steps = sorted(set.intersection(*(set(c) for c in curves)))
+    if not steps:
+        return None
+    data = np.array([[c[s] for s in steps] for c in curves])  # seeds x steps x columns
+    return np.array(steps), data
+
+
+def fig4_learning_curves(out: str | Path, scenario: str, methods: Sequence[str], path: Path, episodes: int = 10,
+                         seeds: Mapping[str, Sequence[int]] | None = None) -> bool:
+    """Fig. 4: held-out reward and completion vs env steps, mean and 95% t-band over seeds.
+
+    :param seeds: method -> the training seeds to draw (default: every seed folder of the method)
+    """
+    from scipy import stats as sps
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    drawn = False
+    for m in methods:
+        lc = learning_curves(out, scenario, m, None if seeds is None else seeds.get(m, ()))
+        if lc is None:
+            continue
+        steps, data = lc
+        n = data.shape[0]
+        for j, ax in enumerate(axes):
+            mean = data[:, :, j].mean(axis=0)
+            (line,) = ax.plot(steps, mean, label=f"{display_name(m)} (n={n} seeds)")
+            if n > 1:
+                half = sps.t.ppf(0.975, n - 1) * data[:, :, j].std(axis=0, ddof=1) / math.sqrt(n)
+                ax.fill_between(steps, mean - half, mean + half, alpha=0.2, color=line.get_color(), lw=0)
+        drawn = True
+    if not drawn:
+        plt.close(fig)
+        return False
+    axes[0].set_ylabel("held-out episode reward (team)")
+    axes[1].set_ylabel("held-out completion %")
+    for ax in axes:
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"Fig. 4 ({scenario}): learning curves, mean and 95% t-interval over seeds ({episodes} held-out episodes per point)")
+    fig.tight_layout()
+    atomic_write_png(path, fig, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def network_trace(scenario: str, seed: int = HEURISTIC_SEED_BASE, steps: int | None = None) -> dict[str, np.ndarray]:
+    """Per-drone bandwidth (Mbit/s), latency (ms) and connectivity over one episode, read from observations.
+
+    The onboard-only policy keeps every chunk on the drone so the episode runs its full length; the
+    network does not depend on the actions.
+    """
+    env = parallel_env(scenario=scenario)
+    policy = make_policy("onboard", seed=seed)
+    obs, _ = env.reset(seed=seed)
+    policy.reset(env)
+    agents = list(env.possible_agents)
+    bw, lat, con = [], [], []
+    t = 0
+    while env.agents and (steps is None or t < steps):
+        bw.append([obs[a][F_BANDWIDTH] * BANDWIDTH_SCALE_MBPS if a in obs else np.nan for a in agents])
+        lat.append([obs[a][F_LATENCY] * LATENCY_SCALE_MS if a in obs else np.nan for a in agents])
+        con.append([obs[a][F_CONNECTED] if a in obs else np.nan for a in agents])
+        obs, *_ = env.step(policy.act(obs))
+        t += 1
+    env.close()
+    return {"agents": np.array(agents), "bandwidth": np.array(bw), "latency": np.array(lat), "connected": np.array(con)}
+
+
+def fig3_network(scenario: str, path: Path, seed: int = HEURISTIC_SEED_BASE) -> None:
+    """Fig. 3: (a) per-drone bandwidth, (b) aggregate bandwidth, (c) latency, (d) connectivity over time."""
+    plt = _plt()
+    tr = network_trace(scenario, seed)
+    t = np.arange(len(tr["bandwidth"]))
+    fig, ax = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    for i, a in enumerate(tr["agents"]):
+        ax[0, 0].plot(t, tr["bandwidth"][:, i], lw=0.9, label=a)
+        ax[1, 0].plot(t, np.where(tr["connected"][:, i] > 0, tr["latency"][:, i], np.nan), lw=0.9, label=a)
+        ax[1, 1].step(t, tr["connected"][:, i] + 1.2 * i, where="post", lw=0.9, label=a)
+    ax[0, 1].plot(t, np.nansum(tr["bandwidth"], axis=1), color="k", lw=1)
+    ax[0, 1].plot(t, np.nanmean(tr["bandwidth"], axis=1), color="tab:gray", lw=1, ls="--")
+    ax[0, 0].set_title("(a) per-drone bandwidth (Mbit/s)")
+    ax[0, 1].set_title("(b) aggregate bandwidth: sum (solid), mean (dashed)")
+    ax[1, 0].set_title("(c) per-drone link latency (ms), gaps: disconnected")
+    ax[1, 1].set_title(f"(d) connected (1) / not (0), drones offset; {np.nanmean(tr['connected']) * 100:.0f}% up")
+    ax[1, 1].set_yticks([1.2 * i + 0.5 for i in range(len(tr["agents"]))], tr["agents"])
+    ax[0, 0].legend(fontsize=7, ncol=2)
+    for a in ax[1]:
+        a.set_xlabel("env step")
+    fig.suptitle(f"Fig. 3 ({scenario}, env seed {seed}): network conditions read from the drones' observations")
+    fig.tight_layout()
+    atomic_write_png(path, fig, dpi=110)
+    plt.close(fig)
+
+
+# ---- everything ---------------------------------------------------------------------------------
+
+
+def recorded_bootstrap_reps(root: str | Path) -> int | None:
+    """The bootstrap replications ``root/stats.md`` states it was built with; None without one (or unstated)."""
+    try:
+        text = (Path(root) / "stats.md").read_text()
+    except OSError:
+        return None
+    pattern = re.escape(_REPS_TEXT).replace(re.escape("{reps}"), r"(\d+)")
+    match = re.search(pattern, text)
+    return int(match.group(1)) if match else None
+
+
+def build_reports(out: str | Path, scenario: str, settings: Mapping[str, Any] | None = None, reps: int = 2000,
+                  figures: bool = True, jobs: Sequence[Job] | None = None, stats: bool = True) -> dict[str, Path]:
+    """Write every report file of one scenario from its saved results; return name -> path of what was written.
+
+    :param jobs: report only these jobs' results (the grid asked for); None: every result under ``out/scenario``
+    :param stats: also write ``stats.md`` / ``stats.csv`` (False keeps the ones there)
+    """
+    out = Path(out)
+    root = study_dir(out, scenario)
+    res = load_results(out, scenario, jobs)
+    written: dict[str, Path] = {}
+    if not res["heuristic"] and not res["train"]:
+        return written
+    md, rows = table3(res, scenario, settings)
+    atomic_write_text(root / "table3.md", md)
+    write_csv(root / "table3.csv", rows)
+    written.update(table3_md=root / "table3.md", table3_csv=root / "table3.csv")
+    if stats:
+        md, rows, _ = stats_table(res, reps=reps)
+        atomic_write_text(root / "stats.md", md)
+        write_csv(root / "stats.csv", rows)
+        written.update(stats_md=root / "stats.md", stats_csv=root / "stats.csv")
+    md, rows = generalization_table(res, scenario, reps)
+    if rows:
+        atomic_write_text(root / "generalization.md", md)
+        write_csv(root / "generalization.csv", rows)
+        written.update(generalization_md=root / "generalization.md", generalization_csv=root / "generalization.csv")
+    if figures:
+        learned = [m for m in (*LEARNED, *VARIANTS) if m in res["train"]]
+        if learned and fig4_learning_curves(
+                out, scenario, learned, root / "fig4_learning_curves.png",
+                int((settings or {}).get("eval_episodes_during_training", 10)),
+                {m: sorted(res["train"][m]) for m in learned}):
+            written["fig4"] = root / "fig4_learning_curves.png"
+        fig3_network(scenario, root / "fig3_network.png")
+        written["fig3"] = root / "fig3_network.png"
+    return written

@@ -1,0 +1,6 @@
+"""Evaluating policies: the heuristic baselines behind one small policy interface
+(:mod:`fv_sb3.evaluation.heuristics`), the evaluation protocol and its KPIs
+(:mod:`fv_sb3.evaluation.protocol`) and policies of the user's own named ``package.module:Name``
+(:mod:`fv_sb3.evaluation.policy_spec`). It may import :mod:`fv_sb3.env` and the root modules only: no
+learner, no torch.
+"""

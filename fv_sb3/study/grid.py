@@ -1,0 +1,862 @@
+"""The ablation grid of Table III: jobs, their run folders and settings, a resumable process-pool runner, the results.
+
+A **job** is one independent unit of work with its own folder and result file, so a cluster
+scheduler could run the jobs as they are (``python -c "from fv_sb3.study.grid import ...; run_job(job)"``):
+
+- ``train``: train ``method`` on ``scenario`` with ``seed`` (``fv_sb3.training.session``), then evaluate the final
+  model on the held-out seeds ``eval_seed_base + i`` (sampled actions, the reference protocol);
+- ``heuristic``: evaluate a heuristic of :data:`fv_sb3.evaluation.heuristics.HEURISTICS`, or a policy of the
+  user's own (``package.module:Name``, :mod:`fv_sb3.evaluation.policy_spec`), episode ``i`` on env seed
+  ``heuristic_seed + i``;
+- ``transfer``: evaluate a finished ``train`` job's final model on another scenario (the generalization
+  table); it depends on that train job and is submitted when the train job's result exists.
+
+Folders, under ``<out>/<scenario>/`` (``scenario`` = the training scenario, i.e. the report)::
+
+    runs/<method>_s<seed>/train/         the train run (config.yml, command.txt, versions.json, progress.csv,
+                                         TensorBoard events, eval.csv, checkpoints/, final_model.zip)
+    runs/<method>_s<seed>/result.json    held-out KPIs + per-episode values, the job's settings and the
+                                         code version it ran with (written last, atomically)
+    runs/<heuristic>/result.json
+    generalization/<method>_s<seed>__<eval scenario>/result.json
+
+A **configuration row** ``<method>+<name>`` trains ``method`` with the hyperparameters and env overrides
+of the YAML ``<name>.yml`` (:func:`config_row`, ``AblationSettings.configs``), beside the method's own
+row: a tuned configuration is its own row of the table, never a replacement of the paper's.
+
+**Settings.** :func:`job_settings` lists what defines a job's numbers: kind, method, scenario, seed,
+env overrides, the training budget ``env_steps`` and ``n_envs``, episodes and evaluation seed base,
+the resolved hyperparameters (with the hyperparameter file and its content hash, recorded but not
+compared: the values are), ``fast``, and for train jobs the learning-curve schedule. A result
+written before results recorded their settings gets them from what it does record (its
+``train/config.yml`` and its KPIs, :func:`recorded_settings`), so an older record stays usable.
+
+**Skip, redo, refuse.** :func:`plan_grid` reads every job folder: a job is skipped when its result
+exists and its settings match (another code version is not a mismatch, only counted); run when it
+has no result (a train job with checkpoints resumes through :func:`fv_sb3.training.session.resume`); redone when
+its result file is corrupt (not JSON, truncated, keys missing). Settings that differ stop the grid
+before any work (:class:`SettingsMismatch`) unless the plan was made with ``overwrite``, which
+clears and redoes those jobs. The final model is used, not ``best_model.zip`` (selected on the same
+held-out seeds).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import importlib.metadata
+import json
+import logging
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+from tqdm import tqdm
+
+from fv_sb3.deploy.model_policy import policy_from_model
+from fv_sb3.env.layout import EVAL_SEED_BASE, HEURISTIC_SEED_BASE
+from fv_sb3.env.presets import study_name
+from fv_sb3.evaluation.heuristics import HEURISTICS
+from fv_sb3.evaluation.policy_spec import load_policy_spec
+from fv_sb3.evaluation.protocol import evaluate
+from fv_sb3.io import atomic_write_json
+from fv_sb3.marl.hyperparams import HYPERPARAMS_DIR, read_yaml
+from fv_sb3.marl.saved_models import METHODS, load_model
+from fv_sb3.runtime import configure_process, exit_with_parent
+from fv_sb3.scheduler import Executor, PoolExecutor, SerialExecutor, run_tasks
+from fv_sb3.training.session import FINAL_MODEL, TrainConfig, resolve, resume, train
+
+__all__ = [
+    "AblationSettings",
+    "CONFIG_MARK",
+    "CorruptResult",
+    "GridPlan",
+    "GridReport",
+    "Job",
+    "JOB_KINDS",
+    "LEARNED",
+    "SettingsMismatch",
+    "VARIANTS",
+    "base_method",
+    "build_grid",
+    "code_version",
+    "config_row",
+    "hyperparams_file_of",
+    "is_finished",
+    "job_settings",
+    "load_results",
+    "mismatch_message",
+    "plan_grid",
+    "read_result",
+    "recorded_configs",
+    "recorded_settings",
+    "result_record",
+    "run_grid",
+    "run_job",
+    "settings_diff",
+    "training_settings",
+]
+
+logger = logging.getLogger(__name__)
+
+LEARNED = ("mappo", "ippo", "cppo")
+"""The learned methods of Table III (MARL / FieldVision, Single-Agent PPO, Centralized PPO)."""
+VARIANTS = ("mappo_masked", "mappo_lstm")
+"""This project's sb3-contrib additions (MaskablePPO, RecurrentPPO with the CTDE policies)."""
+JOB_KINDS = ("train", "heuristic", "transfer")
+TRANSFER_HEURISTICS = ("mmde",)
+"""Heuristics also evaluated on the generalization presets (a reference row of the generalization table)."""
+RESULT = "result.json"
+TRAINING_KEYS = ("env_overrides", "env_steps", "n_envs", "hyperparams", "fast")
+"""Settings of the training a train job runs and a transfer job's model comes from."""
+CURVE_KEYS = ("eval_freq", "eval_episodes_during_training")
+"""Settings of a train job's held-out learning curve (``train/eval.csv``)."""
+RECORDED_ONLY = ("hyperparams_file", "hyperparams_sha256")
+"""Settings recorded for the reader but not compared (the resolved hyperparameters are)."""
+
+
+@dataclass
+class AblationSettings:
+    """What every job of one ablation shares (the budget and the evaluation protocol)."""
+
+    env_steps: int | None = None
+    """training budget in simulator steps (None: the method's YAML, the paper's 200k)"""
+    episodes: int = 10
+    """held-out evaluation episodes per trained seed (env seeds eval_seed_base + i), also per generalization cell"""
+    heuristic_episodes: int = 30
+    """episodes per heuristic (env seeds heuristic_seed + i; reference protocol: 30)"""
+    eval_seed_base: int = EVAL_SEED_BASE
+    """held-out episode i of a learned method runs on env seed eval_seed_base + i"""
+    heuristic_seed: int = HEURISTIC_SEED_BASE
+    """heuristic episode i runs on env seed heuristic_seed + i (reference protocol)"""
+    hyperparams_file: str | None = None
+    """a YAML replacing fv_sb3/marl/hyperparams/<method>.yml for every learned method (e.g. hpo/tune_reward.py's best.yaml)"""
+    eval_freq: int = 20_000
+    """simulator steps between held-out evaluations during training (the learning curves of Fig. 4)"""
+    eval_episodes_during_training: int = 10
+    """episodes per held-out evaluation during training"""
+    checkpoint_freq: int = 50_000
+    """simulator steps between checkpoints (what an interrupted job resumes from)"""
+    n_envs: int | None = None
+    """env copies per training run (None: the YAML's)"""
+    fast: bool = True
+    """train through fv_sb3.marl.algorithms' fast rollout and update loops (same math and draws as SB3); False: SB3's own"""
+    env_overrides: dict[str, Any] = field(default_factory=dict)
+    """env options every job trains and evaluates with on top of its scenario's preset (a fleet-size study's
+    ``n_drones`` and ``server_scaling``); recorded in each job's settings"""
+    configs: dict[str, str] = field(default_factory=dict)
+    """row name of a configuration (``<method>+<name>``) -> its YAML, which replaces the method's own for that row"""
+
+
+@dataclass(frozen=True)
+class Job:
+    """One (kind, method, scenario, seed[, eval scenario]) unit of the grid, with its folder."""
+
+    kind: str
+    method: str
+    scenario: str
+    folder: str
+    seed: int | None = None
+    eval_scenario: str | None = None
+    depends_on: str | None = None
+    """folder of the train job this transfer job evaluates"""
+    policy: str | None = None
+    """``package.module:Name`` of a user's policy (a heuristic-kind job named ``method``)"""
+
+    @property
+    def key(self) -> str:
+        return self.folder
+
+    @property
+    def label(self) -> str:
+        s = f"{self.method}" + (f" s{self.seed}" if self.seed is not None else "")
+        return s + (f" -> {self.eval_scenario}" if self.eval_scenario else f" @ {self.scenario}")
+
+
+CONFIG_MARK = "+"
+"""Joins a training method and a configuration's name in a row name: ``mappo+lean_battery``."""
+
+
+def base_method(method: str) -> str:
+    """The training method of a row: ``mappo`` for ``mappo`` and for the configuration row ``mappo+NAME``."""
+    return method.split(CONFIG_MARK, 1)[0]
+
+
+def config_row(path: str | Path) -> str:
+    """The row name of a configuration file, ``<method>+<file stem>``.
+
+    A configuration is a hyperparameter YAML (a ``default:`` block, optional per-scenario blocks and
+    ``env_overrides:``) with a top-level ``method:`` naming the training method.
+
+    :raises ValueError: the file is not YAML or names no training method
+    :raises FileNotFoundError: the file does not exist
+    """
+    data = read_yaml(path, "configuration file")
+    method = data.get("method") if isinstance(data, Mapping) else None
+    if method not in METHODS:
+        raise ValueError(f"configuration file {path}: method: {method!r} is not allowed; allowed: {', '.join(METHODS)} "
+                         "(a top-level key naming the method the file's hyperparameters train)")
+    return f"{method}{CONFIG_MARK}{Path(path).stem}"
+
+
+def hyperparams_file_of(method: str, st: AblationSettings) -> str | None:
+    """The YAML that replaces ``method``'s own: its configuration file for a configuration row, else
+    ``st.hyperparams_file`` (None: ``fv_sb3/marl/hyperparams/<method>.yml``).
+
+    :raises ValueError: a configuration row whose file is not in ``st.configs``
+    """
+    if CONFIG_MARK not in method:
+        return st.hyperparams_file
+    if method not in st.configs:
+        raise ValueError(f"row {method!r} is a configuration: give its YAML file in --methods")
+    return st.configs[method]
+
+
+def study_dir(out: str | Path, scenario: str) -> Path:
+    """The folder of one scenario's study under ``out``: the preset's name, ``mix_reference`` for a mixture
+    (:func:`fv_sb3.env.presets.study_name`)."""
+    return Path(out) / study_name(scenario)
+
+
+def train_folder(out: str | Path, scenario: str, method: str, seed: int) -> Path:
+    return study_dir(out, scenario) / "runs" / f"{method}_s{seed}"
+
+
+def build_grid(
+    out: str | Path,
+    scenarios: Sequence[str],
+    methods: Sequence[str],
+    seeds: Sequence[int],
+    transfer_scenarios: Mapping[str, Sequence[str]] | None = None,
+    policies: Mapping[str, str] | None = None,
+) -> list[Job]:
+    """Every job of the ablation, heuristics first (cheap), then train jobs seed-major, then transfers.
+
+    :param methods: learned methods (``fv_sb3.training.session.METHODS``), configuration rows (``mappo+NAME``) and
+        heuristics (``HEURISTICS``), mixed
+    :param transfer_scenarios: training scenario -> scenarios its trained models are also evaluated on
+    :param policies: the user's policies, table name -> ``package.module:Name`` (heuristic-kind jobs)
+    """
+    out = Path(out)
+    jobs: list[Job] = []
+    for sc in scenarios:
+        for m in methods:
+            if m in HEURISTICS:
+                jobs.append(Job("heuristic", m, sc, str(study_dir(out, sc) / "runs" / m)))
+        for name, spec in (policies or {}).items():
+            jobs.append(Job("heuristic", name, sc, str(study_dir(out, sc) / "runs" / name), policy=spec))
+        for s in seeds:
+            for m in methods:
+                if base_method(m) in METHODS:
+                    jobs.append(Job("train", m, sc, str(train_folder(out, sc, m, s)), seed=s))
+        for ev in (transfer_scenarios or {}).get(sc, ()):
+            for m in methods:
+                if m in TRANSFER_HEURISTICS:
+                    folder = study_dir(out, sc) / "generalization" / f"{m}__{ev}"
+                    jobs.append(Job("heuristic", m, sc, str(folder), eval_scenario=ev))
+        for s in seeds:
+            for m in methods:
+                if base_method(m) not in METHODS:
+                    continue
+                for ev in (transfer_scenarios or {}).get(sc, ()):
+                    folder = study_dir(out, sc) / "generalization" / f"{m}_s{s}__{ev}"
+                    jobs.append(Job("transfer", m, sc, str(folder), seed=s, eval_scenario=ev,
+                                    depends_on=str(train_folder(out, sc, m, s))))
+    return jobs
+
+
+# ---- the settings that define a job ------------------------------------------------------------
+
+
+def _plain(value: Any) -> Any:
+    """``value`` as JSON gives it back (tuples become lists), so recorded and asked settings compare equal."""
+    return json.loads(json.dumps(value, default=str))
+
+
+def _sha256(path: Path) -> str | None:
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+_TRAINING_CACHE: dict[tuple[Any, ...], dict[str, Any]] = {}
+
+
+def training_settings(method: str, scenario: str, st: AblationSettings) -> dict[str, Any]:
+    """The resolved training settings of ``method`` on ``scenario`` (YAML defaults filled in).
+
+    :raises ValueError: a bad hyperparameter file or value (the message names the file)
+    :raises FileNotFoundError: the hyperparameter file does not exist
+    """
+    file = hyperparams_file_of(method, st)
+    key = (method, scenario, st.env_steps, st.n_envs, file, st.fast, st.eval_seed_base,
+           st.eval_episodes_during_training, json.dumps(st.env_overrides, sort_keys=True, default=str))
+    if key not in _TRAINING_CACHE:
+        cfg, hp = resolve(TrainConfig(
+            method=base_method(method), scenario=scenario, env_steps=st.env_steps, n_envs=st.n_envs,
+            hyperparams_file=file, fast=st.fast, eval_seed_base=st.eval_seed_base,
+            eval_episodes=st.eval_episodes_during_training, run_dir="-", env_overrides=dict(st.env_overrides),
+        ))
+        source = Path(file) if file else HYPERPARAMS_DIR / f"{method}.yml"
+        _TRAINING_CACHE[key] = _plain({
+            "env_overrides": dict(cfg.env_overrides), "env_steps": cfg.env_steps, "n_envs": cfg.n_envs,
+            "hyperparams": dataclasses.asdict(hp), "fast": bool(cfg.fast),
+            "hyperparams_file": file, "hyperparams_sha256": _sha256(source),
+        })
+    return dict(_TRAINING_CACHE[key])
+
+
+def job_settings(job: Job, st: AblationSettings) -> dict[str, Any]:
+    """The settings that define ``job``'s result under ``st`` (see the module docstring)."""
+    base = {"kind": job.kind, "method": job.method, "scenario": job.scenario}
+    if job.kind == "heuristic":
+        return _plain({**base, "eval_scenario": job.eval_scenario, "policy": job.policy,
+                       "env_overrides": dict(st.env_overrides),
+                       "episodes": st.heuristic_episodes, "heuristic_seed": st.heuristic_seed})
+    training = training_settings(job.method, job.scenario, st)
+    out = {**base, "seed": job.seed, "episodes": st.episodes, "eval_seed_base": st.eval_seed_base, **training}
+    if job.kind == "transfer":
+        return _plain({**out, "eval_scenario": job.eval_scenario})
+    return _plain({**out, "eval_freq": st.eval_freq, "eval_episodes_during_training": st.eval_episodes_during_training})
+
+
+def _settings_from_run_dir(run_dir: Path) -> dict[str, Any] | None:
+    """Training and curve settings of a train run, from its ``config.yml``; None when it has none readable."""
+    try:
+        saved = yaml.safe_load((run_dir / "config.yml").read_text())
+        t, hp = saved["train"], saved["hyperparams"]
+        return _plain({
+            "method": t["method"], "scenario": t["scenario"], "seed": t["seed"],
+            "env_overrides": t.get("env_overrides") or {}, "env_steps": t["env_steps"], "n_envs": t["n_envs"],
+            "hyperparams": hp, "fast": t.get("fast"), "eval_freq": t["eval_freq"],
+            "eval_episodes_during_training": t["eval_episodes"], "eval_seed_base": t["eval_seed_base"],
+            "hyperparams_file": t.get("hyperparams_file"), "hyperparams_sha256": None,
+        })
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        return None
+
+
+class CorruptResult(ValueError):
+    """A result file that cannot be read back (not JSON, truncated, keys missing); the message names it."""
+
+
+_REQUIRED = {"status": str, "job": dict, "kpis": dict, "per_episode": list}
+_REQUIRED_KPIS = ("episodes", "seed", "completion_rate", "episode_reward_mean")
+
+
+def read_result(folder: str | Path) -> dict[str, Any] | None:
+    """The result of the job in ``folder``, checked; None when it has none.
+
+    :raises CorruptResult: the file is not JSON, is truncated, or lacks what a result holds
+    """
+    path = Path(folder) / RESULT
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CorruptResult(f"{path}: not a readable JSON result ({exc})") from None
+    if not isinstance(data, dict):
+        raise CorruptResult(f"{path}: not a JSON object")
+    bad = [k for k, t in _REQUIRED.items() if not isinstance(data.get(k), t)]
+    bad += [f"kpis.{k}" for k in _REQUIRED_KPIS if isinstance(data.get("kpis"), dict) and k not in data["kpis"]]
+    if bad:
+        raise CorruptResult(f"{path}: missing or malformed {', '.join(bad)}")
+    if data["status"] != "finished" or data["job"].get("kind") not in JOB_KINDS:
+        raise CorruptResult(f"{path}: status {data['status']!r}, kind {data['job'].get('kind')!r} is not a finished job")
+    if len(data["per_episode"]) != data["kpis"]["episodes"]:
+        raise CorruptResult(f"{path}: {len(data['per_episode'])} per-episode values for {data['kpis']['episodes']} episodes")
+    return data
+
+
+def is_finished(job: Job | str | Path) -> bool:
+    """A job is finished when its result file exists and reads back."""
+    try:
+        return read_result(job.folder if isinstance(job, Job) else job) is not None
+    except CorruptResult:
+        return False
+
+
+def recorded_settings(job: Job, data: Mapping[str, Any]) -> dict[str, Any]:
+    """The settings ``job``'s result ``data`` was made with: recorded, or derived from what it records.
+
+    A result without recorded settings gets them from its KPIs (episodes, first seed, env overrides)
+    and, for a train or transfer job, the train run's ``config.yml`` (training settings and schedule).
+
+    :raises CorruptResult: the settings cannot be derived (the train run's config.yml is unreadable)
+    """
+    if isinstance(data.get("settings"), dict):
+        return dict(data["settings"])
+    rec, k = data["job"], data["kpis"]
+    base = {"kind": rec["kind"], "method": rec["method"], "scenario": rec["scenario"]}
+    if rec["kind"] == "heuristic":
+        return _plain({**base, "eval_scenario": rec.get("eval_scenario"), "policy": rec.get("policy"),
+                       "env_overrides": k.get("env_overrides") or {}, "episodes": k["episodes"],
+                       "heuristic_seed": k["seed"]})
+    run_dir = Path(job.folder if rec["kind"] == "train" else str(job.depends_on)) / "train"
+    trained = _settings_from_run_dir(run_dir)
+    if trained is None:
+        raise CorruptResult(f"{Path(job.folder) / RESULT}: records no settings and {run_dir / 'config.yml'} "
+                            "is unreadable, so they cannot be derived")
+    out = {**base, "seed": rec["seed"], "episodes": k["episodes"], "eval_seed_base": k["seed"],
+           **{key: trained[key] for key in (*TRAINING_KEYS, *RECORDED_ONLY)}}
+    if rec["kind"] == "transfer":
+        return _plain({**out, "eval_scenario": rec.get("eval_scenario")})
+    return _plain({**out, **{key: trained[key] for key in CURVE_KEYS}})
+
+
+@functools.cache
+def code_version() -> dict[str, str | None]:
+    """The code a result is made with: the installed ``fv_sb3`` version and the git commit, if known."""
+    try:
+        version: str | None = importlib.metadata.version("fv_sb3")
+    except importlib.metadata.PackageNotFoundError:
+        version = None
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+                                text=True, timeout=5).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    return {"fv_sb3": version, "git_commit": commit}
+
+
+def _recorded_code(job: Job, data: Mapping[str, Any]) -> dict[str, Any]:
+    if isinstance(data.get("code"), dict):
+        return dict(data["code"])
+    try:
+        v = json.loads((Path(job.folder) / "train" / "versions.json").read_text())
+        return {"fv_sb3": v.get("fv_sb3"), "git_commit": v.get("git_commit")}
+    except (OSError, ValueError, AttributeError):
+        return {"fv_sb3": None, "git_commit": None}
+
+
+_UNRECORDED = "<unrecorded>"
+
+
+def settings_diff(recorded: Mapping[str, Any], asked: Mapping[str, Any], partial: bool = False) -> list[tuple[str, Any, Any]]:
+    """``(setting, recorded value, asked value)`` for every compared setting that differs; a mapping
+    (hyperparameters, env overrides) is compared key by key, as ``hyperparams.ent_coef``.
+
+    :param partial: ``recorded`` lists only some settings (an unfinished train run): the others are not compared
+    """
+    diffs: list[tuple[str, Any, Any]] = []
+    for k in dict.fromkeys([*asked, *recorded]):
+        if k in RECORDED_ONLY or (partial and (k not in recorded or k not in asked)):
+            continue
+        r, a = recorded.get(k, _UNRECORDED), asked.get(k, _UNRECORDED)
+        if r == a:
+            continue
+        if isinstance(r, Mapping) and isinstance(a, Mapping):
+            for sub in dict.fromkeys([*a, *r]):
+                rv, av = r.get(sub, _UNRECORDED), a.get(sub, _UNRECORDED)
+                if rv != av:
+                    diffs.append((f"{k}.{sub}", rv, av))
+        else:
+            diffs.append((k, r, a))
+    return diffs
+
+
+# ---- planning the grid -------------------------------------------------------------------------
+
+
+@dataclass
+class GridPlan:
+    """What :func:`plan_grid` found in the job folders, and so what a run of the grid will do."""
+
+    todo: list[Job] = field(default_factory=list)
+    """jobs to run, in grid order"""
+    skip: list[Job] = field(default_factory=list)
+    """jobs finished with the asked settings"""
+    fresh: set[str] = field(default_factory=set)
+    """keys of the jobs in ``todo`` whose folder is cleared first (settings overwritten, unreadable train run)"""
+    mismatched: dict[str, list[tuple[str, Any, Any]]] = field(default_factory=dict)
+    """folder -> differing settings ``(name, recorded, asked)``"""
+    corrupt: dict[str, str] = field(default_factory=dict)
+    """folder -> why its result could not be read (the job is redone)"""
+    other_code: list[str] = field(default_factory=list)
+    """folders of skipped jobs made with another (or an unrecorded) code version"""
+
+
+def plan_grid(jobs: Sequence[Job], settings: AblationSettings, overwrite: bool = False) -> GridPlan:
+    """Read every job's folder and decide: skip (finished, same settings), run, redo (corrupt), or mismatch.
+
+    :param overwrite: jobs recorded with other settings are cleared and redone instead of refused
+    """
+    plan = GridPlan()
+    current = code_version()
+    for job in jobs:
+        asked = job_settings(job, settings)
+        diffs: list[tuple[str, Any, Any]] = []
+        try:
+            data = read_result(job.folder)
+            if data is not None:
+                diffs = settings_diff(recorded_settings(job, data), asked)
+                if not diffs:
+                    plan.skip.append(job)
+                    if _recorded_code(job, data) != current:
+                        plan.other_code.append(job.key)
+                    continue
+        except CorruptResult as exc:
+            plan.corrupt[job.key] = str(exc)
+            data = None
+        if data is None and job.kind == "train" and (Path(job.folder) / "train").is_dir():
+            partial = _settings_from_run_dir(Path(job.folder) / "train")
+            if partial is None:  # a run folder without a readable config: nothing to resume from
+                plan.fresh.add(job.key)
+            else:
+                if partial["method"] == base_method(job.method):  # the run records the method a row trains
+                    partial["method"] = job.method
+                diffs = settings_diff(partial, asked, partial=True)
+        if diffs:
+            plan.mismatched[job.key] = diffs
+            if overwrite:
+                plan.fresh.add(job.key)
+        plan.todo.append(job)
+    return plan
+
+
+def _show(value: Any) -> str:
+    return value if value == _UNRECORDED else json.dumps(value)
+
+
+def mismatch_message(mismatched: Mapping[str, Sequence[tuple[str, Any, Any]]], limit: int = 3) -> str:
+    """One line: the folders whose recorded settings differ from the asked ones, grouped by difference."""
+    groups: dict[str, list[str]] = {}
+    for folder, diffs in mismatched.items():
+        text = ", ".join(f"{k} {_show(r)} (recorded) vs {_show(a)} (asked)" for k, r, a in diffs)
+        groups.setdefault(text, []).append(folder)
+    parts = []
+    for text, folders in groups.items():
+        shown = ", ".join(folders[:limit]) + (f" and {len(folders) - limit} more" if len(folders) > limit else "")
+        parts.append(f"{text} in {shown}")
+    n = len(mismatched)
+    return (f"{n} job folder{'s' if n != 1 else ''} hold{'s' if n == 1 else ''} results of other settings: "
+            + "; ".join(parts))
+
+
+class SettingsMismatch(ValueError):
+    """Job folders hold results of other settings than the grid asks for."""
+
+
+# ---- running one job ---------------------------------------------------------------------------
+
+
+def has_checkpoint(run_dir: str | Path) -> bool:
+    """True when ``run_dir`` is a train run with a checkpoint to resume from (``checkpoints/model_<n>_steps.zip``)."""
+    run_dir = Path(run_dir)
+    return (run_dir / "config.yml").is_file() and any((run_dir / "checkpoints").glob("model_*_steps.zip"))
+
+
+def result_record(job: Job, settings: AblationSettings, kpis: Mapping[str, Any],
+                  extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The content of ``job``'s ``result.json``: the job, its settings, the code version, the KPIs
+    (``per_episode`` moved to the top level) and ``extra``."""
+    kpis = dict(kpis)
+    per_episode = kpis.pop("per_episode", [])
+    return {
+        "job": dataclasses.asdict(job),
+        "settings": job_settings(job, settings),
+        "code": code_version(),
+        "kpis": kpis,
+        "per_episode": per_episode,
+        "status": "finished",
+        **(extra or {}),
+    }
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _train_job(job: Job, st: AblationSettings) -> dict[str, Any]:
+    run_dir = Path(job.folder) / "train"
+    t0 = time.perf_counter()
+    final = run_dir / FINAL_MODEL
+    train_result: dict[str, Any] = {}
+    prior = run_dir / "result.json"
+    done_before = final.is_file() and _read_json(prior).get("status") == "finished"
+    how = "reused"
+    if not done_before:
+        if has_checkpoint(run_dir):
+            how = "resumed"
+            train_result = resume(run_dir, progress_bar=False)
+        else:
+            how = "trained"
+            cfg = TrainConfig(
+                method=base_method(job.method), scenario=job.scenario, env_steps=st.env_steps, seed=int(job.seed or 0),
+                run_dir=str(run_dir), n_envs=st.n_envs, hyperparams_file=hyperparams_file_of(job.method, st),
+                eval_freq=st.eval_freq, eval_episodes=st.eval_episodes_during_training,
+                eval_seed_base=st.eval_seed_base, final_eval=False, checkpoint_freq=st.checkpoint_freq,
+                fast=st.fast, progress_bar=False, torch_threads=1, env_overrides=dict(st.env_overrides),
+            )
+            train_result = train(cfg, command=[sys.executable, *sys.argv])
+        if train_result.get("status") != "finished":
+            return {"status": "interrupted", "job": dataclasses.asdict(job)}
+    saved = _read_json(prior)
+    model = load_model(final)
+    kpis = evaluate(policy_from_model(model), scenario=job.scenario, episodes=st.episodes, seed=st.eval_seed_base,
+                    env_overrides=st.env_overrides)
+    return result_record(job, st, kpis, {
+        "train": {k: saved.get(k) for k in ("env_steps", "timesteps", "wall_s", "status")} | {"how": how},
+        "model": str(final),
+        "wall_s": time.perf_counter() - t0,
+    })
+
+
+def _heuristic_job(job: Job, st: AblationSettings) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    policy: Any = load_policy_spec(job.policy).build() if job.policy else job.method
+    kpis = evaluate(policy, scenario=job.eval_scenario or job.scenario, episodes=st.heuristic_episodes,
+                    seed=st.heuristic_seed, env_overrides=st.env_overrides)
+    return result_record(job, st, kpis, {"wall_s": time.perf_counter() - t0})
+
+
+def _transfer_job(job: Job, st: AblationSettings) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    model = load_model(Path(str(job.depends_on)) / "train" / FINAL_MODEL)
+    kpis = evaluate(policy_from_model(model), scenario=str(job.eval_scenario), episodes=st.episodes,
+                    seed=st.eval_seed_base, env_overrides=st.env_overrides)
+    return result_record(job, st, kpis, {"wall_s": time.perf_counter() - t0})
+
+
+_RUNNERS: dict[str, Callable[[Job, AblationSettings], dict[str, Any]]] = {
+    "train": _train_job, "heuristic": _heuristic_job, "transfer": _transfer_job,
+}
+
+
+def run_job(job: Job, settings: AblationSettings | None = None) -> dict[str, Any]:
+    """Run one job in this process and write its ``result.json`` (atomically) if it finished.
+
+    :return: the result dict; ``status`` is ``finished``, or ``interrupted`` (Ctrl-C during training:
+        the train run saved a checkpoint, no result is written, a rerun resumes it)
+    """
+    st = settings or AblationSettings()
+    if job.kind not in _RUNNERS:
+        raise ValueError(f"job kind {job.kind!r} is not allowed; allowed: {', '.join(JOB_KINDS)}")
+    result = _RUNNERS[job.kind](job, st)
+    if result.get("status") == "finished":
+        atomic_write_json(Path(job.folder) / RESULT, result)
+    return result
+
+
+def _worker_init() -> None:
+    """One torch thread per worker process: small networks gain nothing from more, and two workers on
+    two cores stay steady. A worker ends with the grid's process (:func:`fv_sb3.runtime.exit_with_parent`)."""
+    configure_process(torch_threads=1)
+    exit_with_parent()
+
+
+def _pool_job(job: Job, settings: AblationSettings) -> dict[str, Any]:
+    res = run_job(job, settings)
+    return {"status": res.get("status"), "wall_s": res.get("wall_s")}
+
+
+# ---- running the grid --------------------------------------------------------------------------
+
+
+@dataclass
+class GridReport:
+    """What :func:`run_grid` did."""
+
+    finished: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+    redone: list[str] = field(default_factory=list)
+    """keys of jobs run again: their result was corrupt or recorded other settings (overwritten)"""
+    other_code: int = 0
+    """skipped jobs made with another (or an unrecorded) code version"""
+    interrupted: bool = False
+    wall_s: float = 0.0
+
+
+class _GridRun:
+    """The state of one :func:`run_grid` call (a :class:`fv_sb3.scheduler.Book`): the report, the progress
+    bar, what is done."""
+
+    def __init__(self, jobs: Sequence[Job], plan: GridPlan, progress: bool,
+                 on_result: Callable[[Job], None] | None) -> None:
+        self.plan = plan
+        self.rep = GridReport(skipped=[j.key for j in plan.skip], other_code=len(plan.other_code),
+                              redone=[j.key for j in plan.todo if j.key in plan.fresh or j.key in plan.corrupt])
+        self.keys = {j.key for j in jobs}
+        self.done = set(self.rep.skipped)
+        self.on_result = on_result
+        self.bar = tqdm(total=len(jobs), initial=len(self.rep.skipped), desc="ablation grid", unit="job",
+                        disable=not progress, dynamic_ncols=True)
+
+    def label(self, j: Job) -> str:
+        return j.label
+
+    def ready(self, j: Job) -> bool:
+        dep = j.depends_on
+        return dep is None or dep in self.done or (dep not in self.keys and is_finished(dep))
+
+    def blocked(self, j: Job) -> str | None:
+        if j.depends_on is not None and j.depends_on in self.rep.failed:
+            return f"dependency {j.depends_on} did not finish"
+        return None
+
+    def unreachable(self, j: Job) -> str:
+        return f"dependency {j.depends_on} is not in the grid and not finished"
+
+    def start(self, j: Job) -> None:
+        """Called as ``j`` starts: clear its folder when the plan says so."""
+        self.bar.set_postfix_str(j.label)
+        if j.key in self.plan.fresh:
+            shutil.rmtree(j.folder, ignore_errors=True)
+
+    def fail(self, j: Job, why: str) -> None:
+        self.rep.failed[j.key] = why
+        self.bar.update(1)
+
+    def interrupted(self) -> None:
+        self.rep.interrupted = True
+
+    def account(self, j: Job, res: Any) -> None:
+        status = res.get("status") if isinstance(res, dict) else "finished"
+        if status == "finished":
+            self.rep.finished.append(j.key)
+            self.done.add(j.key)
+            self.bar.update(1)
+            if self.on_result is not None:
+                self.on_result(j)
+        elif status == "interrupted":
+            self.rep.interrupted = True
+            raise KeyboardInterrupt
+        else:
+            self.fail(j, str(status))
+
+
+def run_grid(
+    jobs: Sequence[Job],
+    settings: AblationSettings,
+    n_jobs: int = 1,
+    progress: bool = True,
+    on_result: Callable[[Job], None] | None = None,
+    runner: Callable[[Job, AblationSettings], Any] | None = None,
+    plan: GridPlan | None = None,
+    executor: Executor | None = None,
+) -> GridReport:
+    """Run every job the plan says to run through :func:`fv_sb3.scheduler.run_tasks`, ``n_jobs`` worker
+    processes at a time (spawn context, one torch thread each).
+
+    Finished jobs with the asked settings are skipped; a transfer job waits for its train job. Each
+    result is written by the job as it finishes; a job that fails is recorded and the others go on. The
+    progress bar counts every job (skipped, finished or failed) and ends at 100%. Ctrl-C cancels the
+    pending jobs, lets running workers save their checkpoints, and re-raises ``KeyboardInterrupt``;
+    finished results stay.
+
+    :param n_jobs: worker processes; 0 runs every job in this process (tests, debugging)
+    :param on_result: called in this process after each job finishes (e.g. to refresh the tables)
+    :param runner: replaces :func:`run_job` when ``n_jobs == 0`` (tests count its calls)
+    :param plan: the grid's :func:`plan_grid` (default: planned here, without overwrite)
+    :param executor: runs the jobs instead of the local executors, e.g.
+        :class:`fv_sb3.launch.ray_tasks.RayExecutor` (one Ray task per job)
+    :raises SettingsMismatch: a job folder holds a result of other settings and the plan does not overwrite it
+    """
+    t0 = time.perf_counter()
+    plan = plan if plan is not None else plan_grid(jobs, settings)
+    refused = {k: d for k, d in plan.mismatched.items() if k not in plan.fresh}
+    if refused:
+        raise SettingsMismatch(mismatch_message(refused))
+    run = _GridRun(jobs, plan, progress, on_result)
+    todo = list(plan.todo)
+    if executor is None and n_jobs == 0:
+        call = runner or run_job
+        executor = SerialExecutor(functools.partial(_call_job, call, settings))
+        todo.sort(key=lambda j: j.depends_on is not None)
+    elif executor is None:
+        executor = PoolExecutor(functools.partial(_pool_job, settings=settings), n_jobs, initializer=_worker_init)
+    try:
+        run_tasks(todo, executor, run)
+    finally:
+        run.bar.close()
+        run.rep.wall_s = time.perf_counter() - t0
+    return run.rep
+
+
+def _call_job(call: Callable[[Job, AblationSettings], Any], settings: AblationSettings, job: Job) -> Any:
+    return call(job, settings)
+
+
+# ---- the results store -------------------------------------------------------------------------
+
+
+def _result_folders(out: Path, scenario: str, jobs: Sequence[Job] | None) -> list[Path]:
+    root = study_dir(out, scenario)
+    if jobs is None:
+        return [p.parent for p in sorted(root.glob(f"runs/*/{RESULT}")) + sorted(root.glob(f"generalization/*/{RESULT}"))]
+    folders = [Path(j.folder) for j in jobs if j.scenario == scenario]
+    return sorted(folders, key=lambda p: (p.parent.name != "runs", str(p)))
+
+
+def load_results(out: str | Path, scenario: str, jobs: Sequence[Job] | None = None) -> dict[str, Any]:
+    """The saved results of one scenario's ablation, from the files only (reports rebuild without retraining).
+
+    A result file that cannot be read is named in a warning and left out.
+
+    :param jobs: read only these jobs' folders (the grid asked for); None: every result under ``out/scenario``
+    :return: ``{"heuristic": {method: result}, "train": {method: {seed: result}},
+        "transfer": {method: {eval_scenario: {seed: result}}}, "transfer_heuristic": {method: {eval_scenario: result}}}``
+    """
+    res: dict[str, Any] = {"heuristic": {}, "train": {}, "transfer": {}, "transfer_heuristic": {}}
+    for folder in _result_folders(Path(out), scenario, jobs):
+        try:
+            data = read_result(folder)
+        except CorruptResult as exc:
+            logger.warning("warning: %s; left out of the report", exc)
+            continue
+        if data is None:
+            continue
+        job = data["job"]
+        kind, m = job.get("kind"), job.get("method")
+        if kind == "heuristic" and job.get("eval_scenario"):
+            res["transfer_heuristic"].setdefault(m, {})[job["eval_scenario"]] = data
+        elif kind == "heuristic":
+            res["heuristic"][m] = data
+        elif kind == "train":
+            res["train"].setdefault(m, {})[int(job["seed"])] = data
+        elif kind == "transfer":
+            res["transfer"].setdefault(m, {}).setdefault(job["eval_scenario"], {})[int(job["seed"])] = data
+    return res
+
+
+def recorded_configs(out: str | Path, scenario: str) -> dict[str, str]:
+    """Configuration row -> the YAML its recorded train results were made with (what ``--report-only`` reuses)."""
+    found: dict[str, str] = {}
+    for folder in _result_folders(Path(out), scenario, None):
+        try:
+            data = read_result(folder)
+        except CorruptResult:
+            continue
+        if data is None or CONFIG_MARK not in str(data["job"].get("method")):
+            continue
+        file = (data.get("settings") or {}).get("hyperparams_file")
+        if file:
+            found.setdefault(str(data["job"]["method"]), str(file))
+    return found
+
+
+def recorded_jobs(out: str | Path, scenario: str) -> list[dict[str, Any]]:
+    """The ``job`` entries of every readable result under ``out/scenario`` (what a record holds)."""
+    jobs = []
+    for folder in _result_folders(Path(out), scenario, None):
+        try:
+            data = read_result(folder)
+        except CorruptResult:
+            continue
+        if data is not None:
+            jobs.append(dict(data["job"]))
+    return jobs

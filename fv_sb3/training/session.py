@@ -1,0 +1,668 @@
+"""Training API of FieldVision-SB3: MAPPO, Single-Agent PPO (IPPO), Centralized PPO and two sb3-contrib variants.
+
+>>> from fv_sb3.training.session import TrainConfig, train
+>>> result = train(TrainConfig(method="mappo", scenario="network_aware", env_steps=200_000, seed=0,
+...                            run_dir="runs/mappo_s0"))
+
+Methods (:data:`METHODS`): ``mappo``, ``ippo``, ``cppo`` (:class:`~fv_sb3.marl.algorithms.CTDEPPO`),
+``mappo_masked`` (``MaskablePPO``), ``mappo_lstm`` (``RecurrentPPO``); hyperparameters come from
+``fv_sb3/marl/hyperparams/<method>.yml`` (a ``default:`` block and optional per-scenario blocks), which a
+``hyperparams_file`` replaces and ``hyperparams`` overrides key by key; the schema is
+:mod:`fv_sb3.marl.hyperparams` (its names are importable from here too).
+
+Counting. ``env_steps`` counts simulator steps (all drones of one env copy act once), summed over the
+``n_envs`` copies. SB3 counts one timestep per drone slot, so ``total_timesteps = env_steps * N``
+(N drones), rounded up by SB3 to whole rollouts of ``n_envs * N * n_steps`` (the progress bar's
+total and ``result['env_steps']`` are the steps done, :func:`planned_env_steps`). The paper's budget,
+200k env steps with 4 drones, is 800k SB3 timesteps, 196 rollouts of 8 x 4 x 128.
+
+Seeds. Training episodes of a run with seed ``s`` use env seeds ``1e9 * (s + 1) + 1e6 * copy + k``
+(:func:`fv_sb3.env.layout.train_episode_seed`); torch and the SB3 sampler are seeded with ``s``.
+Held-out evaluation uses env seeds ``eval_seed_base + i`` (default 10_000 + i), the heuristics'
+protocol ``42 + i``: both below 1e9, so never a training episode. ``eval_seed_base`` must be below
+1e9 - ``eval_episodes`` (checked).
+
+Run folder (``run_dir``, :mod:`fv_sb3.training.run_folder`): ``config.yml`` (this config and the resolved
+hyperparameters), ``command.txt`` (one line per session), ``versions.json``, ``progress.csv`` and
+TensorBoard events, ``eval.csv``, ``checkpoints/model_<env_steps>_env_steps.zip`` (every
+``checkpoint_freq`` simulator steps and at a Ctrl-C, named by the simulator steps trained on),
+``best_model.zip`` (best held-out reward), ``final_model.zip`` and ``result.json``; each written so
+that a kill at any moment leaves a usable folder.
+
+Resume. :func:`resume` continues a run killed or stopped at any point from its newest checkpoint,
+exactly: the resumed run learns the parameters, ``eval.csv`` and ``progress.csv`` (but its wall-clock
+columns) of the uninterrupted run (:mod:`fv_sb3.training.checkpoints` says what a checkpoint holds). Ctrl-C
+stops at the next rollout start with a checkpoint (a second Ctrl-C at once). A finished run stays
+finished; ``resume(..., env_steps=N, extend=True)`` trains it further from its final model, which
+carries the run's state too.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import sys
+import time
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from stable_baselines3.common.callbacks import CallbackList
+from stable_baselines3.common.logger import TensorBoardOutputFormat
+from stable_baselines3.common.utils import LinearSchedule
+
+from fv_sb3.deploy.model_policy import policy_from_model
+from fv_sb3.env import make_config
+from fv_sb3.evaluation.protocol import evaluate
+from fv_sb3.io import atomic_write_bytes, atomic_write_text
+from fv_sb3.marl.hyperparams import (
+    REWARD_MODES,
+    Hyperparams,
+    _bad,
+    _validate_hyperparams,
+    load_env_overrides,
+    load_hyperparams,
+    read_yaml,
+)
+from fv_sb3.marl.saved_models import (
+    METHOD_CLASSES,
+    METHODS,
+    algorithm_class,
+    evaluation_overrides,
+    load_model,
+    obs_layout_of,
+)
+from fv_sb3.marl.vec_env import BACKENDS, get_vec_env_state, make_vec_env, set_vec_env_state
+from fv_sb3.runtime import torch_threads
+from fv_sb3.training.callbacks import (
+    BEST_MODEL,
+    BEST_MODEL_JSON,
+    EnvStepsProgressBar,
+    HeldOutEvalCallback,
+    KPICallback,
+)
+from fv_sb3.training.checkpoints import (
+    CHECKPOINTS,
+    CheckpointWarning,
+    DeferredInterrupt,
+    RolloutCheckpoints,
+    StopAtCheckpoint,
+    has_state,
+    list_checkpoints,
+    model_state,
+    newest_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_model_state,
+    set_rng_state,
+)
+from fv_sb3.training.run_folder import (
+    CONFIG,
+    EVAL_CSV,
+    RESULT,
+    VERSIONS,
+    RunLogger,
+    append_command,
+    keep_csv_rows,
+    make_logger,
+    prepare_run_dir,
+    versions,
+    write_config,
+    write_result,
+    write_versions,
+)
+
+FINAL_MODEL = "final_model.zip"
+RESUME_CHANGES = ("env_steps", "progress_bar", "verbose")
+"""TrainConfig fields :func:`resume` may change (the others would make the continuation another run)."""
+
+
+# ---- the training config -----------------------------------------------------------------------
+
+
+@dataclass
+class TrainConfig:
+    """One training run. ``None`` fields take the method's YAML value."""
+
+    method: str = "mappo"
+    """mappo | ippo (the paper's Single-Agent PPO) | cppo (Centralized PPO, upper bound) | mappo_masked | mappo_lstm"""
+    scenario: str = "network_aware"
+    """env preset (fv_sb3.env.list_presets())"""
+    env_steps: int | None = None
+    """simulator steps (all drones act once) summed over env copies (None: the YAML's, 200000); SB3 timesteps = env_steps x N drones"""
+    seed: int = 0
+    """run seed: torch, SB3's sampler and the training env seeds 1e9*(seed+1) + 1e6*copy + episode"""
+    run_dir: str | None = None
+    """run folder (config, command, versions, TensorBoard, checkpoints, final model); None: runs/<method>_<scenario>_s<seed>_<time>"""
+    n_envs: int | None = None
+    """env copies, each giving N drone slots (None: the YAML's, 8)"""
+    env_overrides: dict[str, Any] = field(default_factory=dict)
+    """env options overriding the preset, e.g. {"n_drones": 8}"""
+    reward_mode: str | None = None
+    """team | own (None: the method's default, own for ippo, team for the others)"""
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+    """overrides of the method's YAML, key by key (Hyperparams fields)"""
+    hyperparams_file: str | None = None
+    """a YAML replacing fv_sb3/marl/hyperparams/<method>.yml (same format: a default: block, optional per-scenario blocks)"""
+    eval_freq: int = 20_000
+    """simulator steps between held-out evaluations (0: none during training)"""
+    eval_episodes: int = 10
+    """episodes per held-out evaluation (env seeds eval_seed_base + i)"""
+    eval_seed_base: int = 10_000
+    """held-out evaluation episode i uses env seed eval_seed_base + i (must stay below 1e9, where training seeds start)"""
+    final_eval: bool = True
+    """evaluate the final model on the held-out seeds (result['final_eval'])"""
+    checkpoint_freq: int = 50_000
+    """simulator steps between checkpoints (0: only at a Ctrl-C; final_model.zip carries the run's state too)"""
+    backend: str = "native"
+    """VecEnv backend: native (thin loop, faster) | supersuit"""
+    device: str = "cpu"
+    """torch device"""
+    torch_threads: int = 1
+    """torch threads of this process (1: small networks gain nothing from more, and their timings stay steady)"""
+    fast: bool = True
+    """train with the fast path (fv_sb3.marl.fast: the same math, random draws and floats as SB3, in about half the
+    time); False: SB3's own rollout and update loops, and no process setting changed"""
+    progress_bar: bool = True
+    """show a progress bar in simulator steps (it ends at the steps done: whole rollouts)"""
+    tensorboard: bool = True
+    """write TensorBoard events in run_dir"""
+    verbose: int = 0
+    """SB3 verbosity (1: print the logger's tables)"""
+
+
+def validate_config(cfg: TrainConfig) -> None:
+    """Check every option before any work starts; messages name the option, the value and what is allowed."""
+    _validate_options(cfg)
+    load_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams)
+    # raises ConfigError naming scenario / option
+    make_config(cfg.scenario, **{**load_env_overrides(cfg.hyperparams_file), **dict(cfg.env_overrides)})
+
+
+def _validate_options(cfg: TrainConfig) -> None:
+    """The options' types and ranges (not the files they name)."""
+    if cfg.method not in METHODS:
+        raise _bad("method", cfg.method, ", ".join(METHODS))
+    if cfg.reward_mode is not None and cfg.reward_mode not in REWARD_MODES:
+        raise _bad("reward_mode", cfg.reward_mode, ", ".join(REWARD_MODES) + " or None (method default)")
+    if cfg.backend not in BACKENDS:
+        raise _bad("backend", cfg.backend, ", ".join(BACKENDS))
+    for k in ("env_steps", "n_envs"):
+        v = getattr(cfg, k)
+        if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
+            raise _bad(k, v, "an integer >= 1 or None (YAML default)")
+    if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool) or cfg.seed < 0:
+        raise _bad("seed", cfg.seed, "an integer >= 0")
+    for k in ("eval_freq", "checkpoint_freq"):
+        v = getattr(cfg, k)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            raise _bad(k, v, "an integer >= 0 (0 disables)")
+    if not isinstance(cfg.eval_episodes, int) or isinstance(cfg.eval_episodes, bool) or cfg.eval_episodes < 1:
+        raise _bad("eval_episodes", cfg.eval_episodes, "an integer >= 1")
+    if not isinstance(cfg.eval_seed_base, int) or not 0 <= cfg.eval_seed_base <= 1_000_000_000 - cfg.eval_episodes:
+        raise _bad("eval_seed_base", cfg.eval_seed_base, "0 .. 1e9 - eval_episodes (training seeds start at 1e9)")
+    for k in ("fast", "final_eval", "progress_bar", "tensorboard"):
+        if not isinstance(getattr(cfg, k), bool):
+            raise _bad(k, getattr(cfg, k), "True or False")
+    if not isinstance(cfg.torch_threads, int) or isinstance(cfg.torch_threads, bool) or cfg.torch_threads < 1:
+        raise _bad("torch_threads", cfg.torch_threads, "an integer >= 1")
+    if not isinstance(cfg.verbose, int) or isinstance(cfg.verbose, bool) or cfg.verbose < 0:
+        raise _bad("verbose", cfg.verbose, "an integer >= 0")
+    if not isinstance(cfg.env_overrides, Mapping):
+        raise _bad("env_overrides", cfg.env_overrides, "a mapping of env option -> value")
+    if not isinstance(cfg.hyperparams, Mapping):
+        raise _bad("hyperparams", cfg.hyperparams, "a mapping of hyperparameter -> value")
+    if cfg.run_dir is not None and not isinstance(cfg.run_dir, str):
+        raise _bad("run_dir", cfg.run_dir, "a folder path (str) or None")
+
+
+def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
+    """Validated copy of ``cfg`` with every ``None`` filled from the method's hyperparameters."""
+    validate_config(cfg)
+    hp = load_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams)
+    # the YAML's env_overrides (tuned reward weights) apply to training; explicit ones win
+    env_overrides = {**load_env_overrides(cfg.hyperparams_file), **dict(cfg.env_overrides)}
+    cfg = dataclasses.replace(cfg, env_overrides=env_overrides, hyperparams=dict(cfg.hyperparams))
+    if cfg.env_steps is None:
+        cfg.env_steps = hp.env_steps
+    if cfg.n_envs is None:
+        cfg.n_envs = hp.n_envs
+    if cfg.reward_mode is None:
+        cfg.reward_mode = hp.reward_mode
+    if cfg.run_dir is None:
+        cfg.run_dir = f"runs/{cfg.method}_{cfg.scenario}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+    return cfg, hp
+
+
+# ---- building the model ------------------------------------------------------------------------
+
+
+def build_model(cfg: TrainConfig, hp: Hyperparams, env):
+    """The SB3 algorithm for ``cfg.method`` on ``env`` with ``hp`` (the fast path's class unless
+    ``cfg.fast`` is False); it carries the env settings it is trained on (``fv_*`` attributes, see
+    :mod:`fv_sb3.marl.saved_models`), saved with it."""
+    algo_cls = algorithm_class(cfg.method, cfg.fast)
+    _, policy_cls, mode = METHOD_CLASSES[cfg.method]
+    lr: Any = hp.actor_lr
+    if hp.lr_schedule == "linear":
+        lr = LinearSchedule(hp.actor_lr, 0.0, 1.0)
+    policy_kwargs: dict[str, Any] = dict(
+        ctde_mode=mode,
+        critic_lr_scale=hp.critic_lr / hp.actor_lr,
+        normalize_value=hp.normalize_value,
+        actor_net=list(hp.actor_net),
+        critic_net=list(hp.critic_net),
+        ortho_init=hp.ortho_init,
+    )
+    if cfg.method == "mappo_lstm":
+        policy_kwargs["lstm_hidden_size"] = hp.lstm_hidden_size
+    model = algo_cls(
+        policy_cls,
+        env,
+        learning_rate=lr,
+        n_steps=hp.n_steps,
+        batch_size=hp.batch_size,
+        n_epochs=hp.n_epochs,
+        gamma=hp.gamma,
+        gae_lambda=hp.gae_lambda,
+        clip_range=hp.clip_range,
+        ent_coef=hp.ent_coef,
+        vf_coef=hp.vf_coef,
+        max_grad_norm=hp.max_grad_norm,
+        normalize_advantage=hp.normalize_advantage,
+        target_kl=hp.target_kl,
+        policy_kwargs=policy_kwargs,
+        tensorboard_log=None,
+        seed=cfg.seed,
+        device=cfg.device,
+        verbose=cfg.verbose,
+    )
+    model.fv_method = cfg.method
+    model.fv_scenario = cfg.scenario
+    model.fv_env_overrides = dict(cfg.env_overrides)
+    model.fv_n_drones = int(env.num_envs // cfg.n_envs)
+    model.fv_obs_layout = obs_layout_of(cfg.method)
+    return model
+
+
+# ---- evaluation on held-out seeds --------------------------------------------------------------
+
+
+def evaluate_model(
+    model,
+    scenario: str | None = None,
+    episodes: int = 10,
+    seed: int = 10_000,
+    env_overrides: Mapping[str, Any] | None = None,
+    deterministic: bool = False,
+) -> dict[str, Any]:
+    """KPIs of ``model`` under the evaluation protocol (episode i on env seed ``seed + i``), sampled actions by default.
+
+    Reward coefficients in ``env_overrides`` are dropped (:func:`evaluation_overrides`): the KPIs are
+    measured under the scenario's default reward, whatever reward the model was trained on.
+    """
+    scenario = str(scenario or getattr(model, "fv_scenario", "network_aware"))
+    if env_overrides is None:
+        env_overrides = getattr(model, "fv_env_overrides", {})
+    env_overrides = evaluation_overrides(env_overrides)
+    res = evaluate(policy_from_model(model, deterministic=deterministic), scenario=scenario, episodes=episodes,
+                   seed=seed, env_overrides=env_overrides)
+    res.pop("per_episode", None)
+    return res
+
+
+# ---- the run folder ----------------------------------------------------------------------------
+
+
+def planned_env_steps(done_timesteps: int, total_timesteps: int, rollout_timesteps: int, n_agents: int) -> int:
+    """Simulator steps a run will have done at its end: SB3 stops at the first whole rollout at or past
+    ``total_timesteps``."""
+    if done_timesteps >= total_timesteps:
+        return done_timesteps // n_agents
+    rollouts = math.ceil((total_timesteps - done_timesteps) / rollout_timesteps)
+    return (done_timesteps + rollouts * rollout_timesteps) // n_agents
+
+
+def read_run_config(run_dir: str | Path) -> tuple[TrainConfig, Hyperparams]:
+    """The run's options and resolved hyperparameters from ``run_dir/config.yml``, fully checked.
+
+    :raises ValueError: naming the file and what is wrong (missing, not UTF-8, not YAML, a section or a
+        field missing or unknown, a value not allowed); never a silent default
+    """
+    path = Path(run_dir) / CONFIG
+    if not path.is_file():
+        raise FileNotFoundError(f"{run_dir} is not a run folder: {path} does not exist")
+    data = read_yaml(path, "run config")
+    if not isinstance(data, dict):
+        raise ValueError(f"run config {path}: expected a mapping with 'train:' and 'hyperparams:' sections")
+    sections = {}
+    for section, cls in (("train", TrainConfig), ("hyperparams", Hyperparams)):
+        block = data.get(section)
+        if not isinstance(block, dict):
+            raise ValueError(f"run config {path}: no '{section}:' section" if block is None
+                             else f"run config {path}: '{section}:' must be a mapping of field: value")
+        names = [f.name for f in dataclasses.fields(cls)]
+        missing = [k for k in names if k not in block]
+        unknown = [k for k in block if k not in names]
+        if missing or unknown:
+            what = "; ".join(x for x in (f"missing {', '.join(missing)}" if missing else "",
+                                         f"unknown {', '.join(map(str, unknown))}" if unknown else "") if x)
+            raise ValueError(f"run config {path}: '{section}:' fields do not match this version's ({what})")
+        sections[section] = block
+    try:
+        cfg = TrainConfig(**sections["train"])
+        hp = Hyperparams(**sections["hyperparams"])
+        for k in ("env_steps", "n_envs", "reward_mode", "run_dir"):
+            if getattr(cfg, k) is None:
+                raise ValueError(f"train.{k} is null (a run's config holds resolved values)")
+        _validate_options(cfg)
+        _validate_hyperparams(hp, str(path))
+        make_config(cfg.scenario, **dict(cfg.env_overrides))
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"run config {path}: {exc}") from None
+    return cfg, hp
+
+
+def _is_finished(run_dir: Path) -> dict[str, Any] | None:
+    """The saved result of a finished run (``result.json`` says so and ``final_model.zip`` exists), else None."""
+    try:
+        result = json.loads((run_dir / RESULT).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if isinstance(result, dict) and result.get("status") == "finished" and (run_dir / FINAL_MODEL).is_file():
+        return result
+    return None
+
+
+def _session_command(command: Sequence[str] | None) -> list[str]:
+    return list(command) if command is not None else [sys.executable, *sys.argv]
+
+
+# ---- train / resume ----------------------------------------------------------------------------
+
+
+def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Sequence[str] | None = None) -> dict[str, Any]:
+    """Train ``cfg.method`` and save everything in ``cfg.run_dir``; return the result dict.
+
+    :param cfg: the run (see :class:`TrainConfig`)
+    :param callbacks: extra SB3 callbacks, called after the KPI and evaluation callbacks (so that
+        ``self.model.last_eval`` holds the newest held-out evaluation, with its ``env_steps``)
+    :param command: the command line to record (default ``sys.argv``)
+    :return: ``{"run_dir", "model_path", "env_steps", "timesteps", "wall_s", "status", "final_eval", "model"}``;
+        the result (but the model) also goes to ``run_dir/result.json``. ``status`` is ``finished`` or
+        ``interrupted`` (Ctrl-C: training stops at the next rollout start with a checkpoint, or at once
+        on a second Ctrl-C, the newest checkpoint staying the run's state).
+    :raises ValueError: a bad option, or ``run_dir`` already holds a run's checkpoints (continue it with
+        :func:`resume`), before any work
+    """
+    cfg, hp = resolve(cfg)
+    check_new_run(str(cfg.run_dir))
+    with torch_threads(cfg.torch_threads):  # restored on return
+        return _session(cfg, hp, None, callbacks, _session_command(command))
+
+
+def check_new_run(run_dir: str | Path) -> Path:
+    """Make ``run_dir`` and check it can take a new run: writable, and holding no run's checkpoints.
+
+    :raises ValueError: naming the folder and what to do instead
+    """
+    path = prepare_run_dir(run_dir)
+    if list_checkpoints(path):
+        raise ValueError(f"run_dir={str(path)!r} already holds a run with checkpoints: continue it with resume "
+                         "(train.py --resume --run-dir), or choose another run_dir")
+    return path
+
+
+@dataclass
+class ResumePlan:
+    """What :func:`resume` will do, decided (and every input checked) before any work."""
+
+    cfg: TrainConfig
+    hp: Hyperparams
+    start: tuple[Path, dict[str, Any]] | None
+    """the checkpoint to continue from and its state; None: the run is finished, nothing to do"""
+    finished: dict[str, Any] | None = None
+    """the finished run's ``result.json`` when there is nothing to do"""
+
+
+def plan_resume(run_dir: str | Path, extend: bool = False, **changes: Any) -> ResumePlan:
+    """Check the run folder and choose what :func:`resume` continues from, before any work.
+
+    :raises ValueError: the folder's config or every checkpoint is unusable, a change not allowed, or a larger
+        budget for a finished run without ``extend``
+    """
+    run_dir = Path(run_dir)
+    bad = [k for k in changes if k not in RESUME_CHANGES]
+    if bad:
+        raise ValueError(f"resume can change only {', '.join(RESUME_CHANGES)}; not {', '.join(bad)} "
+                         f"(the run's options are in {run_dir / CONFIG})")
+    cfg, hp = read_run_config(run_dir)
+    cfg = dataclasses.replace(cfg, **changes, run_dir=str(run_dir))
+    _validate_options(cfg)
+    budget = int(cfg.env_steps or 0)
+    final = run_dir / FINAL_MODEL
+    finished = _is_finished(run_dir)
+    if finished is not None:
+        done = int(finished.get("env_steps", 0))
+        if budget <= done:
+            return ResumePlan(cfg, hp, None, finished)
+        if not extend:
+            raise ValueError(f"{run_dir} is finished ({done} env steps); env_steps={budget} trains it further: "
+                             "add --extend (extend=True) to continue it")
+        if not has_state(final):
+            raise ValueError(f"{final} carries no training state, so the run cannot be continued exactly; "
+                             "train a new run with the larger budget")
+    start = newest_checkpoint(run_dir, extra=[final] if has_state(final) else [])
+    done_steps = int(start[1]["env_steps"])
+    if budget < done_steps:
+        raise ValueError(f"env_steps={budget} is below the {done_steps} env steps the checkpoint {start[0]} "
+                         "trained: a run cannot be shortened")
+    prepare_run_dir(run_dir)
+    return ResumePlan(cfg, hp, start)
+
+
+def resume(run_dir: str | Path, callbacks: Sequence[Any] | None = None, extend: bool = False,
+           command: Sequence[str] | None = None, **changes: Any) -> dict[str, Any]:
+    """Continue the run in ``run_dir`` exactly from its newest checkpoint, up to its ``env_steps``.
+
+    The resumed run learns what the uninterrupted run would have: the same parameters, ``eval.csv`` and
+    ``progress.csv`` (but its wall-clock columns). A finished run is returned as it is, nothing written,
+    unless ``env_steps`` is above what it trained and ``extend`` is True: then it continues from its
+    final model (which carries the run's state).
+
+    :param extend: train a finished run further, to ``changes["env_steps"]``
+    :param command: the command line to add to ``command.txt`` (default ``sys.argv``)
+    :param changes: TrainConfig fields to change, among :data:`RESUME_CHANGES` (``env_steps``, ``progress_bar``,
+        ``verbose``)
+    :return: :func:`train`'s result; for a finished run left as it is, its ``result.json`` with
+        ``"resumed": False``
+    :raises ValueError: see :func:`plan_resume` (before any work)
+    """
+    return run_resume(plan_resume(run_dir, extend, **changes), callbacks, command)
+
+
+def run_resume(plan: ResumePlan, callbacks: Sequence[Any] | None = None, command: Sequence[str] | None = None) -> dict[str, Any]:
+    """Carry out a :func:`plan_resume`."""
+    if plan.start is None:
+        return {**(plan.finished or {}), "resumed": False}
+    with torch_threads(plan.cfg.torch_threads):
+        return _session(plan.cfg, plan.hp, plan.start, callbacks, _session_command(command))
+
+
+def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any]] | None,
+             callbacks: Sequence[Any] | None, command: list[str]) -> dict[str, Any]:
+    """One training session: from scratch (``start`` None) or from a checkpoint ``(path, state)``."""
+    run_dir = Path(str(cfg.run_dir))
+    n_envs = int(cfg.n_envs or hp.n_envs)
+    state = start[1] if start is not None else None
+    if state is None:
+        write_config(run_dir, dataclasses.asdict(cfg), dataclasses.asdict(hp))
+        append_command(run_dir, command)
+        write_versions(run_dir)
+        for name in (EVAL_CSV, BEST_MODEL, BEST_MODEL_JSON):  # a previous attempt's, if any
+            with contextlib.suppress(FileNotFoundError):
+                (run_dir / name).unlink()
+    else:
+        _check_versions(run_dir)
+        write_config(run_dir, dataclasses.asdict(cfg), dataclasses.asdict(hp))
+        append_command(run_dir, command)
+        _restore_run_files(run_dir, state, cfg.eval_freq > 0)
+
+    env = make_vec_env(cfg.scenario, n_envs=n_envs, seed=cfg.seed, reward_mode=str(cfg.reward_mode),
+                       env_overrides=cfg.env_overrides, backend=cfg.backend)
+    t0 = time.perf_counter()
+    logger: RunLogger | None = None
+    try:
+        n_agents = env.num_envs // n_envs
+        total = int(cfg.env_steps or hp.env_steps) * n_agents
+        model = build_model(cfg, hp, env) if start is None else load_model(start[0], env=env, device=cfg.device, fast=cfg.fast)
+        logger = run_logger = make_logger(run_dir, cfg.tensorboard, bool(cfg.verbose),
+                                          resume=state["logger"] if state else None,
+                                          timesteps=state["timesteps"] if state else 0)
+        model.set_logger(run_logger)
+        if cfg.tensorboard and state is None:
+            _log_hparams(model, cfg, hp)
+        kpi = KPICallback()
+        held_out = None
+        if cfg.eval_freq > 0:
+            held_out = HeldOutEvalCallback(
+                lambda m: evaluate_model(m, cfg.scenario, cfg.eval_episodes, cfg.eval_seed_base, cfg.env_overrides),
+                cfg.eval_freq, n_envs, n_agents, run_dir)
+        wall_before = float(state.get("wall_s", 0.0)) if state else 0.0
+        interrupt = DeferredInterrupt()
+
+        def run_state() -> dict[str, Any]:
+            best = run_dir / BEST_MODEL
+            return {
+                "env_steps": model.num_timesteps // n_agents,
+                "timesteps": model.num_timesteps,
+                "model": model_state(model),
+                "rng": rng_state(model),
+                "vec_env": get_vec_env_state(env),
+                "logger": run_logger.get_state(),
+                "callbacks": {"kpi": kpi.get_state(), "eval": held_out.get_state() if held_out else None,
+                              "checkpoints": checkpoints.get_state()},
+                "eval_rows": len(held_out.history) if held_out else 0,
+                "best_model": best.read_bytes() if held_out and best.is_file() else None,
+                "best_model_json": (run_dir / BEST_MODEL_JSON).read_text(encoding="utf-8")
+                if held_out and (run_dir / BEST_MODEL_JSON).is_file() else None,
+                "wall_s": wall_before + time.perf_counter() - t0,
+            }
+
+        checkpoints = RolloutCheckpoints(run_dir, cfg.checkpoint_freq * n_agents, n_agents, run_state, interrupt)
+        if state is not None:
+            set_model_state(model, state["model"])
+            set_vec_env_state(env, state["vec_env"])
+            kpi.set_state(state["callbacks"]["kpi"])
+            if held_out is not None and state["callbacks"]["eval"] is not None:
+                held_out.set_state(state["callbacks"]["eval"])
+            checkpoints.set_state(state["callbacks"]["checkpoints"])
+            run_logger.iteration_offset = checkpoints.iterations
+        cbs: list[Any] = [kpi, *([held_out] if held_out else []), checkpoints]
+        done = int(model.num_timesteps) if state is not None else 0
+        if cfg.progress_bar:
+            end = planned_env_steps(done, total, model.n_steps * env.num_envs, n_agents)
+            cbs.append(EnvStepsProgressBar(done // n_agents, end, n_envs))
+        cbs.extend(callbacks or [])
+        status = "finished"
+        if state is not None:
+            set_rng_state(state["rng"], model)  # last: loading the model reseeded every generator
+        try:
+            try:
+                with interrupt.installed():
+                    model.learn(max(0, total - done), callback=CallbackList(cbs), reset_num_timesteps=state is None)
+            finally:
+                for cb in cbs:  # after an interruption learn() has not ended its callbacks
+                    if isinstance(cb, EnvStepsProgressBar):
+                        cb.close()
+        except StopAtCheckpoint as stop:
+            status = "interrupted"
+            print(f"interrupted: checkpoint {stop.path} ({model.num_timesteps // n_agents} env steps); "
+                  f"continue with: python experiments/train.py --resume --run-dir {run_dir}", file=sys.stderr)
+        except KeyboardInterrupt:
+            status = "interrupted"
+            newest = list_checkpoints(run_dir)
+            where = f"its newest checkpoint is {newest[-1][1]}" if newest else "it has no checkpoint yet"
+            print(f"\ninterrupted at once: {where}", file=sys.stderr)
+        wall = time.perf_counter() - t0
+        result: dict[str, Any] = {
+            "run_dir": str(run_dir),
+            "method": cfg.method,
+            "scenario": cfg.scenario,
+            "seed": cfg.seed,
+            "status": status,
+            "timesteps": int(model.num_timesteps),
+            "env_steps": int(model.num_timesteps // n_agents),
+            "wall_s": wall,
+        }
+        if start is not None:
+            result["resumed_from"] = int(state["env_steps"]) if state else 0
+        if status == "finished":
+            save_checkpoint(run_dir / FINAL_MODEL, model, run_state())  # carries the run's state: extendable
+            result["model_path"] = str(run_dir / FINAL_MODEL)
+            if cfg.final_eval:
+                fe = evaluate_model(model, cfg.scenario, cfg.eval_episodes, cfg.eval_seed_base, cfg.env_overrides)
+                result["final_eval"] = {k: v for k, v in fe.items() if not isinstance(v, (list, dict)) or k in ("actions", "decision_actions")}
+        else:
+            result["env_steps"] = int(model.num_timesteps // n_agents)
+        write_result(run_dir, result)
+        result["model"] = model
+        return result
+    finally:
+        if logger is not None:
+            logger.close()
+        env.close()
+
+
+def _restore_run_files(run_dir: Path, state: Mapping[str, Any], evaluating: bool) -> None:
+    """The run folder as it was at the checkpoint: ``eval.csv``'s rows, ``best_model.zip`` / ``.json``; the
+    temporary files of writes a kill cut short are removed."""
+    for tmp in [*run_dir.glob(".*.tmp"), *(run_dir / CHECKPOINTS).glob(".*.tmp")]:
+        tmp.unlink(missing_ok=True)
+    keep_csv_rows(run_dir / EVAL_CSV, int(state["eval_rows"]))
+    if not evaluating:
+        return
+    for name, key in ((BEST_MODEL, "best_model"), (BEST_MODEL_JSON, "best_model_json")):
+        value = state.get(key)
+        if value is None:
+            with contextlib.suppress(FileNotFoundError):
+                (run_dir / name).unlink()
+        elif isinstance(value, bytes):
+            atomic_write_bytes(run_dir / name, value)
+        else:
+            atomic_write_text(run_dir / name, value)
+
+
+def _check_versions(run_dir: Path) -> None:
+    """Warn when the packages that decide what is learned differ from the run's first session's."""
+    try:
+        first = json.loads((run_dir / VERSIONS).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return
+    now = versions()
+    changed = [f"{k} {first.get(k)} -> {now[k]}" for k in ("torch", "stable-baselines3", "sb3-contrib", "numpy", "git_commit")
+               if k in first and first.get(k) != now.get(k)]
+    if changed:
+        warnings.warn(f"{run_dir} was started with other versions ({'; '.join(changed)}): the resumed run may not "
+                      "learn exactly what the uninterrupted one would have", CheckpointWarning, stacklevel=3)
+
+
+def _log_hparams(model, cfg: TrainConfig, hp: Hyperparams) -> None:
+    """Hyperparameters as a TensorBoard text table (CleanRL style)."""
+    rows = {**{f"train.{k}": v for k, v in dataclasses.asdict(cfg).items()}, **{f"hp.{k}": v for k, v in dataclasses.asdict(hp).items()}}
+    table = "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in rows.items())
+    for fmt in model.logger.output_formats:
+        if isinstance(fmt, TensorBoardOutputFormat):
+            fmt.writer.add_text("hyperparameters", table, 0)
+            fmt.writer.flush()
+
+
+__all__ = [
+    "FINAL_MODEL", "RESUME_CHANGES", "ResumePlan", "TrainConfig", "build_model", "check_new_run",
+    "evaluate_model", "plan_resume", "planned_env_steps", "read_run_config", "resolve", "resume",
+    "run_resume", "train", "validate_config",
+]
