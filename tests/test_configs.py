@@ -60,7 +60,7 @@ def test_a_configuration_is_its_own_row_with_its_file_settings(tmp_path):
         ("default:\n  n_steps: 64\n", "method: None is not allowed; allowed: mappo, ippo"),
         ("method: sac\ndefault: {}\n", "method: 'sac' is not allowed"),
         ("method: mappo\ndefault:\n  n_step: 64\n", "unknown hyperparameter 'n_step'"),
-        ("method: [mappo\n", "not valid YAML"),
+        ("method: [mappo\n", "malformed YAML"),
     ],
 )
 def test_a_bad_configuration_file_is_refused_naming_it(text, message, tmp_path, capsys):

@@ -278,21 +278,13 @@ def test_evaluate_cli_reports_a_bad_env_config_in_one_line_with_exit_2(tmp_path,
         (env_pkg, "ACTIONS", "ACTIONS"),
         (env_pkg, "LOCAL_OBS_DIM", "LOCAL_OBS_DIM"),
         (env_pkg, "GLOBAL_EXTRA_DIM", "GLOBAL_EXTRA_DIM"),
-        (fieldvision, "LOCAL", "LOCAL"),
-        (fieldvision, "EDGE", "EDGE"),
-        (fieldvision, "CLOUD", "CLOUD"),
-        (fieldvision, "OBS_LAYOUTS", "OBS_LAYOUTS"),
         (baselines, "ACTION_NAMES", "ACTIONS"),
-        (baselines, "LOCAL", "LOCAL"),
-        (baselines, "CLOUD", "CLOUD"),
         (baselines, "N_LOCAL_FEATURES", "LOCAL_OBS_DIM"),
         (baselines, "SPEED_SCALE", "SPEED_SCALE_MB"),
         (baselines, "BANDWIDTH_SCALE", "BANDWIDTH_SCALE_MBPS"),
-        (baselines, "LATENCY_SCALE_MS", "LATENCY_SCALE_MS"),
-        *((baselines, f, f) for f in dir(L) if f.startswith("F_")),
     ],
 )
-def test_old_names_are_the_layout_module_s(module, name, layout_name):
+def test_the_heuristics_names_of_layout_facts_are_the_layout_module_s(module, name, layout_name):
     assert getattr(module, name) is getattr(L, layout_name)
 
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -91,3 +93,103 @@ def test_the_graph_sees_known_edges():
     assert "fv_sb3.env.config" in graph["fv_sb3.env.fieldvision"]
     assert "fv_sb3.marl.fast.flat_adam" in graph["fv_sb3.marl.fast.algorithms"]
     assert "fv_sb3.marl.algorithms" in graph["fv_sb3.marl.fast.algorithms"]
+
+
+# ---- the rooms: subpackages by concern, and the direction of their imports ----------------------------
+
+ROOT_MODULES = {"fv_sb3", "fv_sb3.cli", "fv_sb3.inputs", "fv_sb3.io", "fv_sb3.runtime", "fv_sb3.scheduler"}
+"""The modules at the package root: shared helpers that import no room (``fv_sb3`` itself imports the
+saved-model loader lazily, :data:`LAZY_MODULES`)."""
+MAX_ROOT_MODULES = 8
+ROOMS: dict[str, set[str]] = {
+    "env": set(),
+    "evaluation": {"env"},
+    "marl": {"env"},
+    "deploy": {"env", "marl"},
+    "training": {"env", "marl", "evaluation", "deploy"},
+    "tuning": {"env", "marl", "evaluation", "deploy", "training"},
+    "study": {"env", "marl", "evaluation", "deploy", "training"},
+    "analysis": {"env", "marl", "evaluation", "deploy", "training", "study"},
+    "launch": {"env", "marl", "evaluation", "deploy", "training", "study", "tuning"},
+    "dashboards": {"env", "marl", "evaluation", "deploy", "training", "study", "analysis", "tuning"},
+    "data": {"env"},
+}
+"""Room -> the rooms it may import (every room may import the root modules). The direction:
+``env`` <- ``evaluation``, ``marl`` <- ``deploy`` <- ``training`` <- ``tuning``, ``study`` <- ``analysis``,
+``launch``; ``dashboards`` (TensorBoard views) reads training, analysis and tuning."""
+DASHBOARDS_READ_BY = {"training", "analysis", "tuning"}
+"""The only rooms that may import ``dashboards`` (the training callbacks, the study's reports, tuning's hooks)."""
+
+
+def _room(module: str) -> str:
+    return "root" if module in ROOT_MODULES else module.split(".")[1]
+
+
+def test_the_root_holds_few_modules_and_every_other_module_lives_in_a_known_room():
+    root = {m for m, p in MODULES.items() if p.parent == PACKAGE}
+    assert root == ROOT_MODULES and len(root) <= MAX_ROOT_MODULES
+    assert {_room(m) for m in MODULES} - {"root"} <= set(ROOMS), "a room missing from ROOMS"
+
+
+@pytest.mark.parametrize("room", sorted(r for r in ROOMS if (PACKAGE / r / "__init__.py").exists()))
+def test_each_room_says_what_it_holds_and_what_it_may_import(room):
+    doc = ast.get_docstring(ast.parse((PACKAGE / room / "__init__.py").read_text())) or ""
+    assert len(doc) > 80 and "may import" in doc, f"fv_sb3/{room}/__init__.py: a docstring naming what it may import"
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_imports_go_down_the_rooms(module):
+    if module in LAZY_MODULES:
+        pytest.skip("LAZY_MODULES")
+    here = _room(module)
+    allowed = {"root", here} if here == "root" else {"root", here, *ROOMS[here]}
+    if here in DASHBOARDS_READ_BY:
+        allowed.add("dashboards")
+    wrong = sorted(d for d in _graph()[module] if _room(d) not in allowed)
+    assert not wrong, f"{module} (room {here}) imports {wrong}; it may import the rooms {sorted(allowed)}"
+
+
+def test_the_room_check_sees_a_known_edge():
+    assert _room("fv_sb3.marl.saved_models") in ROOMS["deploy"]
+    assert "fv_sb3.marl.saved_models" in _graph()["fv_sb3.deploy.model_policy"]
+
+
+# ---- public names: one import path each, no private ones --------------------------------------------
+
+
+def _defined(tree: ast.Module) -> set[str]:
+    out = set()
+    for node in tree.body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            out.add(node.name)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            for t in node.targets if isinstance(node, ast.Assign) else [node.target]:
+                out |= {n.id for n in ast.walk(t) if isinstance(n, ast.Name)}
+    return out
+
+
+@pytest.mark.parametrize("module", sorted(m for m, p in MODULES.items() if p.name != "__init__.py"))
+def test_all_lists_public_names_the_module_defines(module):
+    """A module's ``__all__`` holds its own public names; a name is imported from where it is defined."""
+    tree = ast.parse(MODULES[module].read_text())
+    names = [v for n in tree.body if isinstance(n, ast.Assign) and any(getattr(t, "id", "") == "__all__" for t in n.targets)
+             for v in ast.literal_eval(n.value)]
+    assert not [n for n in names if n.startswith("_")], f"{module}.__all__ lists private names"
+    assert not set(names) - _defined(tree), f"{module}.__all__ re-exports {sorted(set(names) - _defined(tree))}"
+
+
+def test_no_module_imports_a_private_name_of_another():
+    found = []
+    for module, path in MODULES.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("fv_sb3"):
+                found += [f"{module}: {node.module}.{a.name}" for a in node.names
+                          if a.name.startswith("_") and not a.name.startswith("__")]
+    assert not found, found
+
+
+def test_the_drone_actor_module_loads_numpy_and_not_torch():
+    code = ("import sys, fv_sb3.deploy.actor as a; a.DroneActor([([[1.0] * 3] * 16, [0.0] * 3)]).act([0.0] * 16); "
+            "heavy = sorted(m for m in ('torch', 'stable_baselines3', 'gymnasium', 'pettingzoo') if m in sys.modules); "
+            "assert not heavy, heavy")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=PACKAGE.parent, timeout=60)

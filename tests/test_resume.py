@@ -320,7 +320,7 @@ def test_a_bad_hyperparameter_file_names_itself_and_the_line(tmp_path):
 
     f = tmp_path / "hp.yml"
     f.write_text("default:\n  n_steps: 16\n   batch_size: 8\n")
-    with pytest.raises(ValueError, match=rf"hyperparameter file {f}: line 3, column \d+: not valid YAML"):
+    with pytest.raises(ValueError, match=rf"hyperparameter file {f}, line 3, column \d+: malformed YAML"):
         load_hyperparams("mappo", file=f)
     f.write_text("- a list\n")
     with pytest.raises(ValueError, match="expected a mapping with a 'default:' block"):

@@ -4,7 +4,9 @@
 >>> env = parallel_env(scenario="network_aware", n_drones=8, edge_busy_prob=0.3)
 
 The model is described in ``docs/simulator.md``; the observation layout, action names and seed
-bases in :mod:`fv_sb3.env.layout`.
+bases in :mod:`fv_sb3.env.layout`. The bottom room of the house: it may import the root modules
+(:mod:`fv_sb3.inputs`, :mod:`fv_sb3.io`) and no other room, so the env runs with numpy, Gymnasium and
+PettingZoo alone.
 """
 
 from fv_sb3.env.config import (

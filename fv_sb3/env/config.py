@@ -28,6 +28,7 @@ from fv_sb3.env.network import NETWORK_MODELS
 from fv_sb3.env.network.tracefile import COLUMNS as TRACE_COLUMNS
 from fv_sb3.env.network.tracefile import DRONE_RULE as TRACE_DRONE_RULE
 from fv_sb3.env.network.tracefile import TraceFileError, read_trace
+from fv_sb3.inputs import InputError, read_text, yaml_problem
 
 DRONE_CLASSES = ("MPD", "LPD")
 """Known drone classes: high-capability (MPD) and low-capability (LPD), Table I."""
@@ -40,7 +41,7 @@ REFERENCE_FLEET = 4
 SECTIONS = ("fleet", "network", "tasks", "episode", "repairs", "reward")
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """An option has an invalid value or does not exist, or an env config file cannot be used."""
 
 
@@ -488,27 +489,14 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     that is not UTF-8, malformed YAML, a document that is not a mapping, an unknown or repeated
     option, or a bad value. Checks across options (``w_latency + w_energy = 1`` ...) run when the
     config is built, as for every other source of options."""
-    p = Path(path)
-    where = f"env config file {str(p)!r}"
-    if not p.is_file():
-        raise ConfigError(f"{where} {'is not a file' if p.exists() else 'does not exist'}: give a YAML file of env options")
-    try:
-        raw = p.read_bytes()
-    except OSError as e:
-        raise ConfigError(f"{where} cannot be read: {e.strerror or e}") from None
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        line = raw.count(b"\n", 0, e.start) + 1
-        raise ConfigError(
-            f"{where}, line {line}: not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start}); save it as UTF-8"
-        ) from None
+    where = f"env config file {str(path)!r}"
+    text = read_text(path, where, "a YAML file of env options", ConfigError)
     loader = yaml.SafeLoader(text)
     try:
         root = loader.get_single_node()
         data = loader.construct_document(root) if root is not None else None
     except yaml.YAMLError as e:
-        raise ConfigError(f"{where}{_yaml_problem(e)}") from None
+        raise ConfigError(f"{where}{yaml_problem(e)}") from None
     finally:
         loader.dispose()
     if data is None:  # empty, or comments only
@@ -571,17 +559,6 @@ def _key_lines(root: Any, where: str) -> dict[str, int]:
     if isinstance(root, yaml.MappingNode):
         visit(root, False)
     return {**sections, **lines}
-
-
-def _yaml_problem(e: yaml.YAMLError) -> str:
-    """``, line L, column C: malformed YAML: what`` from a PyYAML error (its marks are 0-based)."""
-    mark, context, context_mark = (getattr(e, k, None) for k in ("problem_mark", "context", "context_mark"))
-    at = f", line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-    what = getattr(e, "problem", None) or str(e)
-    if context:
-        started = f" at line {context_mark.line + 1}, column {context_mark.column + 1}" if context_mark is not None else ""
-        what = f"{context}{started}, {what}" if what.startswith("but ") else f"{context}{started}: {what}"
-    return f"{at}: malformed YAML: {what}"
 
 
 def _kind(value: Any) -> str:

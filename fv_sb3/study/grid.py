@@ -66,8 +66,9 @@ from fv_sb3.env.presets import study_name
 from fv_sb3.evaluation.heuristics import HEURISTICS
 from fv_sb3.evaluation.policy_spec import load_policy_spec
 from fv_sb3.evaluation.protocol import evaluate
+from fv_sb3.inputs import read_yaml
 from fv_sb3.io import atomic_write_json
-from fv_sb3.marl.hyperparams import HYPERPARAMS_DIR, read_yaml
+from fv_sb3.marl.hyperparams import HYPERPARAMS_DIR
 from fv_sb3.marl.saved_models import METHODS, load_model
 from fv_sb3.runtime import configure_process, exit_with_parent
 from fv_sb3.scheduler import Executor, PoolExecutor, SerialExecutor, run_tasks
@@ -196,7 +197,7 @@ def config_row(path: str | Path) -> str:
     ``env_overrides:``) with a top-level ``method:`` naming the training method.
 
     :raises ValueError: the file is not YAML or names no training method
-    :raises FileNotFoundError: the file does not exist
+    :raises InputError: (a ValueError) the file is missing or unreadable
     """
     data = read_yaml(path, "configuration file")
     method = data.get("method") if isinstance(data, Mapping) else None
@@ -294,7 +295,7 @@ def training_settings(method: str, scenario: str, st: AblationSettings) -> dict[
     """The resolved training settings of ``method`` on ``scenario`` (YAML defaults filled in).
 
     :raises ValueError: a bad hyperparameter file or value (the message names the file)
-    :raises FileNotFoundError: the hyperparameter file does not exist
+    :raises InputError: (a ValueError) the hyperparameter file is missing or unreadable
     """
     file = hyperparams_file_of(method, st)
     key = (method, scenario, st.env_steps, st.n_envs, file, st.fast, st.eval_seed_base,

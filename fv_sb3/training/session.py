@@ -58,15 +58,14 @@ from stable_baselines3.common.utils import LinearSchedule
 from fv_sb3.deploy.model_policy import policy_from_model
 from fv_sb3.env import make_config
 from fv_sb3.evaluation.protocol import evaluate
+from fv_sb3.inputs import not_allowed, read_yaml
 from fv_sb3.io import atomic_write_bytes, atomic_write_text
 from fv_sb3.marl.hyperparams import (
     REWARD_MODES,
     Hyperparams,
-    _bad,
-    _validate_hyperparams,
     load_env_overrides,
     load_hyperparams,
-    read_yaml,
+    validate_hyperparams,
 )
 from fv_sb3.marl.saved_models import (
     METHOD_CLASSES,
@@ -186,38 +185,38 @@ def validate_config(cfg: TrainConfig) -> None:
 def _validate_options(cfg: TrainConfig) -> None:
     """The options' types and ranges (not the files they name)."""
     if cfg.method not in METHODS:
-        raise _bad("method", cfg.method, ", ".join(METHODS))
+        raise ValueError(not_allowed("method", cfg.method, ", ".join(METHODS)))
     if cfg.reward_mode is not None and cfg.reward_mode not in REWARD_MODES:
-        raise _bad("reward_mode", cfg.reward_mode, ", ".join(REWARD_MODES) + " or None (method default)")
+        raise ValueError(not_allowed("reward_mode", cfg.reward_mode, ", ".join(REWARD_MODES) + " or None (method default)"))
     if cfg.backend not in BACKENDS:
-        raise _bad("backend", cfg.backend, ", ".join(BACKENDS))
+        raise ValueError(not_allowed("backend", cfg.backend, ", ".join(BACKENDS)))
     for k in ("env_steps", "n_envs"):
         v = getattr(cfg, k)
         if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
-            raise _bad(k, v, "an integer >= 1 or None (YAML default)")
+            raise ValueError(not_allowed(k, v, "an integer >= 1 or None (YAML default)"))
     if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool) or cfg.seed < 0:
-        raise _bad("seed", cfg.seed, "an integer >= 0")
+        raise ValueError(not_allowed("seed", cfg.seed, "an integer >= 0"))
     for k in ("eval_freq", "checkpoint_freq"):
         v = getattr(cfg, k)
         if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-            raise _bad(k, v, "an integer >= 0 (0 disables)")
+            raise ValueError(not_allowed(k, v, "an integer >= 0 (0 disables)"))
     if not isinstance(cfg.eval_episodes, int) or isinstance(cfg.eval_episodes, bool) or cfg.eval_episodes < 1:
-        raise _bad("eval_episodes", cfg.eval_episodes, "an integer >= 1")
+        raise ValueError(not_allowed("eval_episodes", cfg.eval_episodes, "an integer >= 1"))
     if not isinstance(cfg.eval_seed_base, int) or not 0 <= cfg.eval_seed_base <= 1_000_000_000 - cfg.eval_episodes:
-        raise _bad("eval_seed_base", cfg.eval_seed_base, "0 .. 1e9 - eval_episodes (training seeds start at 1e9)")
+        raise ValueError(not_allowed("eval_seed_base", cfg.eval_seed_base, "0 .. 1e9 - eval_episodes (training seeds start at 1e9)"))
     for k in ("fast", "final_eval", "progress_bar", "tensorboard"):
         if not isinstance(getattr(cfg, k), bool):
-            raise _bad(k, getattr(cfg, k), "True or False")
+            raise ValueError(not_allowed(k, getattr(cfg, k), "True or False"))
     if not isinstance(cfg.torch_threads, int) or isinstance(cfg.torch_threads, bool) or cfg.torch_threads < 1:
-        raise _bad("torch_threads", cfg.torch_threads, "an integer >= 1")
+        raise ValueError(not_allowed("torch_threads", cfg.torch_threads, "an integer >= 1"))
     if not isinstance(cfg.verbose, int) or isinstance(cfg.verbose, bool) or cfg.verbose < 0:
-        raise _bad("verbose", cfg.verbose, "an integer >= 0")
+        raise ValueError(not_allowed("verbose", cfg.verbose, "an integer >= 0"))
     if not isinstance(cfg.env_overrides, Mapping):
-        raise _bad("env_overrides", cfg.env_overrides, "a mapping of env option -> value")
+        raise ValueError(not_allowed("env_overrides", cfg.env_overrides, "a mapping of env option -> value"))
     if not isinstance(cfg.hyperparams, Mapping):
-        raise _bad("hyperparams", cfg.hyperparams, "a mapping of hyperparameter -> value")
+        raise ValueError(not_allowed("hyperparams", cfg.hyperparams, "a mapping of hyperparameter -> value"))
     if cfg.run_dir is not None and not isinstance(cfg.run_dir, str):
-        raise _bad("run_dir", cfg.run_dir, "a folder path (str) or None")
+        raise ValueError(not_allowed("run_dir", cfg.run_dir, "a folder path (str) or None"))
 
 
 def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
@@ -360,7 +359,7 @@ def read_run_config(run_dir: str | Path) -> tuple[TrainConfig, Hyperparams]:
             if getattr(cfg, k) is None:
                 raise ValueError(f"train.{k} is null (a run's config holds resolved values)")
         _validate_options(cfg)
-        _validate_hyperparams(hp, str(path))
+        validate_hyperparams(hp, str(path))
         make_config(cfg.scenario, **dict(cfg.env_overrides))
     except (ValueError, TypeError) as exc:
         raise ValueError(f"run config {path}: {exc}") from None

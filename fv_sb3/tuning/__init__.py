@@ -13,6 +13,9 @@
   creation that survives several processes creating one database at once.
 - :mod:`~fv_sb3.tuning.study`: samplers, pruners, worker processes, :func:`run_study`.
 - :mod:`~fv_sb3.tuning.outputs`: ``best.yaml``, ``trials.csv``, plots, ``summary.md``, ``invocations.json``.
+
+It may import :mod:`fv_sb3.training` and the rooms below it (env, marl, evaluation, deploy) and the root
+modules; only the launchers (:mod:`fv_sb3.launch`) and the scripts import it.
 """
 
 from fv_sb3.tuning.objective import DefaultRewardEvalCallback, Objective, ObjectiveFactory

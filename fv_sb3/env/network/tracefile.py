@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fv_sb3.inputs import InputError, read_text
 from fv_sb3.io import atomic_write_text
 
 COLUMNS = ("step", "drone", "bandwidth_mbps", "latency_ms", "loss")
@@ -31,7 +32,7 @@ DRONE_RULE = "a trace holds drones 0..D-1 with D <= n_drones, and env drone i re
 """How the env maps its drones onto a trace's."""
 
 
-class TraceFileError(ValueError):
+class TraceFileError(InputError):
     """A trace file that cannot be read or does not follow the format."""
 
 
@@ -78,15 +79,7 @@ def read_trace(path: str | os.PathLike[str]) -> TraceData:
 
 
 def _parse(p: Path, where: str) -> TraceData:
-    try:
-        raw = p.read_bytes()
-    except OSError as e:
-        raise TraceFileError(f"{where} cannot be read: {e.strerror or e}") from None
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        line = raw.count(b"\n", 0, e.start) + 1
-        raise TraceFileError(f"{where}, line {line}: not UTF-8 text; save the trace as UTF-8 CSV") from None
+    text = read_text(p, where, f"a CSV file with columns {','.join(COLUMNS)}", TraceFileError)
 
     def fail(line: int, what: str) -> TraceFileError:
         return TraceFileError(f"{where}, line {line}: {what}")

@@ -25,7 +25,7 @@ from torch.nn import functional as F
 from fv_sb3.marl.algorithms import CTDEPPO, CTDEMaskablePPO, CTDERecurrentPPO
 from fv_sb3.marl.fast.flat_adam import FlatAdam
 from fv_sb3.marl.fast.mlp_grad import ReluMLP, clip_grad_norm_
-from fv_sb3.marl.fast.ppo_grad import _FINFO_MIN, PPOLossGrad
+from fv_sb3.marl.fast.ppo_grad import FINFO_MIN, PPOLossGrad
 from fv_sb3.marl.fast.scripted import compiled
 from fv_sb3.marl.policies import CTDEActorCriticPolicy, CTDEMaskablePolicy
 from fv_sb3.runtime import flush_denormal
@@ -45,7 +45,7 @@ def _categorical(raw_logits: th.Tensor, masks: th.Tensor | None = None) -> th.Te
 
 def _entropy(logits: th.Tensor, probs: th.Tensor, masks: th.Tensor | None) -> th.Tensor:
     if masks is None:  # torch Categorical.entropy
-        return -(th.clamp(logits, min=_FINFO_MIN) * probs).sum(-1)
+        return -(th.clamp(logits, min=FINFO_MIN) * probs).sum(-1)
     return -th.where(masks, logits * probs, th.tensor(0.0)).sum(-1)  # MaskableCategorical.entropy
 
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 import torch as th
 from torch.nn import functional as F
 
-_FINFO_MIN = th.finfo(th.float32).min
+FINFO_MIN = th.finfo(th.float32).min
 
 
 class PPOLossGrad:
@@ -97,7 +97,7 @@ def ppo_loss_grad(raw: th.Tensor, values2d: th.Tensor, actions: th.Tensor, advan
 
     ``g_min`` ... ``g_value_loss`` are :meth:`PPOLossGrad._constants` of the batch size, ``zero`` a 0-d zero.
     """
-    finfo_min = -3.4028234663852886e38  # = _FINFO_MIN (TorchScript takes no float globals)
+    finfo_min = -3.4028234663852886e38  # = FINFO_MIN (TorchScript takes no float globals)
     mse_mean = 1  # torch's Reduction::Mean
     # ---- forward: the ops of FastOnPolicyMixin.train (= SB3's), without a graph ----------------
     lse = raw.logsumexp(-1, keepdim=True)

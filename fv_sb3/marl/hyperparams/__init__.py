@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
+from fv_sb3.inputs import not_allowed, read_yaml
 
 HYPERPARAMS_DIR = Path(__file__).parent
 """Folder of the methods' YAMLs (``<method>.yml``)."""
@@ -77,37 +77,6 @@ class Hyperparams:
 HYPERPARAM_KEYS = tuple(f.name for f in dataclasses.fields(Hyperparams))
 
 
-def _bad(option: str, value: Any, allowed: str, where: str = "") -> ValueError:
-    return ValueError(f"{option}={value!r} is not allowed; allowed: {allowed}{where}")
-
-
-def read_yaml(path: str | Path, what: str) -> Any:
-    """The parsed YAML of ``path``; a ``ValueError`` naming the file (as ``what``) and, for a syntax
-    error, its line, when the file is missing, not UTF-8 or not YAML.
-
-    :param what: what the file is, for the messages (e.g. ``"hyperparameter file"``)
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{what} {path} does not exist" if not path.exists() else f"{what} {path} is not a file")
-    raw = path.read_bytes()
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = raw[: exc.start].count(b"\n") + 1
-        raise ValueError(f"{what} {path}: not UTF-8 text (byte 0x{raw[exc.start]:02x} on line {line}); save it as UTF-8") from None
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
-        where = f" line {mark.line + 1}, column {mark.column + 1}:" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        context, cmark = getattr(exc, "context", None), getattr(exc, "context_mark", None)
-        if context and cmark is not None and cmark is not mark:  # e.g. where an unclosed bracket opened
-            problem += f"; {context} at line {cmark.line + 1}, column {cmark.column + 1}"
-        raise ValueError(f"{what} {path}:{where} not valid YAML ({problem})") from None
-
-
 def load_hyperparams(
     method: str, scenario: str = "network_aware", file: str | Path | None = None, overrides: Mapping[str, Any] | None = None
 ) -> Hyperparams:
@@ -131,7 +100,7 @@ def load_hyperparams(
                 raise ValueError(f"unknown hyperparameter {k!r} (in {path} or overrides); allowed: {', '.join(HYPERPARAM_KEYS)}.{hint}")
             merged[k] = v
     hp = Hyperparams(**merged)
-    _validate_hyperparams(hp, str(path))
+    validate_hyperparams(hp, str(path))
     return hp
 
 
@@ -147,41 +116,41 @@ def load_env_overrides(file: str | Path | None) -> dict[str, Any]:
     return dict(block)
 
 
-def _validate_hyperparams(hp: Hyperparams, where: str) -> None:
+def validate_hyperparams(hp: Hyperparams, where: str) -> None:
     w = f" (in {where} or the hyperparams overrides)"
     for k in ("n_envs", "n_steps", "batch_size", "n_epochs", "env_steps", "lstm_hidden_size"):
         v = getattr(hp, k)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-            raise _bad(k, v, "an integer >= 1", w)
+            raise ValueError(not_allowed(k, v, "an integer >= 1", w))
     for k in ("actor_lr", "critic_lr", "clip_range", "max_grad_norm"):
         v = getattr(hp, k)
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0:
-            raise _bad(k, v, "a number > 0", w)
+            raise ValueError(not_allowed(k, v, "a number > 0", w))
     for k in ("gamma", "gae_lambda"):
         v = getattr(hp, k)
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0 <= v <= 1:
-            raise _bad(k, v, "a number in [0, 1]", w)
+            raise ValueError(not_allowed(k, v, "a number in [0, 1]", w))
     for k in ("ent_coef", "vf_coef"):
         v = getattr(hp, k)
         if not isinstance(v, (int, float)) or isinstance(v, bool) or v < 0:
-            raise _bad(k, v, "a number >= 0", w)
+            raise ValueError(not_allowed(k, v, "a number >= 0", w))
     if hp.lr_schedule not in LR_SCHEDULES:
-        raise _bad("lr_schedule", hp.lr_schedule, ", ".join(LR_SCHEDULES), w)
+        raise ValueError(not_allowed("lr_schedule", hp.lr_schedule, ", ".join(LR_SCHEDULES), w))
     if hp.reward_mode not in REWARD_MODES:
-        raise _bad("reward_mode", hp.reward_mode, ", ".join(REWARD_MODES), w)
+        raise ValueError(not_allowed("reward_mode", hp.reward_mode, ", ".join(REWARD_MODES), w))
     for k in ("normalize_advantage", "normalize_value", "ortho_init"):
         if not isinstance(getattr(hp, k), bool):
-            raise _bad(k, getattr(hp, k), "true or false", w)
+            raise ValueError(not_allowed(k, getattr(hp, k), "true or false", w))
     if hp.target_kl is not None and (not isinstance(hp.target_kl, (int, float)) or isinstance(hp.target_kl, bool)
                                      or not hp.target_kl > 0):
-        raise _bad("target_kl", hp.target_kl, "a number > 0 or null (never stop early)", w)
+        raise ValueError(not_allowed("target_kl", hp.target_kl, "a number > 0 or null (never stop early)", w))
     for k in ("actor_net", "critic_net"):
         v = getattr(hp, k)
         if not isinstance(v, (list, tuple)) or not all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in v):
-            raise _bad(k, v, "a list of positive integers", w)
+            raise ValueError(not_allowed(k, v, "a list of positive integers", w))
 
 
 __all__ = [
     "HYPERPARAMS_DIR", "HYPERPARAM_KEYS", "LR_SCHEDULES", "REWARD_MODES", "Hyperparams", "load_env_overrides",
-    "load_hyperparams", "read_yaml",
+    "load_hyperparams",
 ]
