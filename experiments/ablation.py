@@ -75,25 +75,18 @@ from fv_sb3.evaluation.policy_spec import PolicySpecError, load_policy_spec
 from fv_sb3.io import atomic_write_text
 from fv_sb3.marl.saved_models import METHODS
 from fv_sb3.runtime import configure_process
-from fv_sb3.study.grid import (
+from fv_sb3.study.grid import GridPlan, GridReport, mismatch_message, plan_grid, run_grid, training_settings
+from fv_sb3.study.jobs import (
     LEARNED,
     VARIANTS,
     AblationSettings,
-    GridPlan,
-    GridReport,
     Job,
     base_method,
     build_grid,
     config_row,
-    load_results,
-    mismatch_message,
-    plan_grid,
-    recorded_configs,
-    recorded_jobs,
-    run_grid,
     study_dir,
-    training_settings,
 )
+from fv_sb3.study.results import load_results, recorded_configs, recorded_jobs
 
 DEFAULT_METHODS = "default"
 LAUNCHERS = ("local", "ray")
@@ -101,7 +94,7 @@ LAUNCHERS = ("local", "ray")
 
 @dataclass
 class Args(AblationSettings):
-    """The command line: :class:`fv_sb3.study.grid.AblationSettings`'s options (defined there), then this script's own."""
+    """The command line: :class:`fv_sb3.study.jobs.AblationSettings`'s options (defined there), then this script's own."""
 
     scenario: list[str] = field(default_factory=lambda: ["network_aware"])
     """training scenario(s), each its own study in <out>/<scenario>/ (fv_sb3.env.list_presets())"""

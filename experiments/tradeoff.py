@@ -17,7 +17,7 @@ from fv_sb3.analysis.tradeoff import TradeoffError, build_tradeoff_report
 from fv_sb3.cli import ShortUsageParser, output_dir_problem
 from fv_sb3.env import list_presets
 from fv_sb3.env.presets import mixture_members
-from fv_sb3.study.grid import study_dir
+from fv_sb3.study.jobs import study_dir
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -20,17 +20,9 @@ from fv_sb3.env import list_presets
 from fv_sb3.evaluation.heuristics import HEURISTICS
 from fv_sb3.io import atomic_write_json
 from fv_sb3.study import grid
-from fv_sb3.study.grid import (
-    AblationSettings,
-    Job,
-    build_grid,
-    is_finished,
-    load_results,
-    plan_grid,
-    result_record,
-    run_grid,
-    run_job,
-)
+from fv_sb3.study.grid import plan_grid, result_record, run_grid, run_job
+from fv_sb3.study.jobs import LEARNED, VARIANTS, AblationSettings, Job, build_grid
+from fv_sb3.study.results import is_finished, load_results
 from fv_sb3.training.session import TrainConfig, resolve, resume, train
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -170,7 +162,7 @@ def test_a_corrupt_result_is_named_and_its_job_redone(how, tmp_path, caplog):
         _finish(j)
     bad = Path(jobs[0].folder) / "result.json"
     _corrupt(bad, how)
-    with caplog.at_level(logging.WARNING, logger="fv_sb3.study.grid"):
+    with caplog.at_level(logging.WARNING, logger="fv_sb3.study.results"):
         res = load_results(tmp_path, "network_aware", jobs)
     assert list(res["heuristic"]) == ["random"] and str(bad) in caplog.text
     plan = plan_grid(jobs, AblationSettings())
@@ -230,9 +222,9 @@ def test_the_committed_record_derives_the_default_settings():
     """The committed results predate recorded settings: derived from their files, they match the default grid."""
     out = ROOT / "reports"
     others = [p for p in list_presets(network_models=False) if p != "network_aware"]
-    jobs = build_grid(out, ["network_aware"], [*grid.LEARNED, *grid.VARIANTS, *HEURISTICS], range(5),
+    jobs = build_grid(out, ["network_aware"], [*LEARNED, *VARIANTS, *HEURISTICS], range(5),
                       {"network_aware": others})
-    jobs += build_grid(out, ["paper_network_aware"], [*grid.LEARNED, *HEURISTICS], range(5))
+    jobs += build_grid(out, ["paper_network_aware"], [*LEARNED, *HEURISTICS], range(5))
     plan = plan_grid(jobs, AblationSettings())
     assert not plan.mismatched and not plan.corrupt and not plan.todo
     assert len(plan.skip) == len(jobs) == len(plan.other_code)  # usable, and reported as another code version

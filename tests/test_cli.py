@@ -16,7 +16,7 @@ from fv_sb3.cli import (
     output_file_problem,
     settings_from,
 )
-from fv_sb3.study.grid import AblationSettings
+from fv_sb3.study.jobs import AblationSettings
 from fv_sb3.training.session import TrainConfig
 from fv_sb3.tuning import TuneSettings
 

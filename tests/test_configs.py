@@ -12,14 +12,8 @@ import pytest
 from tuning_fakes import load_script
 
 from fv_sb3.analysis.reports import display_name
-from fv_sb3.study.grid import (
-    AblationSettings,
-    base_method,
-    build_grid,
-    config_row,
-    plan_grid,
-    training_settings,
-)
+from fv_sb3.study.grid import plan_grid, training_settings
+from fv_sb3.study.jobs import AblationSettings, base_method, build_grid, config_row
 
 CONFIG = """\
 method: mappo

@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fv_sb3.study.grid import AblationSettings, build_grid, run_grid
+from fv_sb3.study.grid import run_grid
+from fv_sb3.study.jobs import AblationSettings, build_grid
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMITTED = ROOT / "reports" / "network_aware" / "runs"

@@ -312,7 +312,7 @@ def test_a_configuration_file_travels_with_its_training_job(tmp_path, monkeypatc
     """The task trains from the file's bytes, not from its path (which does not exist where it runs here), and
     its results record the driver's path."""
     ray_tasks = pytest.importorskip("fv_sb3.launch.ray_tasks")
-    from fv_sb3.study.grid import AblationSettings, Job
+    from fv_sb3.study.jobs import AblationSettings, Job
 
     fake_ray = types.SimpleNamespace(get_runtime_context=lambda: types.SimpleNamespace(get_node_id=lambda: "n0"),
                                      util=types.SimpleNamespace(get_node_ip_address=lambda: "127.0.0.1"))

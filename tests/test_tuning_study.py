@@ -32,7 +32,7 @@ from tuning_fakes import FakeObjective, load_script
 from fv_sb3 import tuning
 from fv_sb3.env import make_config
 from fv_sb3.marl.hyperparams import load_hyperparams
-from fv_sb3.study.grid import config_row
+from fv_sb3.study.jobs import config_row
 from fv_sb3.tuning import storage as storage_mod
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -35,7 +35,7 @@ import numpy as np
 from fv_sb3.analysis.reports import DISPLAY, TABLE3_ORDER, learning_curves, write_csv
 from fv_sb3.analysis.stats import bootstrap_ci, stratified_bootstrap_ci
 from fv_sb3.io import atomic_write_png, atomic_write_text
-from fv_sb3.study.grid import load_results
+from fv_sb3.study.results import load_results
 
 __all__ = ["KPIS", "FleetReportError", "build_fleet_report", "fleet_curves", "fleet_figure", "fleet_rows", "fleet_studies",
            "fleet_table"]

@@ -44,7 +44,8 @@ from fv_sb3.env.layout import (
 from fv_sb3.evaluation.heuristics import make_policy
 from fv_sb3.evaluation.protocol import summarize
 from fv_sb3.io import atomic_write_png, atomic_write_text
-from fv_sb3.study.grid import CONFIG_MARK, LEARNED, VARIANTS, Job, base_method, load_results, study_dir
+from fv_sb3.study.jobs import CONFIG_MARK, LEARNED, VARIANTS, Job, base_method, study_dir
+from fv_sb3.study.results import load_results
 
 __all__ = [
     "DISPLAY",

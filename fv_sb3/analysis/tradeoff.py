@@ -36,7 +36,8 @@ import numpy as np
 from fv_sb3.analysis.reports import display_name, learning_curves, method_scores, write_csv
 from fv_sb3.analysis.stats import stratified_bootstrap_ci
 from fv_sb3.io import atomic_write_png, atomic_write_text
-from fv_sb3.study.grid import load_results, study_dir
+from fv_sb3.study.jobs import study_dir
+from fv_sb3.study.results import load_results
 
 __all__ = ["KPIS", "TradeoffError", "build_tradeoff_report", "curves_figure", "dominance", "learned_front",
            "training_curves", "tradeoff_figure", "tradeoff_rows", "tradeoff_table"]

@@ -48,7 +48,8 @@ from fv_sb3.io import atomic_write_bytes
 from fv_sb3.launch.files import pack_folder, rewrite_paths, unpack_folder
 from fv_sb3.runtime import configure_process, torch_threads
 from fv_sb3.scheduler import Book, TaskFailed, map_tasks
-from fv_sb3.study.grid import AblationSettings, Job, has_checkpoint, hyperparams_file_of, run_job
+from fv_sb3.study.grid import has_checkpoint, run_job
+from fv_sb3.study.jobs import AblationSettings, Job, hyperparams_file_of
 from fv_sb3.training.session import FINAL_MODEL
 from fv_sb3.tuning.objective import ObjectiveFactory
 from fv_sb3.tuning.study import StudySpec, worker_main

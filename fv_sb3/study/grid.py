@@ -1,28 +1,6 @@
-"""The ablation grid of Table III: jobs, their run folders and settings, a resumable process-pool runner, the results.
-
-A **job** is one independent unit of work with its own folder and result file, so a cluster
-scheduler could run the jobs as they are (``python -c "from fv_sb3.study.grid import ...; run_job(job)"``):
-
-- ``train``: train ``method`` on ``scenario`` with ``seed`` (``fv_sb3.training.session``), then evaluate the final
-  model on the held-out seeds ``eval_seed_base + i`` (sampled actions, the reference protocol);
-- ``heuristic``: evaluate a heuristic of :data:`fv_sb3.evaluation.heuristics.HEURISTICS`, or a policy of the
-  user's own (``package.module:Name``, :mod:`fv_sb3.evaluation.policy_spec`), episode ``i`` on env seed
-  ``heuristic_seed + i``;
-- ``transfer``: evaluate a finished ``train`` job's final model on another scenario (the generalization
-  table); it depends on that train job and is submitted when the train job's result exists.
-
-Folders, under ``<out>/<scenario>/`` (``scenario`` = the training scenario, i.e. the report)::
-
-    runs/<method>_s<seed>/train/         the train run (config.yml, command.txt, versions.json, progress.csv,
-                                         TensorBoard events, eval.csv, checkpoints/, final_model.zip)
-    runs/<method>_s<seed>/result.json    held-out KPIs + per-episode values, the job's settings and the
-                                         code version it ran with (written last, atomically)
-    runs/<heuristic>/result.json
-    generalization/<method>_s<seed>__<eval scenario>/result.json
-
-A **configuration row** ``<method>+<name>`` trains ``method`` with the hyperparameters and env overrides
-of the YAML ``<name>.yml`` (:func:`config_row`, ``AblationSettings.configs``), beside the method's own
-row: a tuned configuration is its own row of the table, never a replacement of the paper's.
+"""The ablation grid of Table III: the settings that define a job, planning (skip, redo, refuse), running one
+job, and running the grid through :mod:`fv_sb3.scheduler`. The jobs themselves are in :mod:`fv_sb3.study.jobs`,
+their result files in :mod:`fv_sb3.study.results`.
 
 **Settings.** :func:`job_settings` lists what defines a job's numbers: kind, method, scenario, seed,
 env overrides, the training budget ``env_steps`` and ``n_envs``, episodes and evaluation seed base,
@@ -47,7 +25,6 @@ import functools
 import hashlib
 import importlib.metadata
 import json
-import logging
 import shutil
 import subprocess
 import sys
@@ -61,217 +38,32 @@ import yaml
 from tqdm import tqdm
 
 from fv_sb3.deploy.model_policy import policy_from_model
-from fv_sb3.env.layout import EVAL_SEED_BASE, HEURISTIC_SEED_BASE
-from fv_sb3.env.presets import study_name
-from fv_sb3.evaluation.heuristics import HEURISTICS
 from fv_sb3.evaluation.policy_spec import load_policy_spec
 from fv_sb3.evaluation.protocol import evaluate
-from fv_sb3.inputs import read_yaml
 from fv_sb3.io import atomic_write_json
 from fv_sb3.marl.hyperparams import HYPERPARAMS_DIR
-from fv_sb3.marl.saved_models import METHODS, load_model
+from fv_sb3.marl.saved_models import load_model
 from fv_sb3.runtime import configure_process, exit_with_parent
 from fv_sb3.scheduler import Executor, PoolExecutor, SerialExecutor, run_tasks
+from fv_sb3.study.jobs import (
+    CURVE_KEYS,
+    JOB_KINDS,
+    RECORDED_ONLY,
+    RESULT,
+    TRAINING_KEYS,
+    AblationSettings,
+    Job,
+    base_method,
+    hyperparams_file_of,
+)
+from fv_sb3.study.results import CorruptResult, is_finished, read_result
 from fv_sb3.training.session import FINAL_MODEL, TrainConfig, resolve, resume, train
 
 __all__ = [
-    "AblationSettings",
-    "CONFIG_MARK",
-    "CorruptResult",
-    "GridPlan",
-    "GridReport",
-    "Job",
-    "JOB_KINDS",
-    "LEARNED",
-    "SettingsMismatch",
-    "VARIANTS",
-    "base_method",
-    "build_grid",
-    "code_version",
-    "config_row",
-    "hyperparams_file_of",
-    "is_finished",
-    "job_settings",
-    "load_results",
-    "mismatch_message",
-    "plan_grid",
-    "read_result",
-    "recorded_configs",
-    "recorded_settings",
-    "result_record",
-    "run_grid",
-    "run_job",
-    "settings_diff",
+    "GridPlan", "GridReport", "SettingsMismatch", "code_version", "job_settings", "mismatch_message",
+    "plan_grid", "recorded_settings", "result_record", "run_grid", "run_job", "settings_diff",
     "training_settings",
 ]
-
-logger = logging.getLogger(__name__)
-
-LEARNED = ("mappo", "ippo", "cppo")
-"""The learned methods of Table III (MARL / FieldVision, Single-Agent PPO, Centralized PPO)."""
-VARIANTS = ("mappo_masked", "mappo_lstm")
-"""This project's sb3-contrib additions (MaskablePPO, RecurrentPPO with the CTDE policies)."""
-JOB_KINDS = ("train", "heuristic", "transfer")
-TRANSFER_HEURISTICS = ("mmde",)
-"""Heuristics also evaluated on the generalization presets (a reference row of the generalization table)."""
-RESULT = "result.json"
-TRAINING_KEYS = ("env_overrides", "env_steps", "n_envs", "hyperparams", "fast")
-"""Settings of the training a train job runs and a transfer job's model comes from."""
-CURVE_KEYS = ("eval_freq", "eval_episodes_during_training")
-"""Settings of a train job's held-out learning curve (``train/eval.csv``)."""
-RECORDED_ONLY = ("hyperparams_file", "hyperparams_sha256")
-"""Settings recorded for the reader but not compared (the resolved hyperparameters are)."""
-
-
-@dataclass
-class AblationSettings:
-    """What every job of one ablation shares (the budget and the evaluation protocol)."""
-
-    env_steps: int | None = None
-    """training budget in simulator steps (None: the method's YAML, the paper's 200k)"""
-    episodes: int = 10
-    """held-out evaluation episodes per trained seed (env seeds eval_seed_base + i), also per generalization cell"""
-    heuristic_episodes: int = 30
-    """episodes per heuristic (env seeds heuristic_seed + i; reference protocol: 30)"""
-    eval_seed_base: int = EVAL_SEED_BASE
-    """held-out episode i of a learned method runs on env seed eval_seed_base + i"""
-    heuristic_seed: int = HEURISTIC_SEED_BASE
-    """heuristic episode i runs on env seed heuristic_seed + i (reference protocol)"""
-    hyperparams_file: str | None = None
-    """a YAML replacing fv_sb3/marl/hyperparams/<method>.yml for every learned method (e.g. hpo/tune_reward.py's best.yaml)"""
-    eval_freq: int = 20_000
-    """simulator steps between held-out evaluations during training (the learning curves of Fig. 4)"""
-    eval_episodes_during_training: int = 10
-    """episodes per held-out evaluation during training"""
-    checkpoint_freq: int = 50_000
-    """simulator steps between checkpoints (what an interrupted job resumes from)"""
-    n_envs: int | None = None
-    """env copies per training run (None: the YAML's)"""
-    fast: bool = True
-    """train through fv_sb3.marl.algorithms' fast rollout and update loops (same math and draws as SB3); False: SB3's own"""
-    env_overrides: dict[str, Any] = field(default_factory=dict)
-    """env options every job trains and evaluates with on top of its scenario's preset (a fleet-size study's
-    ``n_drones`` and ``server_scaling``); recorded in each job's settings"""
-    configs: dict[str, str] = field(default_factory=dict)
-    """row name of a configuration (``<method>+<name>``) -> its YAML, which replaces the method's own for that row"""
-
-
-@dataclass(frozen=True)
-class Job:
-    """One (kind, method, scenario, seed[, eval scenario]) unit of the grid, with its folder."""
-
-    kind: str
-    method: str
-    scenario: str
-    folder: str
-    seed: int | None = None
-    eval_scenario: str | None = None
-    depends_on: str | None = None
-    """folder of the train job this transfer job evaluates"""
-    policy: str | None = None
-    """``package.module:Name`` of a user's policy (a heuristic-kind job named ``method``)"""
-
-    @property
-    def key(self) -> str:
-        return self.folder
-
-    @property
-    def label(self) -> str:
-        s = f"{self.method}" + (f" s{self.seed}" if self.seed is not None else "")
-        return s + (f" -> {self.eval_scenario}" if self.eval_scenario else f" @ {self.scenario}")
-
-
-CONFIG_MARK = "+"
-"""Joins a training method and a configuration's name in a row name: ``mappo+lean_battery``."""
-
-
-def base_method(method: str) -> str:
-    """The training method of a row: ``mappo`` for ``mappo`` and for the configuration row ``mappo+NAME``."""
-    return method.split(CONFIG_MARK, 1)[0]
-
-
-def config_row(path: str | Path) -> str:
-    """The row name of a configuration file, ``<method>+<file stem>``.
-
-    A configuration is a hyperparameter YAML (a ``default:`` block, optional per-scenario blocks and
-    ``env_overrides:``) with a top-level ``method:`` naming the training method.
-
-    :raises ValueError: the file is not YAML or names no training method
-    :raises InputError: (a ValueError) the file is missing or unreadable
-    """
-    data = read_yaml(path, "configuration file")
-    method = data.get("method") if isinstance(data, Mapping) else None
-    if method not in METHODS:
-        raise ValueError(f"configuration file {path}: method: {method!r} is not allowed; allowed: {', '.join(METHODS)} "
-                         "(a top-level key naming the method the file's hyperparameters train)")
-    return f"{method}{CONFIG_MARK}{Path(path).stem}"
-
-
-def hyperparams_file_of(method: str, st: AblationSettings) -> str | None:
-    """The YAML that replaces ``method``'s own: its configuration file for a configuration row, else
-    ``st.hyperparams_file`` (None: ``fv_sb3/marl/hyperparams/<method>.yml``).
-
-    :raises ValueError: a configuration row whose file is not in ``st.configs``
-    """
-    if CONFIG_MARK not in method:
-        return st.hyperparams_file
-    if method not in st.configs:
-        raise ValueError(f"row {method!r} is a configuration: give its YAML file in --methods")
-    return st.configs[method]
-
-
-def study_dir(out: str | Path, scenario: str) -> Path:
-    """The folder of one scenario's study under ``out``: the preset's name, ``mix_reference`` for a mixture
-    (:func:`fv_sb3.env.presets.study_name`)."""
-    return Path(out) / study_name(scenario)
-
-
-def train_folder(out: str | Path, scenario: str, method: str, seed: int) -> Path:
-    return study_dir(out, scenario) / "runs" / f"{method}_s{seed}"
-
-
-def build_grid(
-    out: str | Path,
-    scenarios: Sequence[str],
-    methods: Sequence[str],
-    seeds: Sequence[int],
-    transfer_scenarios: Mapping[str, Sequence[str]] | None = None,
-    policies: Mapping[str, str] | None = None,
-) -> list[Job]:
-    """Every job of the ablation, heuristics first (cheap), then train jobs seed-major, then transfers.
-
-    :param methods: learned methods (``fv_sb3.training.session.METHODS``), configuration rows (``mappo+NAME``) and
-        heuristics (``HEURISTICS``), mixed
-    :param transfer_scenarios: training scenario -> scenarios its trained models are also evaluated on
-    :param policies: the user's policies, table name -> ``package.module:Name`` (heuristic-kind jobs)
-    """
-    out = Path(out)
-    jobs: list[Job] = []
-    for sc in scenarios:
-        for m in methods:
-            if m in HEURISTICS:
-                jobs.append(Job("heuristic", m, sc, str(study_dir(out, sc) / "runs" / m)))
-        for name, spec in (policies or {}).items():
-            jobs.append(Job("heuristic", name, sc, str(study_dir(out, sc) / "runs" / name), policy=spec))
-        for s in seeds:
-            for m in methods:
-                if base_method(m) in METHODS:
-                    jobs.append(Job("train", m, sc, str(train_folder(out, sc, m, s)), seed=s))
-        for ev in (transfer_scenarios or {}).get(sc, ()):
-            for m in methods:
-                if m in TRANSFER_HEURISTICS:
-                    folder = study_dir(out, sc) / "generalization" / f"{m}__{ev}"
-                    jobs.append(Job("heuristic", m, sc, str(folder), eval_scenario=ev))
-        for s in seeds:
-            for m in methods:
-                if base_method(m) not in METHODS:
-                    continue
-                for ev in (transfer_scenarios or {}).get(sc, ()):
-                    folder = study_dir(out, sc) / "generalization" / f"{m}_s{s}__{ev}"
-                    jobs.append(Job("transfer", m, sc, str(folder), seed=s, eval_scenario=ev,
-                                    depends_on=str(train_folder(out, sc, m, s))))
-    return jobs
-
 
 # ---- the settings that define a job ------------------------------------------------------------
 
@@ -343,47 +135,6 @@ def _settings_from_run_dir(run_dir: Path) -> dict[str, Any] | None:
         })
     except (OSError, yaml.YAMLError, KeyError, TypeError):
         return None
-
-
-class CorruptResult(ValueError):
-    """A result file that cannot be read back (not JSON, truncated, keys missing); the message names it."""
-
-
-_REQUIRED = {"status": str, "job": dict, "kpis": dict, "per_episode": list}
-_REQUIRED_KPIS = ("episodes", "seed", "completion_rate", "episode_reward_mean")
-
-
-def read_result(folder: str | Path) -> dict[str, Any] | None:
-    """The result of the job in ``folder``, checked; None when it has none.
-
-    :raises CorruptResult: the file is not JSON, is truncated, or lacks what a result holds
-    """
-    path = Path(folder) / RESULT
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CorruptResult(f"{path}: not a readable JSON result ({exc})") from None
-    if not isinstance(data, dict):
-        raise CorruptResult(f"{path}: not a JSON object")
-    bad = [k for k, t in _REQUIRED.items() if not isinstance(data.get(k), t)]
-    bad += [f"kpis.{k}" for k in _REQUIRED_KPIS if isinstance(data.get("kpis"), dict) and k not in data["kpis"]]
-    if bad:
-        raise CorruptResult(f"{path}: missing or malformed {', '.join(bad)}")
-    if data["status"] != "finished" or data["job"].get("kind") not in JOB_KINDS:
-        raise CorruptResult(f"{path}: status {data['status']!r}, kind {data['job'].get('kind')!r} is not a finished job")
-    if len(data["per_episode"]) != data["kpis"]["episodes"]:
-        raise CorruptResult(f"{path}: {len(data['per_episode'])} per-episode values for {data['kpis']['episodes']} episodes")
-    return data
-
-
-def is_finished(job: Job | str | Path) -> bool:
-    """A job is finished when its result file exists and reads back."""
-    try:
-        return read_result(job.folder if isinstance(job, Job) else job) is not None
-    except CorruptResult:
-        return False
 
 
 def recorded_settings(job: Job, data: Mapping[str, Any]) -> dict[str, Any]:
@@ -792,72 +543,3 @@ def _call_job(call: Callable[[Job, AblationSettings], Any], settings: AblationSe
     return call(job, settings)
 
 
-# ---- the results store -------------------------------------------------------------------------
-
-
-def _result_folders(out: Path, scenario: str, jobs: Sequence[Job] | None) -> list[Path]:
-    root = study_dir(out, scenario)
-    if jobs is None:
-        return [p.parent for p in sorted(root.glob(f"runs/*/{RESULT}")) + sorted(root.glob(f"generalization/*/{RESULT}"))]
-    folders = [Path(j.folder) for j in jobs if j.scenario == scenario]
-    return sorted(folders, key=lambda p: (p.parent.name != "runs", str(p)))
-
-
-def load_results(out: str | Path, scenario: str, jobs: Sequence[Job] | None = None) -> dict[str, Any]:
-    """The saved results of one scenario's ablation, from the files only (reports rebuild without retraining).
-
-    A result file that cannot be read is named in a warning and left out.
-
-    :param jobs: read only these jobs' folders (the grid asked for); None: every result under ``out/scenario``
-    :return: ``{"heuristic": {method: result}, "train": {method: {seed: result}},
-        "transfer": {method: {eval_scenario: {seed: result}}}, "transfer_heuristic": {method: {eval_scenario: result}}}``
-    """
-    res: dict[str, Any] = {"heuristic": {}, "train": {}, "transfer": {}, "transfer_heuristic": {}}
-    for folder in _result_folders(Path(out), scenario, jobs):
-        try:
-            data = read_result(folder)
-        except CorruptResult as exc:
-            logger.warning("warning: %s; left out of the report", exc)
-            continue
-        if data is None:
-            continue
-        job = data["job"]
-        kind, m = job.get("kind"), job.get("method")
-        if kind == "heuristic" and job.get("eval_scenario"):
-            res["transfer_heuristic"].setdefault(m, {})[job["eval_scenario"]] = data
-        elif kind == "heuristic":
-            res["heuristic"][m] = data
-        elif kind == "train":
-            res["train"].setdefault(m, {})[int(job["seed"])] = data
-        elif kind == "transfer":
-            res["transfer"].setdefault(m, {}).setdefault(job["eval_scenario"], {})[int(job["seed"])] = data
-    return res
-
-
-def recorded_configs(out: str | Path, scenario: str) -> dict[str, str]:
-    """Configuration row -> the YAML its recorded train results were made with (what ``--report-only`` reuses)."""
-    found: dict[str, str] = {}
-    for folder in _result_folders(Path(out), scenario, None):
-        try:
-            data = read_result(folder)
-        except CorruptResult:
-            continue
-        if data is None or CONFIG_MARK not in str(data["job"].get("method")):
-            continue
-        file = (data.get("settings") or {}).get("hyperparams_file")
-        if file:
-            found.setdefault(str(data["job"]["method"]), str(file))
-    return found
-
-
-def recorded_jobs(out: str | Path, scenario: str) -> list[dict[str, Any]]:
-    """The ``job`` entries of every readable result under ``out/scenario`` (what a record holds)."""
-    jobs = []
-    for folder in _result_folders(Path(out), scenario, None):
-        try:
-            data = read_result(folder)
-        except CorruptResult:
-            continue
-        if data is not None:
-            jobs.append(dict(data["job"]))
-    return jobs
