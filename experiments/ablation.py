@@ -99,15 +99,19 @@ class Args(AblationSettings):
     scenario: list[str] = field(default_factory=lambda: ["network_aware"])
     """training scenario(s), each its own study in <out>/<scenario>/ (fv_sb3.env.list_presets())"""
     methods: str = DEFAULT_METHODS
-    """comma-separated methods and groups: mappo, ippo, cppo, mappo_masked, mappo_lstm, any heuristic, the groups learned (mappo,ippo,cppo), variants (mappo_masked,mappo_lstm), heuristics (all nine), default (learned + heuristics), all; or a configuration file NAME.yml (a hyperparameter YAML with a top-level method: key), trained as its own row <method>+NAME"""
+    """comma-separated methods and groups: mappo, ippo, cppo, mappo_masked, mappo_lstm, any heuristic, the groups learned
+    (mappo,ippo,cppo), variants (mappo_masked,mappo_lstm), heuristics (all nine), default (learned + heuristics), all; or a
+    configuration file NAME.yml (a hyperparameter YAML with a top-level method: key), trained as its own row <method>+NAME"""
     policy: list[str] = field(default_factory=list)
-    """a policy of your own, package.module:Name (a class or factory called with no arguments, with obs_layout, reset(env, seed=None) and act(observations) as in fv_sb3.evaluation.heuristics), evaluated as a heuristic row named by its name attribute; repeatable"""
+    """a policy of your own, package.module:Name (a class or factory called with no arguments, with obs_layout, reset(env, seed=None)
+    and act(observations) as in fv_sb3.evaluation.heuristics), evaluated as a heuristic row named by its name attribute; repeatable"""
     seeds: str = "0-4"
     """training seeds: a range 0-4 and/or a comma list 0,1,7"""
     jobs: int = min(2, os.cpu_count() or 1)
     """worker processes, one torch thread each (0: run every job in this process); --launcher ray: the cluster's CPUs decide instead"""
     quick: bool = False
-    """smoke test: 2 seeds x 2048 env steps of mappo and ippo, 3 episodes, 3 heuristics on 5 episodes, one generalization preset, no record check (options given explicitly win)"""
+    """smoke test: 2 seeds x 2048 env steps of mappo and ippo, 3 episodes, 3 heuristics on 5 episodes, one generalization preset, no
+    record check (options given explicitly win)"""
     out: str = "runs/ablation"
     """output root: <out>/<scenario>/ gets the run folders, tables and figures (--out reports writes the committed record)"""
     compare_to: str = "reports"
@@ -115,11 +119,13 @@ class Args(AblationSettings):
     overwrite: bool = False
     """redo the jobs whose folders hold results of other settings, and rebuild statistics made with other bootstrap replications"""
     generalization: list[str] = field(default_factory=lambda: ["auto"])
-    """presets the network_aware-trained models are also evaluated on: auto (every other preset of the paper's tables, for network_aware only), none, or names (any preset)"""
+    """presets the network_aware-trained models are also evaluated on: auto (every other preset of the paper's tables, for network_aware
+    only), none, or names (any preset)"""
     bootstrap_reps: int = 2000
     """bootstrap replications of the confidence intervals"""
     report_only: bool = False
-    """rebuild the reports from the saved results of the grid asked for (methods and seeds not given: every one recorded under --out); train and evaluate nothing"""
+    """rebuild the reports from the saved results of the grid asked for (methods and seeds not given: every one recorded under --out);
+    train and evaluate nothing"""
     no_fast: bool = False
     """train with SB3's own rollout and update loops instead of the fast ones (AblationSettings.fast = False), e.g. to try a new loss"""
     no_figures: bool = False
@@ -127,13 +133,17 @@ class Args(AblationSettings):
     no_progress: bool = False
     """hide the progress bar"""
     launcher: str = "local"
-    """where the jobs run: local (this machine's worker processes, --jobs) or ray (one Ray task of one CPU per job on the cluster at --ray-address, no shared filesystem needed; pip install -e '.[ray]'; see docs/cluster.md)"""
+    """where the jobs run: local (this machine's worker processes, --jobs) or ray (one Ray task of one CPU per job on the cluster at
+    --ray-address, no shared filesystem needed; pip install -e '.[ray]'; see docs/cluster.md)"""
     ray_address: str = "auto"
-    """the cluster of --launcher ray: auto (Ray's lookup: RAY_ADDRESS, a cluster started on this machine with ray start, else a new one on this machine) or the head node's HOST:PORT"""
+    """the cluster of --launcher ray: auto (Ray's lookup: RAY_ADDRESS, a cluster started on this machine with ray start, else a new one
+    on this machine) or the head node's HOST:PORT"""
     fleet_sizes: str = ""
-    """fleet-size study: comma-separated drone counts, e.g. 4,8,16,32; each N is its own study in <out>/n<N>/<scenario>/ trained and evaluated with n_drones=N (no generalization cells, no record check); empty: the scenario's own fleet"""
+    """fleet-size study: comma-separated drone counts, e.g. 4,8,16,32; each N is its own study in <out>/n<N>/<scenario>/ trained and
+    evaluated with n_drones=N (no generalization cells, no record check); empty: the scenario's own fleet"""
     server_scaling: str | None = None
-    """edge and cloud capacity as the fleet grows (env option server_scaling): fixed (contention grows with N) or per_drone (capacity x N / 4); recorded in every job's settings (default: the preset's, fixed)"""
+    """edge and cloud capacity as the fleet grows (env option server_scaling): fixed (contention grows with N) or per_drone (capacity x
+    N / 4); recorded in every job's settings (default: the preset's, fixed)"""
 
 
 NOT_FLAGS = ("eval_seed_base", "heuristic_seed", "eval_episodes_during_training", "n_envs", "env_overrides", "configs")

@@ -53,7 +53,8 @@ from fv_sb3.marl.saved_models import ModelEnv, load_model, model_env
 @dataclass
 class Args:
     policy: str = "all"
-    """heuristic name, `all` (every heuristic), a saved model `PATH.zip`, a policy of your own `package.module:Name`, or a comma-separated list of these"""
+    """heuristic name, `all` (every heuristic), a saved model `PATH.zip`, a policy of your own `package.module:Name`, or a
+    comma-separated list of these"""
     scenario: str = "network_aware"
     """env preset to evaluate on"""
     episodes: int = 30

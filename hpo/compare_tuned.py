@@ -132,7 +132,8 @@ def to_markdown(res: dict, info: dict) -> str:
     lo, hi = r["diff_ci"]
     verdict = ("tuning **beats** the defaults on the default-reward objective (the difference's CI is above 0)" if lo > 0 else
                "tuning is **worse** than the defaults on the default-reward objective (the difference's CI is below 0)" if hi < 0 else
-               "**no significant difference**: the CI of the difference contains 0, so this study does not show that tuning beats the defaults")
+               "**no significant difference**: the CI of the difference contains 0, so this study does not show that "
+               "tuning beats the defaults")
     lines += ["", f"Verdict (episode reward under the default reward): {verdict}.", ""]
     return "\n".join(lines)
 

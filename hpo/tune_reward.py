@@ -77,9 +77,11 @@ class Args(TuneSettings):
     trials: int = 50
     """target number of finished trials of the study (alias --n-trials); a rerun continues up to it"""
     n_jobs: int = 1
-    """worker loops (each one torch thread): processes on this machine, or Ray tasks with --launcher ray; they share the study through --storage"""
+    """worker loops (each one torch thread): processes on this machine, or Ray tasks with --launcher ray; they share the study through
+    --storage"""
     storage: str | None = None
-    """Optuna storage URL; default sqlite:///<out>/study.db, which serves ONE machine only; a postgresql:// URL lets several machines share the study (required with --launcher ray on nodes of more than one address)"""
+    """Optuna storage URL; default sqlite:///<out>/study.db, which serves ONE machine only; a postgresql:// URL lets several machines
+    share the study (required with --launcher ray on nodes of more than one address)"""
     study_name: str | None = None
     """study name; default <method>_<scenario>_<objective>_v3 (mo for --multi-objective, _quick appended with --quick)"""
     sampler: str = "tpe"
@@ -99,9 +101,11 @@ class Args(TuneSettings):
     no_tensorboard: bool = False
     """do not write TensorBoard events of the trial runs"""
     launcher: str = "local"
-    """where the worker loops run: local (processes of this machine) or ray (Ray tasks of one CPU on the cluster at --ray-address; pip install -e '.[ray]'; see docs/cluster.md)"""
+    """where the worker loops run: local (processes of this machine) or ray (Ray tasks of one CPU on the cluster at --ray-address; pip
+    install -e '.[ray]'; see docs/cluster.md)"""
     ray_address: str = "auto"
-    """the cluster of --launcher ray: auto (Ray's lookup: RAY_ADDRESS, a cluster started on this machine with ray start, else a new one on this machine) or the head node's HOST:PORT"""
+    """the cluster of --launcher ray: auto (Ray's lookup: RAY_ADDRESS, a cluster started on this machine with ray start, else a new one
+    on this machine) or the head node's HOST:PORT"""
 
 
 NOT_FLAGS = ("tune_reward", "tune_ppo", "tensorboard")

@@ -37,7 +37,8 @@ def _import_graph() -> dict[str, set[str]]:
 
 def test_model_loading_lives_in_one_module_that_train_and_deploy_share():
     graph = _import_graph()
-    assert "fv_sb3.marl.saved_models" in graph["fv_sb3.training.session"] and "fv_sb3.marl.saved_models" in graph["fv_sb3.deploy.model_policy"]
+    assert "fv_sb3.marl.saved_models" in graph["fv_sb3.training.session"]
+    assert "fv_sb3.marl.saved_models" in graph["fv_sb3.deploy.model_policy"]
     assert "fv_sb3.training.session" not in graph["fv_sb3.deploy.model_policy"]
     import fv_sb3.deploy.model_policy
     import fv_sb3.marl.saved_models

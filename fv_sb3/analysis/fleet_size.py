@@ -76,7 +76,8 @@ def _order(methods: Sequence[str]) -> list[str]:
 
 
 def _check_fleet(data: Mapping[str, Any], n: int, where: Path) -> None:
-    got = (data.get("settings") or {}).get("env_overrides", {}).get("n_drones", (data.get("kpis") or {}).get("env_overrides", {}).get("n_drones"))
+    recorded = (data.get("kpis") or {}).get("env_overrides", {}).get("n_drones")
+    got = (data.get("settings") or {}).get("env_overrides", {}).get("n_drones", recorded)
     if got != n:
         raise FleetReportError(f"{where}: a result of n_drones={got!r} in the study of N={n}; "
                                "rebuild that study with experiments/ablation.py --fleet-sizes")
@@ -144,7 +145,9 @@ def _cell(row: Mapping[str, Any] | None, key: str, fmt: str, seeds: int = 0) -> 
     return text + (f" ({row['seeds']} seeds)" if row["kind"] == "learned" and row["seeds"] < seeds else "")
 
 
-def fleet_curves(src: str | Path, scenario: str, methods: Sequence[str]) -> dict[tuple[str, int], tuple[list[int], list[float], list[float]]]:
+def fleet_curves(
+    src: str | Path, scenario: str, methods: Sequence[str]
+) -> dict[tuple[str, int], tuple[list[int], list[float], list[float]]]:
     """(method, N) -> (env steps, reward per drone, completion %) of the held-out learning curve, mean over the
     seeds whose job finished (an interrupted run's partial curve is left out, as its KPIs are)."""
     out = {}

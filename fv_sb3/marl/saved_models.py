@@ -1,7 +1,8 @@
 """Saved models of FieldVision training: which classes each method uses, loading, and what a model knows.
 
 :data:`METHOD_CLASSES` maps each method to its algorithm class, its policy class and the policy's CTDE
-mode (:data:`FAST_CLASSES`: the fast path's algorithm classes); :func:`load_model` loads any model saved by :func:`fv_sb3.training.session.train` (checking the file
+mode (:data:`FAST_CLASSES`: the fast path's algorithm classes); :func:`load_model` loads any model saved by
+:func:`fv_sb3.training.session.train` (checking the file
 first: a bad file raises :class:`ModelFileError` naming the file and what is wrong).
 
 A model saved by training carries its env settings as attributes (saved in the zip's ``data``):
@@ -168,6 +169,7 @@ def policies_method(policy: Any) -> str:
 
 
 __all__ = [
-    "DECENTRALIZED", "FAST_CLASSES", "METHODS", "METHOD_CLASSES", "algorithm_class", "ModelEnv", "ModelFileError", "evaluation_overrides", "load_model",
-    "method_of_data", "model_env", "obs_layout_of", "policies_method", "read_model_data",
+    "DECENTRALIZED", "FAST_CLASSES", "METHODS", "METHOD_CLASSES", "algorithm_class", "ModelEnv", "ModelFileError",
+    "evaluation_overrides", "load_model", "method_of_data", "model_env", "obs_layout_of", "policies_method",
+    "read_model_data",
 ]

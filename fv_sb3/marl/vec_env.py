@@ -33,7 +33,8 @@ either (``tests/test_vec_env.py`` checks it for MAPPO over several episode ends)
 - ``"native"`` (default): a thin loop over the copies, written for this env (about 2x less overhead
   per step than SuperSuit, see ``benchmarks/train_throughput.py``).
 - ``"supersuit"``: SuperSuit's ``pettingzoo_env_to_vec_env_v1`` + ``concat_vec_envs_v1`` (in-process,
-  gymnasium base class) adapted to SB3 (its Gymnasium-style reset, agent-major slots, terminal observations and VecMonitor). Each copy is wrapped in
+  gymnasium base class) adapted to SB3 (its Gymnasium-style reset, agent-major slots, terminal observations and VecMonitor). Each copy
+  is wrapped in
   :class:`TrainEpisodeSeeds` before SuperSuit, so its automatic resets (``reset(seed=None)``) take
   the next training episode seed, as the native backend's resets do. The infos differ in one way:
   on an episode's last step SuperSuit merges the next episode's reset info (its ``action_mask``)

@@ -605,7 +605,8 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
             result["model_path"] = str(run_dir / FINAL_MODEL)
             if cfg.final_eval:
                 fe = evaluate_model(model, cfg.scenario, cfg.eval_episodes, cfg.eval_seed_base, cfg.env_overrides)
-                result["final_eval"] = {k: v for k, v in fe.items() if not isinstance(v, (list, dict)) or k in ("actions", "decision_actions")}
+                result["final_eval"] = {k: v for k, v in fe.items()
+                                        if not isinstance(v, (list, dict)) or k in ("actions", "decision_actions")}
         else:
             result["env_steps"] = int(model.num_timesteps // n_agents)
         write_result(run_dir, result)

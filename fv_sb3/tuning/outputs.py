@@ -161,7 +161,8 @@ def _summary(study: optuna.Study, s: TuneSettings, info: Mapping[str, Any], stat
     if inv:
         lines += ["## Runs of this study", "", "| started | command | trials run | wall-clock (s) | interrupted |", "|-|-|-|-|-|"]
         for r in inv:
-            lines.append(f"| {r.get('started')} | `{r.get('command')}` | {r.get('ran')} | {r.get('wall_s', 0):.0f} | {r.get('interrupted')} |")
+            lines.append(f"| {r.get('started')} | `{r.get('command')}` | {r.get('ran')} | {r.get('wall_s', 0):.0f} "
+                         f"| {r.get('interrupted')} |")
         lines.append("")
     lines += ["## Trials", "", "| state | count |", "|-|-|"] + [f"| {k} | {v} |" for k, v in states.items() if v] + [""]
     complete = _complete(study)

@@ -2,7 +2,8 @@
 
 A SQLite file by default (embedded: nothing to start; it serves the processes of ONE machine only),
 any SQLAlchemy URL otherwise (PostgreSQL lets several machines share one study; on a Ray cluster whose
-nodes have more than one IP address a SQLite storage is refused, :func:`cluster_storage_problem`). :func:`make_storage` gives an :class:`optuna.storages.RDBStorage`
+nodes have more than one IP address a SQLite storage is refused, :func:`cluster_storage_problem`). :func:`make_storage` gives an
+:class:`optuna.storages.RDBStorage`
 with a 60 s lock timeout and a heartbeat, so that a trial whose process died is marked failed.
 :func:`create_study` retries the schema race of several processes creating a new database at once.
 """
@@ -22,8 +23,8 @@ import sqlalchemy.exc
 from sqlalchemy.engine import make_url
 
 __all__ = [
-    "CLUSTER_STORAGE_ALLOWED", "STORAGE_ALLOWED", "cluster_storage_problem", "StorageError", "create_study", "default_storage", "make_storage", "normalize_url",
-    "shown_url", "storage_problem",
+    "CLUSTER_STORAGE_ALLOWED", "STORAGE_ALLOWED", "cluster_storage_problem", "StorageError", "create_study",
+    "default_storage", "make_storage", "normalize_url", "shown_url", "storage_problem",
 ]
 
 STORAGE_ALLOWED = ("sqlite:///path/study.db (a file; its folder is created) or the URL of a reachable server, "

@@ -279,13 +279,14 @@ def run_study(spec: StudySpec, n_jobs: int = 1, objective_factory: ObjectiveFact
 
     The study (and a new database's schema) is created here, once, before any worker starts; trials
     left RUNNING by a worker that is gone are marked FAIL first (:func:`fail_lost_trials`), and a new
-    study gets the paper's defaults as trial 0 (enqueued again if that trial was lost or interrupted). With ``n_jobs == 1`` the trials run in this process.
+    study gets the paper's defaults as trial 0 (enqueued again if that trial was lost or interrupted). With ``n_jobs ==
+    1`` the trials run in this process.
 
     :param objective_factory: builds each worker's objective from ``spec.settings`` (default
         :class:`Objective`); it must be picklable when ``n_jobs > 1``
     :param launcher: runs the ``n_jobs`` worker loops instead of this machine's processes (e.g. as Ray tasks)
-    :return: ``{"ran": trials this run finished (other runs may share the study), "finished": finished trials, "wall_s", "interrupted", "shares",
-        "worker_errors", "lost": numbers of the trials marked FAIL at start}``
+    :return: ``{"ran": trials this run finished (other runs may share the study), "finished": finished trials,
+        "wall_s", "interrupted", "shares", "worker_errors", "lost": numbers of the trials marked FAIL at start}``
     """
     study = _load_for_worker(spec, 0)
     lost = fail_lost_trials(study)

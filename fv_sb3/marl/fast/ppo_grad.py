@@ -15,7 +15,8 @@ and d loss / d values, computed with the backward formulas of torch's ``derivati
 order the autograd engine sums them. The gradients are the same floats as
 ``torch.autograd.grad(loss, (raw, values))``: ``tests/test_fast.py`` checks it on many minibatches,
 and a whole training run against stock SB3. It saves autograd's graph bookkeeping, about a third of
-the loss's cost on small minibatches (``python benchmarks/train_ab.py manual_loss``). :class:`PPOLossGrad` is its Python front end; :mod:`fv_sb3.marl.fast.scripted` runs the
+the loss's cost on small minibatches (``python benchmarks/train_ab.py manual_loss``). :class:`PPOLossGrad` is its Python front end;
+:mod:`fv_sb3.marl.fast.scripted` runs the
 same function in TorchScript.
 """
 
