@@ -193,3 +193,43 @@ def test_the_drone_actor_module_loads_numpy_and_not_torch():
             "heavy = sorted(m for m in ('torch', 'stable_baselines3', 'gymnasium', 'pettingzoo') if m in sys.modules); "
             "assert not heavy, heavy")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=PACKAGE.parent, timeout=60)
+
+
+# ---- the README's layout table is the tree ---------------------------------------------------------------
+
+
+def test_the_readme_layout_table_names_every_room_and_root_module_and_nothing_that_is_not_there():
+    readme = (PACKAGE.parent / "README.md").read_text()
+    table = readme[readme.index("## Layout"):readme.index("## Documentation")]
+    rows = [line for line in table.splitlines() if line.startswith("| `")]
+    named: set[str] = set()
+    for row in rows:
+        first, holds = row.split("|")[1], row.split("|")[2]
+        paths = [p for p in first.split("`")[1::2]]
+        base = paths[0].rsplit("/", 1)[0] if not paths[0].endswith("/") else paths[0].rstrip("/")
+        for i, p in enumerate(paths):
+            full = p.rstrip("/") if i == 0 or "/" in p else f"{base}/{p}".rstrip("/")
+            named.add(full)
+        if paths[0].startswith("fv_sb3/") and paths[0].endswith("/"):  # a room: the files it names are there
+            named |= {f"{paths[0]}{f}".rstrip("/") for f in holds.split("`")[1::2] if f.endswith((".py", "/"))}
+    missing_on_disk = sorted(p for p in named if not (PACKAGE.parent / p).exists())
+    assert not missing_on_disk, f"the README's layout table names what is not in the tree: {missing_on_disk}"
+    rooms = {f"fv_sb3/{p.name}" for p in PACKAGE.iterdir() if p.is_dir() and not p.name.startswith(("_", "."))}
+    root = {f"fv_sb3/{p.name}" for p in PACKAGE.glob("*.py") if p.name != "__init__.py"}
+    assert not (rooms | root) - named, f"the README's layout table leaves out {sorted((rooms | root) - named)}"
+    for room in rooms - {"fv_sb3/data"}:
+        files = {f"{room}/{p.name}" for p in (PACKAGE.parent / room).iterdir()
+                 if (p.suffix == ".py" and p.name != "__init__.py") or (p.is_dir() and (p / "__init__.py").exists())}
+        assert not {f.removesuffix("/") for f in files} - named, f"{room}: the table leaves out {sorted(files - named)}"
+
+
+def test_the_api_page_lists_every_public_name_under_its_module():
+    api = (PACKAGE.parent / "docs" / "api.md").read_text()
+    sections = {s.split("`", 2)[1]: s for s in api.split("\n## ")[1:]}
+    missing = []
+    for module, path in MODULES.items():
+        tree = ast.parse(path.read_text())
+        for node in tree.body:
+            if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "__all__" for t in node.targets):
+                missing += [f"{module}.{n}" for n in ast.literal_eval(node.value) if f"- `{n}`" not in sections.get(module, "")]
+    assert not missing, f"docs/api.md leaves out {missing}"
