@@ -16,6 +16,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from fv_sb3.cli import settings_from
+from fv_sb3.commands import ablation as cmd
 from fv_sb3.env import list_presets
 from fv_sb3.evaluation.heuristics import HEURISTICS
 from fv_sb3.io import atomic_write_json
@@ -239,20 +241,19 @@ def test_the_committed_record_derives_the_default_settings():
 def test_no_fast_reaches_every_training_job(tmp_path, monkeypatch):
     seen = []
     monkeypatch.setattr(grid, "train", lambda cfg, **kw: seen.append(cfg.fast) or {"status": "interrupted"})
-    mod = _script()
-    args = mod.parse_args(["--no-fast", "--methods", "mappo"])
-    st = mod.settings_from(AblationSettings, args)
-    assert args.fast is False and st.fast is False and mod.parse_args([]).fast is True
+    args = cmd.parse_args(["--no-fast", "--methods", "mappo"])
+    st = settings_from(AblationSettings, args)
+    assert args.fast is False and st.fast is False and cmd.parse_args([]).fast is True
     job = build_grid(tmp_path, ["network_aware"], ["mappo"], [0])[0]
     run_job(job, st)
     assert seen == [False]
     assert grid.job_settings(job, st)["fast"] is False
 
 
-@pytest.mark.parametrize("key", sorted(_script().QUICK))
+@pytest.mark.parametrize("key", sorted(cmd.QUICK))
 def test_an_explicit_option_wins_over_quick(key):
     """Every option --quick presets, given explicitly (even with its default value), is kept."""
-    mod = _script()
+    mod = cmd
     default = getattr(mod.Args(), key)
     given = default if default is not None else 200_000  # env_steps: None means the YAML's, 200000
     values = [str(v) for v in given] if isinstance(given, list) else [str(given)]
@@ -297,7 +298,7 @@ def test_bad_options_are_refused_before_any_work(argv, message, tmp_path, capsys
 
 
 def test_method_groups_and_seed_ranges():
-    mod = _script()
+    mod = cmd
     assert mod.parse_methods("default")[0][:3] == ["mappo", "ippo", "cppo"]
     assert "mappo_lstm" in mod.parse_methods("all")[0] and "mappo_lstm" not in mod.parse_methods("default")[0]
     assert mod.parse_methods("mappo,learned") == (["mappo", "ippo", "cppo"], {})

@@ -15,6 +15,7 @@ from pettingzoo.test import parallel_api_test
 from tuning_fakes import load_script
 
 from fv_sb3.analysis.fleet_size import KPIS, build_fleet_report, fleet_rows
+from fv_sb3.commands.ablation import parse_fleet_sizes
 from fv_sb3.env import ConfigError, list_presets, make_config, parallel_env
 from fv_sb3.env.config import REFERENCE_FLEET
 from fv_sb3.env.layout import ctde_obs_dim
@@ -119,7 +120,7 @@ def test_mappo_and_ippo_train_and_evaluate_at_32_drones(method, obs_dim, tmp_pat
 
 @pytest.mark.parametrize("spec, sizes", [("4,8,16,32", [4, 8, 16, 32]), ("8, 4,8", [8, 4]), ("", []), ("32", [32])])
 def test_fleet_sizes_parse(spec, sizes):
-    assert load_script("experiments/ablation.py").parse_fleet_sizes(spec) == sizes
+    assert parse_fleet_sizes(spec) == sizes
 
 
 @pytest.mark.parametrize("argv, words", [

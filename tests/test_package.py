@@ -113,10 +113,12 @@ ROOMS: dict[str, set[str]] = {
     "launch": {"env", "marl", "evaluation", "deploy", "training", "study", "tuning"},
     "dashboards": {"env", "marl", "evaluation", "deploy", "training", "study", "analysis", "tuning"},
     "data": {"env"},
+    "commands": {"env", "marl", "evaluation", "deploy", "training", "study", "analysis", "tuning"},
 }
 """Room -> the rooms it may import (every room may import the root modules). The direction:
 ``env`` <- ``evaluation``, ``marl`` <- ``deploy`` <- ``training`` <- ``tuning``, ``study`` <- ``analysis``,
-``launch``; ``dashboards`` (TensorBoard views) reads training, analysis and tuning."""
+``launch``; ``dashboards`` (TensorBoard views) reads training, analysis and tuning; ``commands`` (the
+scripts' logic) reads every room but ``launch``, and no room reads it."""
 DASHBOARDS_READ_BY = {"training", "analysis", "tuning"}
 """The only rooms that may import ``dashboards`` (the training callbacks, the study's reports, tuning's hooks)."""
 
@@ -211,7 +213,8 @@ def test_the_readme_layout_table_names_every_room_and_root_module_and_nothing_th
             full = p.rstrip("/") if i == 0 or "/" in p else f"{base}/{p}".rstrip("/")
             named.add(full)
         if paths[0].startswith("fv_sb3/") and paths[0].endswith("/"):  # a room: the files it names are there
-            named |= {f"{paths[0]}{f}".rstrip("/") for f in holds.split("`")[1::2] if f.endswith((".py", "/"))}
+            named |= {f"{paths[0]}{f}".rstrip("/") for f in holds.split("`")[1::2]
+                      if f.endswith((".py", "/")) and "/" not in f.rstrip("/")}
     missing_on_disk = sorted(p for p in named if not (PACKAGE.parent / p).exists())
     assert not missing_on_disk, f"the README's layout table names what is not in the tree: {missing_on_disk}"
     rooms = {f"fv_sb3/{p.name}" for p in PACKAGE.iterdir() if p.is_dir() and not p.name.startswith(("_", "."))}
