@@ -413,30 +413,52 @@ class FieldVisionEnv(ParallelEnv):
         return self._play(valid)
 
     def _play(self, acts: list[int]) -> tuple[np.ndarray, list[float], bool, bool, list[dict[str, Any]]]:
-        """One step of the simulation from valid actions (:meth:`step_lists`' result)."""
-        cfg, n = self.config, self.n_drones
+        """One step of the simulation from valid actions (:meth:`step_lists`' result), phase by phase."""
+        n = self.n_drones
         t = self.t = self.t + 1
         self._last_acts = acts  # for render()
         conn = self._link_state(t)
-        compute_mode, wallclock = self._compute_mode, self._wallclock
-        w = self._w
         rew = [0.0] * n
         done_now: list[list[float]] = [[] for _ in range(n)]
         failed = [0] * n
         n_done_before, n_lost_before = self._n_done, self._n_lost
+        self._release_streamed(t)  # 1. streamed chunks arrive
+        self._apply_actions(acts, t, conn, rew, done_now)  # 2. each drone's action, in agent order
+        if self._n_uploads[0] or self._n_uploads[1]:  # 3. uploads advance, including those started this step
+            self._advance_uploads(t, conn, rew, done_now, failed)
+        self._advance_compute(t, done_now)  # 4. compute advances
+        # 5. queue deadlines tick down: evaluated lazily from each chunk's tick_start
+        self._penalize(rew)  # 6. per-drone penalties, then mission bonuses and misses
+        if self._n_done != n_done_before or self._n_lost != n_lost_before or t >= self._next_deadline:
+            self._score_tasks(t, rew)
+        terminated = self._mission_over()
+        truncated = (not terminated) and t >= self.config.max_steps
+        self._step_rewards.append(rew)
+        rows = self._observe_rows()
+        infos = [
+            {"reward": r, "completed": len(d), "latencies": d, "failed_transfers": f, "action_mask": m}
+            for r, d, f, m in zip(rew, done_now, failed, self._last_masks)
+        ]
+        if terminated or truncated:
+            self._end_episode(infos)
+        return rows, rew, terminated, truncated, infos
 
-        # 1. streamed chunks arrive
-        if t >= self._next_arrival:
-            nxt = _NEVER
-            for i in range(n):
-                pend = self._pending[i]
-                while pend and pend[0].arrival_t <= t:
-                    self._queues[i].append(pend.popleft())
-                if pend and pend[0].arrival_t < nxt:
-                    nxt = pend[0].arrival_t
-            self._next_arrival = nxt
+    def _release_streamed(self, t: int) -> None:
+        """Phase 1: the streamed chunks due by step ``t`` join their drone's queue."""
+        if t < self._next_arrival:
+            return
+        nxt = _NEVER
+        for i in range(self.n_drones):
+            pend = self._pending[i]
+            while pend and pend[0].arrival_t <= t:
+                self._queues[i].append(pend.popleft())
+            if pend and pend[0].arrival_t < nxt:
+                nxt = pend[0].arrival_t
+        self._next_arrival = nxt
 
-        # 2. each drone's action applies to the head of its queue, in agent order
+    def _apply_actions(self, acts: list[int], t: int, conn: Any, rew: list[float], done_now: list[list[float]]) -> None:
+        """Phase 2: each drone's action applies to the head of its queue, in agent order."""
+        cfg, compute_mode, wallclock = self.config, self._compute_mode, self._wallclock
         edge, cloud, drones, battery = self._edge, self._cloud, self._drones, self._battery
         edge_refuses = self._edge_busy[t]
         act_counts, dec_counts = self._act_counts, self._dec_counts
@@ -473,75 +495,73 @@ class FieldVisionEnv(ParallelEnv):
                 else:
                     rew[i] -= cfg.penalty_invalid
 
-        # 3. uploads advance, including those started this step
-        if self._n_uploads[0] or self._n_uploads[1]:
-            self._advance_uploads(t, conn, rew, done_now, failed)
-
-        # 4. compute advances
-        for i, node in enumerate(drones):
+    def _advance_compute(self, t: int, done_now: list[list[float]]) -> None:
+        """Phase 4: every node with work computes; a drone's battery drains with what it computed."""
+        compute_mode, wallclock, battery = self._compute_mode, self._wallclock, self._battery
+        for i, node in enumerate(self._drones):
             if node.load > 0.0:
                 mb = self._compute(node, t, done_now, wallclock) if compute_mode else self._compute_bulk(node)
                 battery[i] = max(0.0, battery[i] - node.drain * mb)
-        for node in (edge, cloud):
+        for node in (self._edge, self._cloud):
             if node.load > 0.0:
                 if compute_mode:
                     self._compute(node, t, done_now, wallclock)
                 else:
                     self._compute_bulk(node)
 
-        # 5. queue deadlines tick down: evaluated lazily from each chunk's tick_start
-
-        # 6. per-drone penalties, then mission bonuses and misses
-        bmin, w_queue, w_battery = cfg.battery_min, w["queue"], w["battery"]
-        for i, (q, b) in enumerate(zip(self._queues, battery)):
+    def _penalize(self, rew: list[float]) -> None:
+        """Phase 6a: each drone's queue and battery penalties, and the empty-battery penalty."""
+        w = self._w
+        bmin, w_queue, w_battery = self.config.battery_min, w["queue"], w["battery"]
+        for i, (q, b) in enumerate(zip(self._queues, self._battery)):
             rew[i] -= w_queue * len(q) + w_battery * (1.0 - b)
             if b <= bmin:
                 rew[i] -= w["empty"]
-        if self._n_done != n_done_before or self._n_lost != n_lost_before or t >= self._next_deadline:
-            team = 0.0
-            nxt = _NEVER
-            for task in self._tasks:
-                if not task.finished and not task.lost and task.done >= task.n_chunks:
-                    task.finished = True
-                    team += w["bonus"]
-                if not task.missed and not task.finished:
-                    if t >= task.deadline_t:
-                        task.missed = True
-                        team -= w["miss"]
-                    elif task.deadline_t < nxt:
-                        nxt = task.deadline_t
-            self._next_deadline = nxt
-            if team:
-                for i in range(n):
-                    rew[i] += team
 
+    def _score_tasks(self, t: int, rew: list[float]) -> None:
+        """Phase 6b: the team's bonus for each task finished and penalty for each task missed at step ``t``."""
+        w = self._w
+        team = 0.0
+        nxt = _NEVER
+        for task in self._tasks:
+            if not task.finished and not task.lost and task.done >= task.n_chunks:
+                task.finished = True
+                team += w["bonus"]
+            if not task.missed and not task.finished:
+                if t >= task.deadline_t:
+                    task.missed = True
+                    team -= w["miss"]
+                elif task.deadline_t < nxt:
+                    nxt = task.deadline_t
+        self._next_deadline = nxt
+        if team:
+            for i in range(self.n_drones):
+                rew[i] += team
+
+    def _mission_over(self) -> bool:
+        """Nothing left to upload, queue, stream or (with compute modelled) compute."""
         terminated = not (self._n_uploads[0] or self._n_uploads[1]) and not any(self._queues) and not any(self._pending)
-        if terminated and compute_mode:
-            terminated = all(nd.load <= 0.0 for nd in drones) and edge.load <= 0.0 and cloud.load <= 0.0
-        truncated = (not terminated) and t >= cfg.max_steps
+        if terminated and self._compute_mode:
+            terminated = all(nd.load <= 0.0 for nd in self._drones) and self._edge.load <= 0.0 and self._cloud.load <= 0.0
+        return terminated
 
-        self._step_rewards.append(rew)
-        rows = self._observe_rows()
-        infos = [
-            {"reward": r, "completed": len(d), "latencies": d, "failed_transfers": f, "action_mask": m}
-            for r, d, f, m in zip(rew, done_now, failed, self._last_masks)
-        ]
-        if terminated or truncated:
-            episode = self._episode_kpis()
-            drone_reward = [0.0] * n
-            for r in self._step_rewards:
-                for i in range(n):
-                    drone_reward[i] += r[i]
-            for i, info in enumerate(infos):
-                info["episode"] = episode
-                info["drone"] = {
-                    "reward": drone_reward[i],
-                    "completed": self._drone_done[i],
-                    "lost": self._drone_lost[i],
-                    "battery": battery[i],
-                }
-            self.agents = []
-        return rows, rew, terminated, truncated, infos
+    def _end_episode(self, infos: list[dict[str, Any]]) -> None:
+        """The last step: every info gets the episode's KPIs and its drone's totals; no agent is left."""
+        episode = self._episode_kpis()
+        n = self.n_drones
+        drone_reward = [0.0] * n
+        for r in self._step_rewards:
+            for i in range(n):
+                drone_reward[i] += r[i]
+        for i, info in enumerate(infos):
+            info["episode"] = episode
+            info["drone"] = {
+                "reward": drone_reward[i],
+                "completed": self._drone_done[i],
+                "lost": self._drone_lost[i],
+                "battery": self._battery[i],
+            }
+        self.agents = []
 
     def _not_running(self, method: str) -> RuntimeError:
         """The error of a call that needs a running episode: before reset, after the end, after close."""

@@ -498,19 +498,7 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
     run_dir = Path(str(cfg.run_dir))
     n_envs = int(cfg.n_envs or hp.n_envs)
     state = start[1] if start is not None else None
-    if state is None:
-        write_config(run_dir, dataclasses.asdict(cfg), dataclasses.asdict(hp))
-        append_command(run_dir, command)
-        write_versions(run_dir)
-        for name in (EVAL_CSV, BEST_MODEL, BEST_MODEL_JSON):  # a previous attempt's, if any
-            with contextlib.suppress(FileNotFoundError):
-                (run_dir / name).unlink()
-    else:
-        _check_versions(run_dir)
-        write_config(run_dir, dataclasses.asdict(cfg), dataclasses.asdict(hp))
-        append_command(run_dir, command)
-        _restore_run_files(run_dir, state, cfg.eval_freq > 0)
-
+    _prepare_run_dir(run_dir, cfg, hp, state, command)
     env = make_vec_env(cfg.scenario, n_envs=n_envs, seed=cfg.seed, reward_mode=str(cfg.reward_mode),
                        env_overrides=cfg.env_overrides, backend=cfg.backend)
     t0 = time.perf_counter()
@@ -554,68 +542,105 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
 
         checkpoints = RolloutCheckpoints(run_dir, cfg.checkpoint_freq * n_agents, n_agents, run_state, interrupt)
         if state is not None:
-            set_model_state(model, state["model"])
-            set_vec_env_state(env, state["vec_env"])
-            kpi.set_state(state["callbacks"]["kpi"])
-            if held_out is not None and state["callbacks"]["eval"] is not None:
-                held_out.set_state(state["callbacks"]["eval"])
-            checkpoints.set_state(state["callbacks"]["checkpoints"])
-            run_logger.iteration_offset = checkpoints.iterations
+            _restore_callbacks(model, env, state, kpi, held_out, checkpoints, run_logger)
         cbs: list[Any] = [kpi, *([held_out] if held_out else []), checkpoints]
         done = int(model.num_timesteps) if state is not None else 0
         if cfg.progress_bar:
             end = planned_env_steps(done, total, model.n_steps * env.num_envs, n_agents)
             cbs.append(EnvStepsProgressBar(done // n_agents, end, n_envs))
         cbs.extend(callbacks or [])
-        status = "finished"
         if state is not None:
             set_rng_state(state["rng"], model)  # last: loading the model reseeded every generator
-        try:
-            try:
-                with interrupt.installed():
-                    model.learn(max(0, total - done), callback=CallbackList(cbs), reset_num_timesteps=state is None)
-            finally:
-                for cb in cbs:  # after an interruption learn() has not ended its callbacks
-                    if isinstance(cb, EnvStepsProgressBar):
-                        cb.close()
-        except StopAtCheckpoint as stop:
-            status = "interrupted"
-            print(f"interrupted: checkpoint {stop.path} ({model.num_timesteps // n_agents} env steps); "
-                  f"continue with: python experiments/train.py --resume --run-dir {run_dir}", file=sys.stderr)
-        except KeyboardInterrupt:
-            status = "interrupted"
-            newest = list_checkpoints(run_dir)
-            where = f"its newest checkpoint is {newest[-1][1]}" if newest else "it has no checkpoint yet"
-            print(f"\ninterrupted at once: {where}", file=sys.stderr)
+        status = _learn(model, max(0, total - done), cbs, interrupt, state is None, run_dir, n_agents)
         wall = time.perf_counter() - t0
-        result: dict[str, Any] = {
-            "run_dir": str(run_dir),
-            "method": cfg.method,
-            "scenario": cfg.scenario,
-            "seed": cfg.seed,
-            "status": status,
-            "timesteps": int(model.num_timesteps),
-            "env_steps": int(model.num_timesteps // n_agents),
-            "wall_s": wall,
-        }
-        if start is not None:
-            result["resumed_from"] = int(state["env_steps"]) if state else 0
-        if status == "finished":
-            save_checkpoint(run_dir / FINAL_MODEL, model, run_state())  # carries the run's state: extendable
-            result["model_path"] = str(run_dir / FINAL_MODEL)
-            if cfg.final_eval:
-                fe = evaluate_model(model, cfg.scenario, cfg.eval_episodes, cfg.eval_seed_base, cfg.env_overrides)
-                result["final_eval"] = {k: v for k, v in fe.items()
-                                        if not isinstance(v, (list, dict)) or k in ("actions", "decision_actions")}
-        else:
-            result["env_steps"] = int(model.num_timesteps // n_agents)
-        write_result(run_dir, result)
-        result["model"] = model
-        return result
+        return _session_result(cfg, run_dir, model, status, n_agents, start, wall, run_state)
     finally:
         if logger is not None:
             logger.close()
         env.close()
+
+
+def _prepare_run_dir(run_dir: Path, cfg: TrainConfig, hp: Hyperparams, state: Mapping[str, Any] | None,
+                     command: list[str]) -> None:
+    """The run folder's files before learning: written fresh for a new run, restored to the checkpoint for a
+    resumed one."""
+    if state is None:
+        write_config(run_dir, dataclasses.asdict(cfg), dataclasses.asdict(hp))
+        append_command(run_dir, command)
+        write_versions(run_dir)
+        for name in (EVAL_CSV, BEST_MODEL, BEST_MODEL_JSON):  # a previous attempt's, if any
+            with contextlib.suppress(FileNotFoundError):
+                (run_dir / name).unlink()
+    else:
+        _check_versions(run_dir)
+        write_config(run_dir, dataclasses.asdict(cfg), dataclasses.asdict(hp))
+        append_command(run_dir, command)
+        _restore_run_files(run_dir, state, cfg.eval_freq > 0)
+
+
+def _restore_callbacks(model: Any, env: Any, state: Mapping[str, Any], kpi: Any, held_out: Any, checkpoints: Any,
+                       run_logger: RunLogger) -> None:
+    """A resumed session's model, VecEnv and callbacks as they were at the checkpoint (random states apart)."""
+    set_model_state(model, state["model"])
+    set_vec_env_state(env, state["vec_env"])
+    kpi.set_state(state["callbacks"]["kpi"])
+    if held_out is not None and state["callbacks"]["eval"] is not None:
+        held_out.set_state(state["callbacks"]["eval"])
+    checkpoints.set_state(state["callbacks"]["checkpoints"])
+    run_logger.iteration_offset = checkpoints.iterations
+
+
+def _learn(model: Any, timesteps: int, cbs: list[Any], interrupt: DeferredInterrupt, fresh: bool, run_dir: Path,
+           n_agents: int) -> str:
+    """``model.learn`` for ``timesteps`` more; ``finished``, or ``interrupted`` (Ctrl-C; the message says where)."""
+    try:
+        try:
+            with interrupt.installed():
+                model.learn(timesteps, callback=CallbackList(cbs), reset_num_timesteps=fresh)
+        finally:
+            for cb in cbs:  # after an interruption learn() has not ended its callbacks
+                if isinstance(cb, EnvStepsProgressBar):
+                    cb.close()
+    except StopAtCheckpoint as stop:
+        print(f"interrupted: checkpoint {stop.path} ({model.num_timesteps // n_agents} env steps); "
+              f"continue with: python experiments/train.py --resume --run-dir {run_dir}", file=sys.stderr)
+        return "interrupted"
+    except KeyboardInterrupt:
+        newest = list_checkpoints(run_dir)
+        where = f"its newest checkpoint is {newest[-1][1]}" if newest else "it has no checkpoint yet"
+        print(f"\ninterrupted at once: {where}", file=sys.stderr)
+        return "interrupted"
+    return "finished"
+
+
+def _session_result(cfg: TrainConfig, run_dir: Path, model: Any, status: str, n_agents: int,
+                    start: tuple[Path, dict[str, Any]] | None, wall: float, run_state: Any) -> dict[str, Any]:
+    """The session's ``result.json`` (written) and its result; a finished run saves its final model first."""
+    state = start[1] if start is not None else None
+    result: dict[str, Any] = {
+        "run_dir": str(run_dir),
+        "method": cfg.method,
+        "scenario": cfg.scenario,
+        "seed": cfg.seed,
+        "status": status,
+        "timesteps": int(model.num_timesteps),
+        "env_steps": int(model.num_timesteps // n_agents),
+        "wall_s": wall,
+    }
+    if start is not None:
+        result["resumed_from"] = int(state["env_steps"]) if state else 0
+    if status == "finished":
+        save_checkpoint(run_dir / FINAL_MODEL, model, run_state())  # carries the run's state: extendable
+        result["model_path"] = str(run_dir / FINAL_MODEL)
+        if cfg.final_eval:
+            fe = evaluate_model(model, cfg.scenario, cfg.eval_episodes, cfg.eval_seed_base, cfg.env_overrides)
+            result["final_eval"] = {k: v for k, v in fe.items()
+                                    if not isinstance(v, (list, dict)) or k in ("actions", "decision_actions")}
+    else:
+        result["env_steps"] = int(model.num_timesteps // n_agents)
+    write_result(run_dir, result)
+    result["model"] = model
+    return result
 
 
 def _restore_run_files(run_dir: Path, state: Mapping[str, Any], evaluating: bool) -> None:

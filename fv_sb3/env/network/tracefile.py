@@ -19,6 +19,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -96,27 +97,11 @@ def _parse(p: Path, where: str) -> TraceData:
             continue
         fields = [f.strip() for f in s.split(",")]
         if header is None:
-            missing = [c for c in COLUMNS if c not in fields]
-            if missing:
-                raise fail(number, f"header {s!r} lacks column(s) {', '.join(missing)}: "
-                                   f"the header must name {','.join(COLUMNS)}")
-            twice = sorted({f for f in fields if fields.count(f) > 1})
-            if twice:
-                raise fail(number, f"header names column(s) {', '.join(twice)} more than once")
-            header, width = {c: fields.index(c) for c in COLUMNS}, len(fields)
+            header, width = _header(fields, s, number, fail), len(fields)
             continue
         if len(fields) != width:
             raise fail(number, f"{len(fields)} fields, the header has {width}")
-        st, dr = (_integer(fields[header[c]], c, fail, number) for c in ("step", "drone"))
-        bw, lat, loss = (_number(fields[header[c]], c, fail, number) for c in COLUMNS[2:])
-        if bw < 0:
-            raise fail(number, f"bandwidth_mbps={fields[header['bandwidth_mbps']]} is negative: allowed a bandwidth >= 0")
-        if lat < 0:
-            raise fail(number, f"latency_ms={fields[header['latency_ms']]} is negative: allowed a latency >= 0")
-        if not 0.0 <= loss <= 1.0:
-            raise fail(number, f"loss={fields[header['loss']]} is outside [0, 1]: allowed a loss rate in [0, 1]")
-        if dr < 0:
-            raise fail(number, f"drone={dr} is negative: drones are indices 0, 1, ... ({DRONE_RULE})")
+        st, dr, bw, lat, loss = _row(fields, header, number, fail)
         if st != step and not (st == step + 1 and rows):
             if not rows:
                 raise fail(number, f"the first row has step={st}: steps must start at 0 and run 0, 1, 2, ...")
@@ -159,6 +144,33 @@ def _parse(p: Path, where: str) -> TraceData:
         a.flags.writeable = False
         cols.append(a)
     return TraceData(str(p), cols[0], cols[1], cols[2], tuple(drone_lines))
+
+
+def _header(fields: list[str], line_text: str, number: int, fail: Any) -> dict[str, int]:
+    """Column -> its index, from the header line; every column named once."""
+    missing = [c for c in COLUMNS if c not in fields]
+    if missing:
+        raise fail(number, f"header {line_text!r} lacks column(s) {', '.join(missing)}: "
+                           f"the header must name {','.join(COLUMNS)}")
+    twice = sorted({f for f in fields if fields.count(f) > 1})
+    if twice:
+        raise fail(number, f"header names column(s) {', '.join(twice)} more than once")
+    return {c: fields.index(c) for c in COLUMNS}
+
+
+def _row(fields: list[str], header: dict[str, int], number: int, fail: Any) -> tuple[int, int, float, float, float]:
+    """``(step, drone, bandwidth, latency, loss)`` of one row, each value checked against its range."""
+    st, dr = (_integer(fields[header[c]], c, fail, number) for c in ("step", "drone"))
+    bw, lat, loss = (_number(fields[header[c]], c, fail, number) for c in COLUMNS[2:])
+    if bw < 0:
+        raise fail(number, f"bandwidth_mbps={fields[header['bandwidth_mbps']]} is negative: allowed a bandwidth >= 0")
+    if lat < 0:
+        raise fail(number, f"latency_ms={fields[header['latency_ms']]} is negative: allowed a latency >= 0")
+    if not 0.0 <= loss <= 1.0:
+        raise fail(number, f"loss={fields[header['loss']]} is outside [0, 1]: allowed a loss rate in [0, 1]")
+    if dr < 0:
+        raise fail(number, f"drone={dr} is negative: drones are indices 0, 1, ... ({DRONE_RULE})")
+    return st, dr, bw, lat, loss
 
 
 def _integer(text: str, column: str, fail, line: int) -> int:
