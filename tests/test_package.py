@@ -236,3 +236,25 @@ def test_the_api_page_lists_every_public_name_under_its_module():
             if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "__all__" for t in node.targets):
                 missing += [f"{module}.{n}" for n in ast.literal_eval(node.value) if f"- `{n}`" not in sections.get(module, "")]
     assert not missing, f"docs/api.md leaves out {missing}"
+
+
+# ---- short pieces -----------------------------------------------------------------------------------------
+
+MAX_FUNCTION_LINES = 80
+MAX_MODULE_LINES = 700
+MAX_SCRIPT_LINES = 300
+SCRIPTS = sorted([*(PACKAGE.parent / "experiments").glob("*.py"), *(PACKAGE.parent / "hpo").glob("*.py")])
+
+
+@pytest.mark.parametrize("path", [*MODULES.values(), *SCRIPTS], ids=lambda p: str(p.relative_to(PACKAGE.parent)))
+def test_no_function_is_longer_than_80_lines(path):
+    long = [f"{f.name} ({f.end_lineno - f.lineno + 1} lines)" for f in ast.walk(ast.parse(path.read_text()))
+            if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef)) and f.end_lineno - f.lineno + 1 > MAX_FUNCTION_LINES]
+    assert not long, f"{path.name}: {long}"
+
+
+def test_no_module_is_longer_than_700_lines_and_no_script_than_300():
+    long = [f"{p.relative_to(PACKAGE.parent)} ({n})" for p in MODULES.values()
+            if (n := len(p.read_text().splitlines())) > MAX_MODULE_LINES]
+    long += [f"{p.relative_to(PACKAGE.parent)} ({n})" for p in SCRIPTS if (n := len(p.read_text().splitlines())) > MAX_SCRIPT_LINES]
+    assert not long, long
