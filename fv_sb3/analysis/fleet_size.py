@@ -35,6 +35,7 @@ import numpy as np
 from fv_sb3.analysis.reports import DISPLAY, TABLE3_ORDER, learning_curves, write_csv
 from fv_sb3.analysis.stats import bootstrap_ci, stratified_bootstrap_ci
 from fv_sb3.io import atomic_write_png, atomic_write_text
+from fv_sb3.study.jobs import AblationSettings
 from fv_sb3.study.results import load_results
 
 __all__ = ["KPIS", "FleetReportError", "build_fleet_report", "fleet_curves", "fleet_figure", "fleet_rows", "fleet_studies",
@@ -168,8 +169,9 @@ def _curve_lines(curves: Mapping[tuple[str, int], tuple[list[int], list[float], 
         return []
     steps = sorted({s for st, _, _ in curves.values() for s in st})
     lines = ["", "## Held-out learning curves", "",
-             "Reward per drone / completion % at each evaluation during training (10 held-out episodes, mean over "
-             "seeds; each run's `train/eval.csv`), by env steps:", "",
+             "Reward per drone / completion % at each evaluation during training "
+             f"({AblationSettings.eval_episodes_during_training} held-out episodes, mean over seeds; each run's "
+             "`train/eval.csv`), by env steps:", "",
              "| Method | N | " + " | ".join(f"{s:,}".replace(",", " ") for s in steps) + " |",
              "|---|---:|" + "---:|" * len(steps)]
     rank = {m: i for i, m in enumerate(_order([m for m, _ in curves]))}

@@ -250,7 +250,8 @@ def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | 
            "overrides of the file NAME.yml its results record (docs/ablation.md#configuration-rows); a tuned reward "
            "changes the training only, and every row is evaluated under the scenario's default reward. "
            if any(CONFIG_MARK in m for m in rows) else "")
-        + ("The release's own MAPPO reference run gave 68.5% completion and 133.5 ± 58.0 reward (5 seeds × 10 "
+        + (f"The release's own MAPPO reference run gave {RELEASE_MAPPO['completion_rate']:.1f}% completion and "
+           f"{RELEASE_MAPPO['episode_reward_mean']:.1f} ± {RELEASE_MAPPO['episode_reward_std']:.1f} reward (5 seeds × 10 "
            "episodes)." if scenario == "network_aware" else ""),
     ]
     if "mappo" in rows and scenario == "network_aware":
@@ -259,7 +260,8 @@ def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | 
         best_h = max(heur, key=lambda m: heur[m]) if heur else None
         ok_r = k["episode_reward_mean"] >= RELEASE_MAPPO["episode_reward_mean"]
         ok_c = k["completion_rate"] >= RELEASE_MAPPO["completion_rate"]
-        lines += ["", "Against the release's MAPPO (133.5 reward, 68.5% completion): ours "
+        lines += ["", f"Against the release's MAPPO ({RELEASE_MAPPO['episode_reward_mean']:.1f} reward, "
+                  f"{RELEASE_MAPPO['completion_rate']:.1f}% completion): ours "
                   f"{k['episode_reward_mean']:.1f} reward ({'at least' if ok_r else 'below'} the release) and "
                   f"{k['completion_rate']:.1f}% completion ({'at least' if ok_c else 'below'} the release)"
                   + (f"; best heuristic by reward: {display_name(best_h)} at {heur[best_h]:.1f}"

@@ -35,8 +35,9 @@ import numpy as np
 
 from fv_sb3.analysis.reports import display_name, learning_curves, method_scores, write_csv
 from fv_sb3.analysis.stats import stratified_bootstrap_ci
+from fv_sb3.env.layout import EVAL_SEED_BASE
 from fv_sb3.io import atomic_write_png, atomic_write_text
-from fv_sb3.study.jobs import study_dir
+from fv_sb3.study.jobs import AblationSettings, study_dir
 from fv_sb3.study.results import load_results
 
 __all__ = ["KPIS", "TradeoffError", "build_tradeoff_report", "curves_figure", "dominance", "learned_front",
@@ -144,8 +145,9 @@ def _curve_lines(curves: Mapping[str, Mapping[str, Any]]) -> list[str]:
     if not long:
         return []
     lines = ["", "## Budgets past the paper's", "",
-             "Held-out completion / battery usage % during training (10 episodes on env seeds 10000 + i at each "
-             "evaluation, mean over seeds), at the env steps each row reached:", "",
+             f"Held-out completion / battery usage % during training ({AblationSettings.eval_episodes_during_training} "
+             f"episodes on env seeds {EVAL_SEED_BASE} + i at each evaluation, mean over seeds), at the env steps each "
+             "row reached:", "",
              "| Method | " + " | ".join(f"{s:,}" for s in CURVE_STEPS) + " |", "|---|" + "---:|" * len(CURVE_STEPS)]
     for m, c in long.items():
         cells = []

@@ -91,7 +91,7 @@ def ansi_frame(state: FrameState) -> str:
 class FrameRenderer:
     """Draws :class:`FrameState` s into ``(H, W, 3)`` uint8 arrays with one figure: the static parts
     (field, strips, paths, station, axes) are drawn once per fleet and kept as a background; each frame
-    restores it and draws only what moves (links, drones, bars, texts), which is several times faster."""
+    restores it and draws only what moves (links, drones, bars, texts), which costs less than drawing the whole frame."""
 
     def __init__(self) -> None:
         from matplotlib.backends.backend_agg import FigureCanvasAgg

@@ -30,8 +30,8 @@ Two backends give the same slots, observations, rewards, dones, time-limit flags
 observations and episode seeds over whole runs, so a run learns bit for bit the same parameters on
 either (``tests/test_vec_env.py`` checks it for MAPPO over several episode ends):
 
-- ``"native"`` (default): a thin loop over the copies, written for this env (about 2x less overhead
-  per step than SuperSuit, see ``benchmarks/train_throughput.py``).
+- ``"native"`` (default): a thin loop over the copies, written for this env (less overhead
+  per step than SuperSuit: ``docs/performance.md``, ``benchmarks/train_throughput.py``).
 - ``"supersuit"``: SuperSuit's ``pettingzoo_env_to_vec_env_v1`` + ``concat_vec_envs_v1`` (in-process,
   gymnasium base class) adapted to SB3 (its Gymnasium-style reset, agent-major slots, terminal observations and VecMonitor). Each copy
   is wrapped in

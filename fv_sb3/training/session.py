@@ -18,7 +18,7 @@ total and ``result['env_steps']`` are the steps done, :func:`planned_env_steps`)
 
 Seeds. Training episodes of a run with seed ``s`` use env seeds ``1e9 * (s + 1) + 1e6 * copy + k``
 (:func:`fv_sb3.env.layout.train_episode_seed`); torch and the SB3 sampler are seeded with ``s``.
-Held-out evaluation uses env seeds ``eval_seed_base + i`` (default 10_000 + i), the heuristics'
+Held-out evaluation uses env seeds ``eval_seed_base + i`` (default :data:`~fv_sb3.env.layout.EVAL_SEED_BASE` + i), the heuristics'
 protocol ``42 + i``: both below 1e9, so never a training episode. ``eval_seed_base`` must be below
 1e9 - ``eval_episodes`` (checked).
 
@@ -57,6 +57,7 @@ from stable_baselines3.common.utils import LinearSchedule
 
 from fv_sb3.deploy.model_policy import policy_from_model
 from fv_sb3.env import make_config
+from fv_sb3.env.layout import EVAL_SEED_BASE
 from fv_sb3.evaluation.protocol import evaluate
 from fv_sb3.inputs import not_allowed, read_yaml
 from fv_sb3.io import atomic_write_bytes, atomic_write_text
@@ -151,7 +152,7 @@ class TrainConfig:
     """simulator steps between held-out evaluations (0: none during training)"""
     eval_episodes: int = 10
     """episodes per held-out evaluation (env seeds eval_seed_base + i)"""
-    eval_seed_base: int = 10_000
+    eval_seed_base: int = EVAL_SEED_BASE
     """held-out evaluation episode i uses env seed eval_seed_base + i (must stay below 1e9, where training seeds start)"""
     final_eval: bool = True
     """evaluate the final model on the held-out seeds (result['final_eval'])"""
@@ -164,8 +165,8 @@ class TrainConfig:
     torch_threads: int = 1
     """torch threads of this process (1: small networks gain nothing from more, and their timings stay steady)"""
     fast: bool = True
-    """train with the fast path (fv_sb3.marl.fast: the same math, random draws and floats as SB3, in about half the
-    time); False: SB3's own rollout and update loops, and no process setting changed"""
+    """train with the fast path (fv_sb3.marl.fast: the same math, random draws and floats as SB3, with less overhead;
+    docs/performance.md); False: SB3's own rollout and update loops, and no process setting changed"""
     progress_bar: bool = True
     """show a progress bar in simulator steps (it ends at the steps done: whole rollouts)"""
     tensorboard: bool = True
@@ -295,7 +296,7 @@ def evaluate_model(
     model,
     scenario: str | None = None,
     episodes: int = 10,
-    seed: int = 10_000,
+    seed: int = EVAL_SEED_BASE,
     env_overrides: Mapping[str, Any] | None = None,
     deterministic: bool = False,
 ) -> dict[str, Any]:

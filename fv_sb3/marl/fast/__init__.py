@@ -1,4 +1,5 @@
-"""The fast path: SB3's PPO and MaskablePPO with the same math and the same floats, in about half the time.
+"""The fast path: SB3's PPO and MaskablePPO with the same math and the same floats, with less overhead
+(measured in ``docs/performance.md``).
 
 The reference path is plain SB3 (:mod:`fv_sb3.marl.algorithms`); this package holds every speed-up, each
 exact by construction and tested against the piece it replaces:

@@ -523,7 +523,7 @@ class FastOnPolicyMixin(_AlgoBase):
 
 
 class FastCTDEPPO(FastOnPolicyMixin, CTDEPPO):
-    """:class:`fv_sb3.marl.algorithms.CTDEPPO` with the fast path (the same parameters, in about half the time)."""
+    """:class:`fv_sb3.marl.algorithms.CTDEPPO` with the fast path (the same parameters, less overhead)."""
 
 
 class FastCTDEMaskablePPO(FastOnPolicyMixin, CTDEMaskablePPO):
