@@ -45,8 +45,12 @@ from __future__ import annotations
 import dataclasses
 import sys
 
-from fv_sb3.cli import explicit_dests
-from fv_sb3.commands.ablation import (
+from fv_sb3.machine import apply_math_mode, math_mode, mode_problem
+
+apply_math_mode()  # --portable-math or FV_PORTABLE_MATH=1 takes effect before torch loads (fv_sb3.machine)
+
+from fv_sb3.cli import explicit_dests  # noqa: E402
+from fv_sb3.commands.ablation import (  # noqa: E402
     Args,
     OptionError,
     build_parser,
@@ -56,15 +60,18 @@ from fv_sb3.commands.ablation import (
     select_jobs,
     validate,
 )
-from fv_sb3.runtime import configure_process
-from fv_sb3.study.grid import GridPlan, plan_grid
-from fv_sb3.study.jobs import AblationSettings, Job
+from fv_sb3.runtime import configure_process  # noqa: E402
+from fv_sb3.study.grid import GridPlan, plan_grid  # noqa: E402
+from fv_sb3.study.jobs import AblationSettings, Job  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parse_args(argv)
     given = explicit_dests(parser, argv)
+    if (problem := mode_problem(args.portable_math)) is not None:
+        parser.error(problem)
+    args.portable_math = math_mode() == "portable"
     configure_process()  # this process is the suite's own (fv_sb3.runtime); its workers set it too
     planned: list[tuple[Args, AblationSettings, list[Job], GridPlan, str]] = []
     try:

@@ -14,8 +14,9 @@ LAZY_ALLOWED = {"matplotlib", "onnx", "onnxruntime", "ray", "scipy", "psycopg2",
                 "torch.profiler", "optuna.visualization", "optuna.importance", "tensorboard", "rliable", "supersuit",
                 "tqdm.rich"}
 """Optional or heavy dependencies a module may import inside the function that needs them."""
-LAZY_MODULES = {"fv_sb3"}
-"""``import fv_sb3`` stays light: its ``load_model`` imports the training stack when called."""
+LAZY_MODULES = {"fv_sb3", "fv_sb3.machine"}
+"""``import fv_sb3`` stays light: its ``load_model`` imports the training stack when called; ``fv_sb3.machine``
+sets the math mode before torch loads, so it imports torch only when asked about it."""
 
 
 def _module_name(path: Path) -> str:
@@ -97,7 +98,8 @@ def test_the_graph_sees_known_edges():
 
 # ---- the rooms: subpackages by concern, and the direction of their imports ----------------------------
 
-ROOT_MODULES = {"fv_sb3", "fv_sb3.cli", "fv_sb3.inputs", "fv_sb3.io", "fv_sb3.runtime", "fv_sb3.scheduler"}
+ROOT_MODULES = {"fv_sb3", "fv_sb3.cli", "fv_sb3.inputs", "fv_sb3.io", "fv_sb3.machine", "fv_sb3.progress", "fv_sb3.runtime",
+                "fv_sb3.scheduler"}
 """The modules at the package root: shared helpers that import no room (``fv_sb3`` itself imports the
 saved-model loader lazily, :data:`LAZY_MODULES`)."""
 MAX_ROOT_MODULES = 8

@@ -35,14 +35,15 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from tqdm import tqdm
 
 from fv_sb3.deploy.model_policy import policy_from_model
 from fv_sb3.evaluation.policy_spec import load_policy_spec
 from fv_sb3.evaluation.protocol import evaluate
 from fv_sb3.io import atomic_write_json
+from fv_sb3.machine import MathModeError, machine_info, math_mode
 from fv_sb3.marl.hyperparams import HYPERPARAMS_DIR
 from fv_sb3.marl.saved_models import load_model
+from fv_sb3.progress import WorkBar
 from fv_sb3.runtime import configure_process, exit_with_parent
 from fv_sb3.scheduler import Executor, PoolExecutor, SerialExecutor, run_tasks
 from fv_sb3.study.jobs import (
@@ -60,7 +61,8 @@ from fv_sb3.study.results import CorruptResult, is_finished, read_result
 from fv_sb3.training.session import FINAL_MODEL, TrainConfig, resolve, resume, train
 
 __all__ = [
-    "GridPlan", "GridReport", "SettingsMismatch", "code_version", "job_settings", "mismatch_message",
+    "EVAL_EPISODE_COST", "GridPlan", "GridReport", "SettingsMismatch", "check_math_mode", "code_version", "job_cost",
+    "job_settings", "mismatch_message",
     "plan_grid", "recorded_settings", "result_record", "run_grid", "run_job", "settings_diff",
     "training_settings",
 ]
@@ -115,6 +117,8 @@ def job_settings(job: Job, st: AblationSettings) -> dict[str, Any]:
                        "env_overrides": dict(st.env_overrides),
                        "episodes": st.heuristic_episodes, "heuristic_seed": st.heuristic_seed})
     training = training_settings(job.method, job.scenario, st)
+    if st.portable_math:  # absent in the fast mode, so that results of either age compare alike
+        training["math_mode"] = "portable"
     out = {**base, "seed": job.seed, "episodes": st.episodes, "eval_seed_base": st.eval_seed_base, **training}
     if job.kind == "transfer":
         return _plain({**out, "eval_scenario": job.eval_scenario})
@@ -191,6 +195,8 @@ def _recorded_code(job: Job, data: Mapping[str, Any]) -> dict[str, Any]:
 
 
 _UNRECORDED = "<unrecorded>"
+_ABSENT = {"math_mode": "fast"}
+"""what a setting that a job's settings leave out stands for (the fast math mode is not written)"""
 
 
 def settings_diff(recorded: Mapping[str, Any], asked: Mapping[str, Any], partial: bool = False) -> list[tuple[str, Any, Any]]:
@@ -203,7 +209,8 @@ def settings_diff(recorded: Mapping[str, Any], asked: Mapping[str, Any], partial
     for k in dict.fromkeys([*asked, *recorded]):
         if k in RECORDED_ONLY or (partial and (k not in recorded or k not in asked)):
             continue
-        r, a = recorded.get(k, _UNRECORDED), asked.get(k, _UNRECORDED)
+        absent = _ABSENT.get(k, _UNRECORDED)
+        r, a = recorded.get(k, absent), asked.get(k, absent)
         if r == a:
             continue
         if isinstance(r, Mapping) and isinstance(a, Mapping):
@@ -317,6 +324,7 @@ def result_record(job: Job, settings: AblationSettings, kpis: Mapping[str, Any],
         "job": dataclasses.asdict(job),
         "settings": job_settings(job, settings),
         "code": code_version(),
+        "machine": machine_info(),
         "kpis": kpis,
         "per_episode": per_episode,
         "status": "finished",
@@ -438,15 +446,17 @@ class _GridRun:
     bar, what is done."""
 
     def __init__(self, jobs: Sequence[Job], plan: GridPlan, progress: bool,
-                 on_result: Callable[[Job], None] | None) -> None:
+                 on_result: Callable[[Job], None] | None, settings: AblationSettings | None = None,
+                 n_jobs: int = 1) -> None:
         self.plan = plan
         self.rep = GridReport(skipped=[j.key for j in plan.skip], other_code=len(plan.other_code),
                               redone=[j.key for j in plan.todo if j.key in plan.fresh or j.key in plan.corrupt])
         self.keys = {j.key for j in jobs}
         self.done = set(self.rep.skipped)
         self.on_result = on_result
-        self.bar = tqdm(total=len(jobs), initial=len(self.rep.skipped), desc="ablation grid", unit="job",
-                        disable=not progress, dynamic_ncols=True)
+        st = settings if settings is not None else AblationSettings()
+        self.bar = WorkBar({j.key: job_cost(j, st) for j in jobs}, done=self.done, desc="ablation grid",
+                           disable=not progress)
 
     def label(self, j: Job) -> str:
         return j.label
@@ -465,13 +475,13 @@ class _GridRun:
 
     def start(self, j: Job) -> None:
         """Called as ``j`` starts: clear its folder when the plan says so."""
-        self.bar.set_postfix_str(j.label)
+        self.bar.started(j.key, j.label)
         if j.key in self.plan.fresh:
             shutil.rmtree(j.folder, ignore_errors=True)
 
     def fail(self, j: Job, why: str) -> None:
         self.rep.failed[j.key] = why
-        self.bar.update(1)
+        self.bar.finished(j.key, measured=False)
 
     def interrupted(self) -> None:
         self.rep.interrupted = True
@@ -481,7 +491,7 @@ class _GridRun:
         if status == "finished":
             self.rep.finished.append(j.key)
             self.done.add(j.key)
-            self.bar.update(1)
+            self.bar.finished(j.key)
             if self.on_result is not None:
                 self.on_result(j)
         elif status == "interrupted":
@@ -523,7 +533,8 @@ def run_grid(
     refused = {k: d for k, d in plan.mismatched.items() if k not in plan.fresh}
     if refused:
         raise SettingsMismatch(mismatch_message(refused))
-    run = _GridRun(jobs, plan, progress, on_result)
+    check_math_mode(settings)
+    run = _GridRun(jobs, plan, progress, on_result, settings, n_jobs)
     todo = list(plan.todo)
     if executor is None and n_jobs == 0:
         call = runner or run_job
@@ -541,5 +552,38 @@ def run_grid(
 
 def _call_job(call: Callable[[Job, AblationSettings], Any], settings: AblationSettings, job: Job) -> Any:
     return call(job, settings)
+
+
+EVAL_EPISODE_COST = {"heuristic": 25.0, "transfer": 180.0, "train": 180.0}
+"""What one evaluation episode of a job kind costs, in training env steps (a heuristic's numpy policy, a
+trained model's torch policy); measured from the default grid's job times, a weight for the progress bar"""
+
+
+def job_cost(job: Job, st: AblationSettings) -> float:
+    """The work of ``job`` in training env steps: its training budget and evaluation episodes (the progress bar's
+    weight; a job whose settings cannot be resolved counts as an evaluation)."""
+    if job.kind == "heuristic":
+        return st.heuristic_episodes * EVAL_EPISODE_COST["heuristic"]
+    episodes = st.episodes * EVAL_EPISODE_COST[job.kind]
+    if job.kind != "train":
+        return episodes
+    try:
+        steps = int(training_settings(job.method, job.scenario, st)["env_steps"])
+    except (ValueError, FileNotFoundError, KeyError, TypeError):
+        return episodes
+    curve = steps // st.eval_freq * st.eval_episodes_during_training if st.eval_freq > 0 else 0
+    return steps + episodes + curve * EVAL_EPISODE_COST["train"]
+
+
+def check_math_mode(settings: AblationSettings) -> None:
+    """Refuse settings whose math mode is not this process's (its workers inherit the process's mode).
+
+    :raises MathModeError: ``settings.portable_math`` and :func:`fv_sb3.machine.math_mode` disagree
+    """
+    asked = "portable" if settings.portable_math else "fast"
+    if asked != math_mode():
+        raise MathModeError(f"the settings ask for the {asked} math mode and this process runs in the {math_mode()} "
+                            "one; set FV_PORTABLE_MATH=1 (or unset it) before torch loads, or call "
+                            "fv_sb3.machine.apply_math_mode() first")
 
 

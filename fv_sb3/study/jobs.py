@@ -91,6 +91,10 @@ class AblationSettings:
     ``n_drones`` and ``server_scaling``); recorded in each job's settings"""
     configs: dict[str, str] = field(default_factory=dict)
     """row name of a configuration (``<method>+<name>``) -> its YAML, which replaces the method's own for that row"""
+    portable_math: bool = False
+    """the portable math mode (fv_sb3.machine): the same bytes on every x86-64 CPU with AVX2, at a cost in speed
+    (docs/results.md#reproducing-on-another-machine); FV_PORTABLE_MATH=1 does the same; recorded in the settings
+    of the learned methods' jobs, so a folder of the other mode is never reused"""
 
 
 @dataclass(frozen=True)
