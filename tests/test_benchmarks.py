@@ -92,3 +92,13 @@ def test_math_mode_reports_both_modes_and_their_ratio_with_the_cpu():
     fast, portable = rows["math_mode_fast_paper_budget_wall_s"], rows["math_mode_portable_paper_budget_wall_s"]
     ratio = rows["math_mode_portable_vs_fast_ratio"]
     assert ratio["value"] == pytest.approx(portable["value"] / fast["value"], rel=1e-2) and ratio["cpu"]
+
+
+def test_tensorboard_cost_times_runs_with_and_without_tensorboard_and_reports_their_ratio():
+    out = subprocess.run([sys.executable, "benchmarks/tensorboard_cost.py", "--env-steps", "1024", "--pairs", "1"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300, check=True).stdout
+    rows = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+    runs = [r for r in rows if r["name"] == "tb_run"]
+    assert [r["tensorboard"] for r in runs] == [True, False]
+    [ratio] = [r for r in rows if r["name"] == "tensorboard_on_vs_off_ratio"]
+    assert ratio["value"] == pytest.approx(runs[0]["value"] / runs[1]["value"], rel=1e-2, abs=2e-3)

@@ -19,6 +19,7 @@ import contextlib
 import csv
 import importlib.metadata as md
 import io
+import json
 import platform
 import subprocess
 import tempfile
@@ -42,8 +43,10 @@ from stable_baselines3.common.logger import (
 )
 from torch.utils.tensorboard import SummaryWriter
 
+from fv_sb3 import machine
 from fv_sb3.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 from fv_sb3.machine import machine_info
+from fv_sb3.training.checkpoints import CheckpointWarning
 
 CONFIG = "config.yml"
 COMMAND = "command.txt"
@@ -289,5 +292,34 @@ def make_logger(run_dir: Path, tensorboard: bool, stdout: bool, resume: Mapping[
 __all__ = [
     "COMMAND", "CONFIG", "EVAL_CSV", "PROGRESS", "RESULT", "VERSIONS", "ProgressCSV", "PurgingTensorBoardFormat",
     "RunDirError", "RunLogger", "append_command", "append_csv_row", "keep_csv_rows", "make_logger", "prepare_run_dir",
-    "versions", "write_config", "write_result", "write_versions",
+    "check_math_mode_of", "check_versions", "versions", "write_config", "write_result", "write_versions",
 ]
+
+
+def check_math_mode_of(run_dir: Path) -> None:
+    """Refuse to resume a run in another math mode than the one it started in (its ``versions.json``)."""
+    try:
+        first = json.loads((run_dir / VERSIONS).read_text(encoding="utf-8"))
+        started = str((first.get("machine") or {}).get("math_mode", "fast"))
+    except (OSError, ValueError, AttributeError):
+        return
+    now = machine.math_mode()
+    if started != now:
+        how = (f"add {machine.FLAG} (or set {machine.SWITCH}=1)" if started == "portable"
+               else f"drop {machine.FLAG} and unset {machine.SWITCH}")
+        raise ValueError(f"{run_dir} was trained in the {started} math mode and this process runs in the {now} one: "
+                         f"to resume it exactly, {how}")
+
+
+def check_versions(run_dir: Path) -> None:
+    """Warn when the packages that decide what is learned differ from the run's first session's."""
+    try:
+        first = json.loads((run_dir / VERSIONS).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return
+    now = versions()
+    changed = [f"{k} {first.get(k)} -> {now[k]}" for k in ("torch", "stable-baselines3", "sb3-contrib", "numpy", "git_commit")
+               if k in first and first.get(k) != now.get(k)]
+    if changed:
+        warnings.warn(f"{run_dir} was started with other versions ({'; '.join(changed)}): the resumed run may not "
+                      "learn exactly what the uninterrupted one would have", CheckpointWarning, stacklevel=3)

@@ -45,17 +45,15 @@ import json
 import math
 import sys
 import time
-import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from stable_baselines3.common.callbacks import CallbackList
-from stable_baselines3.common.logger import TensorBoardOutputFormat
 from stable_baselines3.common.utils import LinearSchedule
 
-from fv_sb3 import machine
+from fv_sb3.dashboards import RUN_LAYOUT, end_run_session, start_run_session, tensorboard_writer
 from fv_sb3.deploy.model_policy import policy_from_model
 from fv_sb3.env import make_config
 from fv_sb3.env.layout import EVAL_SEED_BASE
@@ -88,7 +86,6 @@ from fv_sb3.training.callbacks import (
 )
 from fv_sb3.training.checkpoints import (
     CHECKPOINTS,
-    CheckpointWarning,
     DeferredInterrupt,
     RolloutCheckpoints,
     StopAtCheckpoint,
@@ -105,13 +102,13 @@ from fv_sb3.training.run_folder import (
     CONFIG,
     EVAL_CSV,
     RESULT,
-    VERSIONS,
     RunLogger,
     append_command,
+    check_math_mode_of,
+    check_versions,
     keep_csv_rows,
     make_logger,
     prepare_run_dir,
-    versions,
     write_config,
     write_result,
     write_versions,
@@ -386,13 +383,16 @@ def _session_command(command: Sequence[str] | None) -> list[str]:
 # ---- train / resume ----------------------------------------------------------------------------
 
 
-def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Sequence[str] | None = None) -> dict[str, Any]:
+def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Sequence[str] | None = None,
+          hparams: bool = True) -> dict[str, Any]:
     """Train ``cfg.method`` and save everything in ``cfg.run_dir``; return the result dict.
 
     :param cfg: the run (see :class:`TrainConfig`)
     :param callbacks: extra SB3 callbacks, called after the KPI and evaluation callbacks (so that
         ``self.model.last_eval`` holds the newest held-out evaluation, with its ``env_steps``)
     :param command: the command line to record (default ``sys.argv``)
+    :param hparams: with TensorBoard, make the run an HParams session (:mod:`fv_sb3.dashboards.hparams`);
+        False for runs that are part of a larger session, e.g. a tuning trial's
     :return: ``{"run_dir", "model_path", "env_steps", "timesteps", "wall_s", "status", "final_eval", "model"}``;
         the result (but the model) also goes to ``run_dir/result.json``. ``status`` is ``finished`` or
         ``interrupted`` (Ctrl-C: training stops at the next rollout start with a checkpoint, or at once
@@ -403,7 +403,7 @@ def train(cfg: TrainConfig, callbacks: Sequence[Any] | None = None, command: Seq
     cfg, hp = resolve(cfg)
     check_new_run(str(cfg.run_dir))
     with torch_threads(cfg.torch_threads):  # restored on return
-        return _session(cfg, hp, None, callbacks, _session_command(command))
+        return _session(cfg, hp, None, callbacks, _session_command(command), hparams)
 
 
 def check_new_run(run_dir: str | Path) -> Path:
@@ -444,7 +444,7 @@ def plan_resume(run_dir: str | Path, extend: bool = False, **changes: Any) -> Re
     cfg, hp = read_run_config(run_dir)
     cfg = dataclasses.replace(cfg, **changes, run_dir=str(run_dir))
     _validate_options(cfg)
-    _check_math_mode(run_dir)
+    check_math_mode_of(run_dir)
     budget = int(cfg.env_steps or 0)
     final = run_dir / FINAL_MODEL
     finished = _is_finished(run_dir)
@@ -496,8 +496,9 @@ def run_resume(plan: ResumePlan, callbacks: Sequence[Any] | None = None, command
 
 
 def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any]] | None,
-             callbacks: Sequence[Any] | None, command: list[str]) -> dict[str, Any]:
-    """One training session: from scratch (``start`` None) or from a checkpoint ``(path, state)``."""
+             callbacks: Sequence[Any] | None, command: list[str], hparams: bool = True) -> dict[str, Any]:
+    """One training session: from scratch (``start`` None) or from a checkpoint ``(path, state)``; ``hparams``:
+    the run is an HParams session (started by a new run, ended when the run finishes)."""
     run_dir = Path(str(cfg.run_dir))
     n_envs = int(cfg.n_envs or hp.n_envs)
     state = start[1] if start is not None else None
@@ -515,7 +516,7 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
                                           timesteps=state["timesteps"] if state else 0)
         model.set_logger(run_logger)
         if cfg.tensorboard and state is None:
-            _log_hparams(model, cfg, hp)
+            _log_hparams(model, cfg, hp, hparams)
         kpi = KPICallback()
         held_out = None
         if cfg.eval_freq > 0:
@@ -556,7 +557,8 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
             set_rng_state(state["rng"], model)  # last: loading the model reseeded every generator
         status = _learn(model, max(0, total - done), cbs, interrupt, state is None, run_dir, n_agents)
         wall = time.perf_counter() - t0
-        return _session_result(cfg, run_dir, model, status, n_agents, start, wall, run_state)
+        board = tensorboard_writer(run_logger) if cfg.tensorboard and hparams else None
+        return _session_result(cfg, run_dir, model, status, n_agents, start, wall, run_state, board)
     finally:
         if logger is not None:
             logger.close()
@@ -575,7 +577,7 @@ def _prepare_run_dir(run_dir: Path, cfg: TrainConfig, hp: Hyperparams, state: Ma
             with contextlib.suppress(FileNotFoundError):
                 (run_dir / name).unlink()
     else:
-        _check_versions(run_dir)
+        check_versions(run_dir)
         write_config(run_dir, dataclasses.asdict(cfg), dataclasses.asdict(hp))
         append_command(run_dir, command)
         _restore_run_files(run_dir, state, cfg.eval_freq > 0)
@@ -617,8 +619,10 @@ def _learn(model: Any, timesteps: int, cbs: list[Any], interrupt: DeferredInterr
 
 
 def _session_result(cfg: TrainConfig, run_dir: Path, model: Any, status: str, n_agents: int,
-                    start: tuple[Path, dict[str, Any]] | None, wall: float, run_state: Any) -> dict[str, Any]:
-    """The session's ``result.json`` (written) and its result; a finished run saves its final model first."""
+                    start: tuple[Path, dict[str, Any]] | None, wall: float, run_state: Any,
+                    board: Any = None) -> dict[str, Any]:
+    """The session's ``result.json`` (written) and its result; a finished run saves its final model first and
+    ends its HParams session on ``board`` (the run's TensorBoard writer, None: no session)."""
     state = start[1] if start is not None else None
     result: dict[str, Any] = {
         "run_dir": str(run_dir),
@@ -639,6 +643,8 @@ def _session_result(cfg: TrainConfig, run_dir: Path, model: Any, status: str, n_
             fe = evaluate_model(model, cfg.scenario, cfg.eval_episodes, cfg.eval_seed_base, cfg.env_overrides)
             result["final_eval"] = {k: v for k, v in fe.items()
                                     if not isinstance(v, (list, dict)) or k in ("actions", "decision_actions")}
+        if board is not None:
+            end_run_session(board, result.get("final_eval"), int(model.num_timesteps))
     else:
         result["env_steps"] = int(model.num_timesteps // n_agents)
     write_result(run_dir, result)
@@ -665,43 +671,20 @@ def _restore_run_files(run_dir: Path, state: Mapping[str, Any], evaluating: bool
             atomic_write_text(run_dir / name, value)
 
 
-def _check_math_mode(run_dir: Path) -> None:
-    """Refuse to resume a run in another math mode than the one it started in (its ``versions.json``)."""
-    try:
-        first = json.loads((run_dir / VERSIONS).read_text(encoding="utf-8"))
-        started = str((first.get("machine") or {}).get("math_mode", "fast"))
-    except (OSError, ValueError, AttributeError):
+def _log_hparams(model, cfg: TrainConfig, hp: Hyperparams, hparams: bool = True) -> None:
+    """At the start of a new run: the hyperparameters as a TensorBoard text table (CleanRL style), the
+    Custom Scalars layout (:data:`fv_sb3.dashboards.RUN_LAYOUT`) and, with ``hparams``, the HParams
+    experiment and session start."""
+    writer = tensorboard_writer(model.logger)
+    if writer is None:
         return
-    now = machine.math_mode()
-    if started != now:
-        how = (f"add {machine.FLAG} (or set {machine.SWITCH}=1)" if started == "portable"
-               else f"drop {machine.FLAG} and unset {machine.SWITCH}")
-        raise ValueError(f"{run_dir} was trained in the {started} math mode and this process runs in the {now} one: "
-                         f"to resume it exactly, {how}")
-
-
-def _check_versions(run_dir: Path) -> None:
-    """Warn when the packages that decide what is learned differ from the run's first session's."""
-    try:
-        first = json.loads((run_dir / VERSIONS).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return
-    now = versions()
-    changed = [f"{k} {first.get(k)} -> {now[k]}" for k in ("torch", "stable-baselines3", "sb3-contrib", "numpy", "git_commit")
-               if k in first and first.get(k) != now.get(k)]
-    if changed:
-        warnings.warn(f"{run_dir} was started with other versions ({'; '.join(changed)}): the resumed run may not "
-                      "learn exactly what the uninterrupted one would have", CheckpointWarning, stacklevel=3)
-
-
-def _log_hparams(model, cfg: TrainConfig, hp: Hyperparams) -> None:
-    """Hyperparameters as a TensorBoard text table (CleanRL style)."""
     rows = {**{f"train.{k}": v for k, v in dataclasses.asdict(cfg).items()}, **{f"hp.{k}": v for k, v in dataclasses.asdict(hp).items()}}
     table = "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in rows.items())
-    for fmt in model.logger.output_formats:
-        if isinstance(fmt, TensorBoardOutputFormat):
-            fmt.writer.add_text("hyperparameters", table, 0)
-            fmt.writer.flush()
+    writer.add_text("hyperparameters", table, 0)
+    writer.add_custom_scalars(RUN_LAYOUT)
+    if hparams:
+        start_run_session(writer, cfg, hp)
+    writer.flush()
 
 
 __all__ = [
