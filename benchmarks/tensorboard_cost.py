@@ -3,7 +3,7 @@
     python benchmarks/tensorboard_cost.py                          # 2 pairs of MAPPO runs at 40000 env steps
     python benchmarks/tensorboard_cost.py --env-steps 200000 --pairs 1   # the paper budget
 
-Each run is a whole :func:`fv_sb3.train.train` at the paper's defaults (8 envs x 128 steps, held-out
+Each run is a whole :func:`fv_sb3.training.session.train` at the paper's defaults (8 envs x 128 steps, held-out
 evaluation every 20000 env steps on 10 episodes, checkpoints every 50000, a final evaluation, its
 run folder in a temporary directory), once with TensorBoard (scalars, the Custom Scalars layout, the
 HParams session) and once with ``tensorboard=False``; the pairs alternate the order (on, off, then
@@ -36,7 +36,7 @@ def cpu_name() -> str:
 
 
 def one_run(env_steps: int, tensorboard: bool, root: str, i: int) -> float:
-    from fv_sb3.train import TrainConfig, train
+    from fv_sb3.training.session import TrainConfig, train
 
     cfg = TrainConfig(method="mappo", env_steps=env_steps, seed=0, run_dir=f"{root}/run{i}_{'on' if tensorboard else 'off'}",
                       tensorboard=tensorboard, progress_bar=False)

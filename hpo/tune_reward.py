@@ -68,7 +68,7 @@ from fv_sb3.cli import (  # noqa: E402
 )
 from fv_sb3.env import list_presets  # noqa: E402
 from fv_sb3.lifecycle import ignore_interrupts  # noqa: E402
-from fv_sb3.train import METHODS  # noqa: E402
+from fv_sb3.marl.saved_models import METHODS  # noqa: E402
 from fv_sb3.tuning import TuneSettings  # noqa: E402
 from fv_sb3.tuning.storage import cluster_storage_problem  # noqa: E402
 
@@ -82,9 +82,11 @@ class Args(TuneSettings):
     trials: int = 50
     """target number of finished trials of the study (alias --n-trials); a rerun continues up to it"""
     n_jobs: int = 1
-    """worker loops (each one torch thread): processes on this machine, or Ray tasks with --launcher ray; they share the study through --storage"""
+    """worker loops (each one torch thread): processes on this machine, or Ray tasks with --launcher ray; they share the study through
+    --storage"""
     storage: str | None = None
-    """Optuna storage URL; default sqlite:///<out>/study.db, which serves ONE machine only; a postgresql:// URL lets several machines share the study (required with --launcher ray on nodes of more than one address)"""
+    """Optuna storage URL; default sqlite:///<out>/study.db, which serves ONE machine only; a postgresql:// URL lets several machines
+    share the study (required with --launcher ray on nodes of more than one address)"""
     study_name: str | None = None
     """study name; default <method>_<scenario>_<objective>_v3 (mo for --multi-objective, _quick appended with --quick)"""
     sampler: str = "tpe"
@@ -104,11 +106,14 @@ class Args(TuneSettings):
     no_tensorboard: bool = False
     """do not write TensorBoard events of the trial runs"""
     launcher: str = "local"
-    """where the worker loops run: local (processes of this machine) or ray (Ray tasks of one CPU on the cluster at --ray-address; pip install -e '.[ray]'; see docs/cluster.md)"""
+    """where the worker loops run: local (processes of this machine) or ray (Ray tasks of one CPU on the cluster at --ray-address; pip
+    install -e '.[ray]'; see docs/cluster.md)"""
     ray_address: str = "auto"
-    """the cluster of --launcher ray: auto (Ray's lookup: RAY_ADDRESS, a cluster started on this machine with ray start, else a new one on this machine) or the head node's HOST:PORT"""
+    """the cluster of --launcher ray: auto (Ray's lookup: RAY_ADDRESS, a cluster started on this machine with ray start, else a new one
+    on this machine) or the head node's HOST:PORT"""
     portable_math: bool = False
-    """the portable math mode: the same bytes on every x86-64 CPU with AVX2, at a cost in speed (docs/results.md#reproducing-on-another-machine); FV_PORTABLE_MATH=1 does the same"""
+    """the portable math mode: the same bytes on every x86-64 CPU with AVX2, at a cost in speed
+    (docs/results.md#reproducing-on-another-machine); FV_PORTABLE_MATH=1 does the same"""
 
 
 NOT_FLAGS = ("tune_reward", "tune_ppo", "tensorboard")
@@ -241,15 +246,15 @@ def main(argv: Sequence[str] | None = None, objective_factory: tuning.ObjectiveF
                             invocation=f"{socket.gethostname()}:{os.getpid()}:{time.time():.6f}")
     launcher = None
     if args.launcher == "ray":
-        from fv_sb3 import launch_ray  # Ray only with --launcher ray
+        from fv_sb3.launch import ray_tasks  # Ray only with --launcher ray
 
         try:
-            launch_ray.connect(args.ray_address)
-        except launch_ray.RayUnavailable as exc:
+            ray_tasks.connect(args.ray_address)
+        except ray_tasks.RayUnavailable as exc:
             parser.error(str(exc))
-        if problem := cluster_storage_problem(storage, launch_ray.alive_node_ips()):
+        if problem := cluster_storage_problem(storage, ray_tasks.alive_node_ips()):
             parser.error(problem)
-        launcher = launch_ray.StudyWorkers()
+        launcher = ray_tasks.StudyWorkers()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     try:  # reaches the storage, creates the study once (and a new database's schema), checks its directions
         tuning.create_study(storage, study_name, settings.directions)
@@ -264,7 +269,7 @@ def main(argv: Sequence[str] | None = None, objective_factory: tuning.ObjectiveF
     started = time.strftime("%Y-%m-%d %H:%M:%S")
     res = tuning.run_study(spec, n_jobs=args.n_jobs, objective_factory=objective_factory, launcher=launcher)
     if launcher is not None:
-        launch_ray.shutdown()
+        ray_tasks.shutdown()
         print("ray: worker loops per node: " + ", ".join(f"{ip}: {n}" for ip, n in launcher.per_node.items()), flush=True)
 
     # ---- outputs (also after Ctrl-C: the study is consistent) ----

@@ -11,15 +11,9 @@ from pathlib import Path
 import pytest
 from tuning_fakes import load_script
 
-from fv_sb3.ablation import (
-    AblationSettings,
-    base_method,
-    build_grid,
-    config_row,
-    plan_grid,
-    training_settings,
-)
-from fv_sb3.reports import display_name
+from fv_sb3.analysis.names import display_name
+from fv_sb3.study.grid import plan_grid, training_settings
+from fv_sb3.study.jobs import AblationSettings, base_method, build_grid, config_row
 
 CONFIG = """\
 method: mappo
@@ -60,7 +54,7 @@ def test_a_configuration_is_its_own_row_with_its_file_settings(tmp_path):
         ("default:\n  n_steps: 64\n", "method: None is not allowed; allowed: mappo, ippo"),
         ("method: sac\ndefault: {}\n", "method: 'sac' is not allowed"),
         ("method: mappo\ndefault:\n  n_step: 64\n", "unknown hyperparameter 'n_step'"),
-        ("method: [mappo\n", "not valid YAML"),
+        ("method: [mappo\n", "malformed YAML"),
     ],
 )
 def test_a_bad_configuration_file_is_refused_naming_it(text, message, tmp_path, capsys):

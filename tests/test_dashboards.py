@@ -17,7 +17,7 @@ from tensorboard_api import TensorBoard
 
 from fv_sb3.dashboards.grid import GRID_KPIS
 from fv_sb3.dashboards.study import write_study_board
-from fv_sb3.train import TrainConfig, resume, train
+from fv_sb3.training.session import TrainConfig, resume, train
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = dict(n_envs=2, eval_freq=512, eval_episodes=2, checkpoint_freq=0, progress_bar=False, torch_threads=1)

@@ -21,11 +21,12 @@ from pathlib import Path
 import optuna
 import pytest
 
+from fv_sb3.analysis.figures import learning_curves
 from fv_sb3.lifecycle import FAULT_ENV
-from fv_sb3.locks import FolderInUse, folder_lock
-from fv_sb3.reports import learning_curves
-from fv_sb3.run_folder import RunFileError, append_command, read_eval_csv
-from fv_sb3.train import TrainConfig, check_new_run, plan_resume, resume, train
+from fv_sb3.training.locks import FolderInUse, folder_lock
+from fv_sb3.training.ownership import check_new_run
+from fv_sb3.training.run_folder import RunFileError, append_command, read_eval_csv
+from fv_sb3.training.session import TrainConfig, plan_resume, resume, train
 from fv_sb3.tuning.study import SurplusTrial, _Owned, make_sampler, trial_seed
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,7 +42,7 @@ def _env(**extra: str) -> dict[str, str]:
 
 def _holder(folder: Path) -> subprocess.Popen:
     """A process that holds ``folder``'s lock until killed (it prints 'held' once it does)."""
-    code = (f"import time; from fv_sb3.locks import folder_lock\nwith folder_lock({str(folder)!r}):\n"
+    code = (f"import time; from fv_sb3.training.locks import folder_lock\nwith folder_lock({str(folder)!r}):\n"
             "    print('held', flush=True); time.sleep(60)")
     p = subprocess.Popen([PY, "-c", code], env=_env(), stdout=subprocess.PIPE, text=True)
     assert p.stdout is not None and p.stdout.readline().strip() == "held"
@@ -323,8 +324,8 @@ FAILED_ROW = "| MARL (FieldVision, MAPPO) `mappo` | FAILED ({seeds}) |" + " — 
      [{"method": "mappo", "failed": "s0 s2"}, {"method": "mmde", "failed": "failed"}]),
 ], ids=["one-seed", "two-seeds-and-a-heuristic"])
 def test_a_failed_job_marks_its_row_failed_in_table3(failed, rows, csv_rows):
-    from fv_sb3.ablation import Job
-    from fv_sb3.reports import table3
+    from fv_sb3.analysis.reports import table3
+    from fv_sb3.study.jobs import Job
 
     res = {"heuristic": {}, "train": {}, "transfer": {}, "transfer_heuristic": {}}
     jobs = [Job(kind, m, "network_aware", "f", seed=seed) for kind, m, seed in failed]

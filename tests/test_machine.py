@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from fv_sb3 import machine
-from fv_sb3.run_folder import versions
+from fv_sb3.training.run_folder import versions
 
 ROOT = Path(__file__).resolve().parents[1]
 TRAIN = ROOT / "experiments" / "train.py"

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from fv_sb3 import progress
-from fv_sb3.ablation import AblationSettings, Job, job_cost
-from fv_sb3.progress import WorkBar
+from fv_sb3.study import progress
+from fv_sb3.study.grid import job_cost
+from fv_sb3.study.jobs import AblationSettings, Job
+from fv_sb3.study.progress import WorkBar
 
 
 class Clock:

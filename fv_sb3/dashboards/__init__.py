@@ -9,6 +9,8 @@ study writes the same bytes.
 
 The study and grid boards read the tuning and ablation modules: import them from their modules
 (``fv_sb3.dashboards.study``, ``fv_sb3.dashboards.grid``); the per-run parts are importable from here.
+The room may import :mod:`fv_sb3.training`, :mod:`fv_sb3.study`, :mod:`fv_sb3.analysis`, :mod:`fv_sb3.tuning`
+and the rooms below them; only the training session, the study's reports and tuning's outputs import it.
 """
 
 from fv_sb3.dashboards.hparams import end_run_session, start_run_session

@@ -5,7 +5,7 @@ One TensorBoard run per row of the grid, read from the saved results (so ``--rep
 - a learned method (``mappo``, ``ippo``, a configuration row ``<method>+NAME``, ...): for each held-out
   KPI of :data:`GRID_KPIS`, ``held-out/<kpi>`` the mean over its seeds of ``train/eval.csv`` against env
   steps, with ``held-out/<kpi>/low`` and ``/high`` the 95% Student-t interval over seeds (the bands
-  of ``fig4_learning_curves.png``, :func:`fv_sb3.stats.t_interval`), at the steps every seed reached;
+  of ``fig4_learning_curves.png``, :func:`fv_sb3.analysis.stats.t_interval`), at the steps every seed reached;
 - a heuristic ``heuristic_<name>``: its held-out KPIs as flat lines (interval = the value) over the same
   env steps;
 - ``table3``: Table III (``table3.md``) as text, and the Custom Scalars layout: one margin chart per KPI
@@ -23,9 +23,9 @@ from typing import Any
 
 from torch.utils.tensorboard.summary import custom_scalars, scalar, text
 
-from fv_sb3.ablation import study_dir
+from fv_sb3.analysis.stats import t_interval
 from fv_sb3.dashboards.events import EventLog, replace_board
-from fv_sb3.stats import t_interval
+from fv_sb3.study.jobs import study_dir
 
 GRID_BOARD = "tensorboard"
 """Folder of the board in a study's folder ``<out>/<scenario>/``."""
@@ -72,10 +72,10 @@ def _curves(learning_curves: Callable[..., Any], out: Path, scenario: str, metho
 
 def write_grid_board(out: str | Path, scenario: str, res: Mapping[str, Any], learning_curves: Callable[..., Any],
                      table3_md: str = "") -> Path | None:
-    """Rebuild ``<out>/<scenario>/tensorboard/`` from the loaded results ``res`` (:func:`fv_sb3.ablation.load_results`)
+    """Rebuild ``<out>/<scenario>/tensorboard/`` from the loaded results ``res`` (:func:`fv_sb3.study.grid.load_results`)
     and the Table III text; None (nothing written) when the grid has no learning curve and no heuristic.
 
-    :param learning_curves: :func:`fv_sb3.reports.learning_curves` (the reader of ``eval.csv`` files the reports use)"""
+    :param learning_curves: :func:`fv_sb3.analysis.reports.learning_curves` (the reader of ``eval.csv`` files the reports use)"""
     out = Path(out)
     runs: dict[str, EventLog] = {}
     lo, hi = None, None

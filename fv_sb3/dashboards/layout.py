@@ -4,7 +4,7 @@ TensorBoard's Custom Scalars dashboard shows :data:`RUN_LAYOUT`, three categorie
 the KPI first ("completion %", "battery usage %", ...), so that typing a KPI in the dashboard's
 filter finds it in every category:
 
-- held-out KPIs (``eval/*``, the episodes of :class:`~fv_sb3.callbacks.HeldOutEvalCallback`); the team
+- held-out KPIs (``eval/*``, the episodes of :class:`~fv_sb3.training.callbacks.HeldOutEvalCallback`); the team
   episode reward as a margin chart, mean with mean - std and mean + std over the episodes
   (``eval/episode_reward_mean_minus_std`` / ``_plus_std``, TensorBoard only);
 - training KPIs (``kpi/*``, the episodes that ended during the last rollout, and ``rollout/*``);

@@ -24,7 +24,7 @@ from optuna.trial import FrozenTrial, TrialState
 from fv_sb3.dashboards.study import write_study_board
 from fv_sb3.env.layout import TUNING_SEED_BASE
 from fv_sb3.io import atomic_path, atomic_write_json, atomic_write_text
-from fv_sb3.train import load_hyperparams
+from fv_sb3.marl.hyperparams import load_hyperparams
 from fv_sb3.tuning.settings import TRIAL_SEED_BASE, TuneSettings
 from fv_sb3.tuning.study import defaults_trials
 
@@ -167,7 +167,8 @@ def _summary(study: optuna.Study, s: TuneSettings, info: Mapping[str, Any], stat
     if inv:
         lines += ["## Runs of this study", "", "| started | command | trials run | wall-clock (s) | interrupted |", "|-|-|-|-|-|"]
         for r in inv:
-            lines.append(f"| {r.get('started')} | `{r.get('command')}` | {r.get('ran')} | {r.get('wall_s', 0):.0f} | {r.get('interrupted')} |")
+            lines.append(f"| {r.get('started')} | `{r.get('command')}` | {r.get('ran')} | {r.get('wall_s', 0):.0f} "
+                         f"| {r.get('interrupted')} |")
         lines.append("")
     lines += ["## Trials", "", "| state | count |", "|-|-|"] + [f"| {k} | {v} |" for k, v in states.items() if v] + [""]
     complete = _complete(study)

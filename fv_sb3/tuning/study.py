@@ -7,9 +7,9 @@ trials numbered below it are finished, running or waiting (:class:`SurplusTrial`
 can leave the study short of its target, which a rerun completes. Each trial's sampler draws are seeded
 from ``--seed`` and the trial number (:func:`trial_seed`), so no two processes propose alike; the defaults
 trial, which each process starting a new study enqueues, runs once (:class:`DuplicateTrial`). Worker
-processes (``spawn``, guarded by :func:`fv_sb3.lifecycle.run_guarded`) share the study through its storage; each one records its host and pid on the trials it runs, so that a trial left
-RUNNING by a worker that was killed (kill -9) is marked FAIL at the next start
-(:func:`fail_lost_trials`) and redone.
+processes (``spawn``, guarded by :func:`fv_sb3.lifecycle.run_guarded`) share the study through its
+storage; each one records its host and pid on the trials it runs, so that a trial left RUNNING by a worker
+that was killed (kill -9) is marked FAIL at the next start (:func:`fail_lost_trials`) and redone.
 """
 
 from __future__ import annotations
@@ -41,7 +41,8 @@ from fv_sb3.tuning.space import default_trial_params
 from fv_sb3.tuning.storage import create_study
 
 __all__ = [
-    "PRUNERS", "SAMPLERS", "DuplicateTrial", "StopAtTotal", "StudySpec", "count_finished", "defaults_trials", "duplicate_of", "fail_lost_trials", "make_pruner",
+    "PRUNERS", "SAMPLERS", "DuplicateTrial", "StopAtTotal", "StudySpec", "count_finished", "defaults_trials",
+    "duplicate_of", "fail_lost_trials", "make_pruner",
     "make_sampler", "run_study", "setup_process", "StudyLauncher", "trial_seed", "worker_main",
 ]
 
@@ -421,7 +422,7 @@ def _stop_workers(procs: list) -> None:
 
 
 StudyLauncher = Callable[[StudySpec, Sequence[int], ObjectiveFactory, Callable[[], int]], list[str]]
-"""Runs the worker loops elsewhere (:class:`fv_sb3.launch_ray.StudyWorkers`): called with the spec, each
+"""Runs the worker loops elsewhere (:class:`fv_sb3.launch.ray_tasks.StudyWorkers`): called with the spec, each
 loop's trial share, the objective factory and a count of the study's WAITING trials; returns the failures."""
 
 
@@ -431,13 +432,14 @@ def run_study(spec: StudySpec, n_jobs: int = 1, objective_factory: ObjectiveFact
 
     The study (and a new database's schema) is created here, once, before any worker starts; trials
     left RUNNING by a worker that is gone are marked FAIL first (:func:`fail_lost_trials`), and a new
-    study gets the paper's defaults as trial 0 (enqueued again if that trial was lost or interrupted). With ``n_jobs == 1`` the trials run in this process.
+    study gets the paper's defaults as trial 0 (enqueued again if that trial was lost or interrupted). With ``n_jobs ==
+    1`` the trials run in this process.
 
     :param objective_factory: builds each worker's objective from ``spec.settings`` (default
         :class:`Objective`); it must be picklable when ``n_jobs > 1``
     :param launcher: runs the ``n_jobs`` worker loops instead of this machine's processes (e.g. as Ray tasks)
-    :return: ``{"ran": trials this run finished (other runs may share the study), "finished": finished trials, "wall_s", "interrupted", "shares",
-        "worker_errors", "lost": numbers of the trials marked FAIL at start}``
+    :return: ``{"ran": trials this run finished (other runs may share the study), "finished": finished trials,
+        "wall_s", "interrupted", "shares", "worker_errors", "lost": numbers of the trials marked FAIL at start}``
     """
     study = _load_for_worker(spec, 0)
     lost = fail_lost_trials(study)
