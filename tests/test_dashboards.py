@@ -4,6 +4,7 @@ session, a tuning study's sessions (one per trial), the ablation grid's board; a
 from __future__ import annotations
 
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -268,3 +269,20 @@ def test_report_only_rebuilds_the_grid_board_byte_for_byte(grid):
     _py("experiments/ablation.py", "--report-only", "--quick", "--methods", "mappo,onboard", "--generalization",
         "none", "--no-figures", "--out", str(grid))
     assert _board_bytes(board) == before
+
+
+def test_the_screenshot_script_names_a_missing_chromium_in_one_line():
+    p = subprocess.run([sys.executable, "scripts/screenshots.py", "--chromium", "no-such-chromium"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "no-such-chromium" in p.stderr and "apt-get install -y chromium" in p.stderr
+    assert "Traceback" not in p.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="needs Chromium (apt-get install -y chromium)")
+def test_the_screenshot_script_draws_the_three_dashboards(tmp_path):
+    p = subprocess.run([sys.executable, "scripts/screenshots.py", "--out", str(tmp_path), "--env-steps", "2048"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-2000:]
+    for name in ("run", "study", "grid"):
+        assert (tmp_path / f"tensorboard_{name}.png").stat().st_size > 10_000
