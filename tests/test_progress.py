@@ -65,7 +65,7 @@ def test_a_training_job_outweighs_its_evaluations():
     train = Job("train", "mappo", "network_aware", "runs/mappo_s0", seed=0)
     heuristic = Job("heuristic", "mmde", "network_aware", "runs/mmde")
     transfer = Job("transfer", "mappo", "network_aware", "g/x", seed=0, eval_scenario="easy", depends_on="t")
-    assert job_cost(train, st) > 200_000 > 20 * job_cost(transfer, st) > 0
+    assert job_cost(train, st) > 200_000 > 100 * job_cost(transfer, st) > 0
     assert job_cost(heuristic, st) > 0
 
 

@@ -64,7 +64,7 @@ from fv_sb3.training.run_folder import EVAL_CSV, FINAL_MODEL, RunFileError, read
 from fv_sb3.training.session import TrainConfig, resolve, resume, train
 
 __all__ = [
-    "EVAL_EPISODE_COST", "MODEL_JOB_COST", "GridPlan", "GridReport", "SettingsMismatch", "check_math_mode", "code_version", "job_cost",
+    "EVAL_EPISODE_COST", "GridPlan", "GridReport", "SettingsMismatch", "check_math_mode", "code_version", "job_cost",
     "job_settings", "mismatch_message",
     "plan_grid", "recorded_settings", "result_record", "run_grid", "run_job", "settings_diff",
     "training_settings",
@@ -586,9 +586,6 @@ def _call_job(call: Callable[[Job, AblationSettings], Any], settings: AblationSe
 EVAL_EPISODE_COST = {"heuristic": 25.0, "transfer": 180.0, "train": 180.0}
 """What one evaluation episode of a job kind costs, in training env steps (a heuristic's numpy policy, a
 trained model's torch policy); measured from the default grid's job times, a weight for the progress bar"""
-MODEL_JOB_COST = 3500.0
-"""What a transfer job costs besides its episodes, in training env steps: loading the trained model, making
-its env, writing the result (measured: about 1.5 s per job a worker, where training runs 3 600 env steps/s)"""
 
 
 def job_cost(job: Job, st: AblationSettings) -> float:
@@ -598,7 +595,7 @@ def job_cost(job: Job, st: AblationSettings) -> float:
         return st.heuristic_episodes * EVAL_EPISODE_COST["heuristic"]
     episodes = st.episodes * EVAL_EPISODE_COST[job.kind]
     if job.kind != "train":
-        return episodes + MODEL_JOB_COST
+        return episodes
     try:
         steps = int(training_settings(job.method, job.scenario, st)["env_steps"])
     except (ValueError, FileNotFoundError, KeyError, TypeError):
