@@ -26,13 +26,13 @@ from __future__ import annotations
 import csv
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 __all__ = ["CellDiff", "IntervalCheck", "RecordCheck", "VERDICTS", "compare_to_record", "describe_machine",
-           "protocol_differences", "read_csv_rows", "study_machine", "study_protocol"]
+           "protocol_differences", "read_csv_rows", "study_machine", "study_protocol", "study_results"]
 
 VERDICTS = ("reproduced", "consistent", "NOT consistent", "not comparable")
 
@@ -218,10 +218,10 @@ def compare_to_record(run: str | Path, record: str | Path) -> RecordCheck | None
     check.compared = [m for m in new if m in old]
     check.learned = {m for m in check.compared if (_number(new[m].get("seeds", "")) or 0) > 0}
     compared = set(check.compared)
-    check.protocol_differs = protocol_differences(study_protocol(run, compared), study_protocol(record, compared),
-                                                  new, old)
-    check.run_machine = study_machine(run, check.learned)
-    check.record_machine = study_machine(record, check.learned)
+    run_results, record_results = study_results(run, compared), study_results(record, compared)
+    check.protocol_differs = protocol_differences(study_protocol(run_results), study_protocol(record_results), new, old)
+    check.run_machine = study_machine(run_results, check.learned)
+    check.record_machine = study_machine(record_results, check.learned)
     for m in check.compared:
         for c in columns:
             check.cells += 1
@@ -239,10 +239,11 @@ def compare_to_record(run: str | Path, record: str | Path) -> RecordCheck | None
     return check
 
 
-def _study_results(folder: Path, methods: set[str]) -> list[dict[str, Any]]:
-    """The readable ``runs/*/result.json`` of a study folder whose method is among ``methods``."""
+def study_results(folder: str | Path, methods: set[str]) -> list[dict[str, Any]]:
+    """The readable ``runs/*/result.json`` of a study folder whose method is among ``methods`` (each with its
+    folder as ``_folder``), read once for :func:`study_protocol` and :func:`study_machine`."""
     out = []
-    for path in sorted(folder.glob("runs/*/result.json")):
+    for path in sorted(Path(folder).glob("runs/*/result.json")):
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, ValueError):
@@ -254,11 +255,11 @@ def _study_results(folder: Path, methods: set[str]) -> list[dict[str, Any]]:
     return out
 
 
-def study_protocol(folder: str | Path, methods: set[str]) -> dict[str, dict[str, set[Any]]]:
-    """Per learned method of ``methods``: the budgets (``env_steps``) and math modes its train results in ``folder``
-    were made with (``runs/*/result.json``'s settings; a budget a result does not record is absent)."""
+def study_protocol(results: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, set[Any]]]:
+    """Per learned method of a study's :func:`study_results`: the budgets (``env_steps``) and math modes its train
+    results were made with (their settings; a budget a result does not record is absent)."""
     out: dict[str, dict[str, set[Any]]] = {}
-    for data in _study_results(Path(folder), methods):
+    for data in results:
         recorded = data.get("settings")
         st: dict[str, Any] = recorded if isinstance(recorded, dict) else {}
         if data["job"].get("kind") != "train":
@@ -308,10 +309,10 @@ def describe_machine(info: Mapping[str, Any] | None) -> str:
             f"torch {info.get('torch_cpu_capability')}; {info.get('math_mode', 'fast')} math)")
 
 
-def study_machine(folder: str | Path, methods: set[str]) -> str:
-    """The machine(s) the learned results of ``methods`` in ``folder`` were trained on, described."""
+def study_machine(results: Sequence[Mapping[str, Any]], methods: set[str]) -> str:
+    """The machine(s) the results of ``methods`` among a study's :func:`study_results` were made on, described."""
     seen: dict[str, None] = {}
-    for data in _study_results(Path(folder), methods):
+    for data in (d for d in results if d["job"].get("method") in methods):
         info = data.get("machine")
         if not isinstance(info, Mapping):
             try:
