@@ -104,10 +104,12 @@ class WorkBar:
                         credit += cost * min(_CREDIT_CAP, (now - t0) / (cost * s_per_unit))
             return self._done_cost + credit
 
-    def remaining(self, now: float | None = None) -> float | None:
-        """Seconds left: the cost not yet credited at the rate of the last :data:`WINDOW_S` seconds (None: unknown)."""
+    def remaining(self, now: float | None = None, credited: float | None = None) -> float | None:
+        """Seconds left: the cost not yet credited at the rate of the last :data:`WINDOW_S` seconds (None: unknown).
+
+        :param credited: :meth:`credited` at ``now``, if the caller has it"""
         now = time.monotonic() if now is None else now
-        credited = self.credited(now)
+        credited = self.credited(now) if credited is None else credited
         with self._lock:
             if self._spent_cost == 0:  # no speed known: the time before the first job ends (workers starting) is not a rate
                 return None
@@ -117,14 +119,16 @@ class WorkBar:
             t0, c0 = self._history[0]
         if credited <= c0 or now <= t0:
             return None
-        return max(sum(self.costs.values()) - credited, 0.0) * (now - t0) / (credited - c0)
+        return max(self.bar.total - credited, 0.0) * (now - t0) / (credited - c0)
 
     def _draw(self) -> None:
         with self._lock:
             label = self._label
             done = len(self._done)
-        left = self.remaining()
-        self.bar.n = max(self.bar.n, min(self.credited(), self.bar.total))
+        now = time.monotonic()
+        credited = self.credited(now)
+        left = self.remaining(now, credited)
+        self.bar.n = max(self.bar.n, min(credited, self.bar.total))
         self.bar.left = "?" if left is None else tqdm.format_interval(left)
         self.bar.set_postfix_str(f"{done}/{len(self.costs)} jobs{', ' + label if label else ''}", refresh=False)
         self.bar.refresh()
