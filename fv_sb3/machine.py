@@ -24,6 +24,7 @@ reductions) choose among SSE, AVX2 and AVX-512 code that rounds differently. Two
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 import re
@@ -141,6 +142,18 @@ def _mkl_version(config: str) -> str | None:
     return found.group(1) if found else None
 
 
+@functools.cache
+def _fixed_facts() -> dict[str, Any]:
+    """What cannot change in a process once torch is loaded: the CPU, the ISA torch dispatches to, MKL's version."""
+    import torch as th
+
+    return {
+        "cpu": cpu_info(),
+        "torch_cpu_capability": th.backends.cpu.get_cpu_capability(),
+        "mkl": _mkl_version(th.__config__.show()) if th.backends.mkl.is_available() else None,
+    }
+
+
 def machine_info() -> dict[str, Any]:
     """The CPU, the math libraries and their state in this process: the ISA torch dispatches to, MKL's
     version and CBWR mode, oneDNN's ISA cap, the thread counts and the math mode.
@@ -148,11 +161,12 @@ def machine_info() -> dict[str, Any]:
     Loads torch (call it where the result is made, not before :func:`apply_math_mode`)."""
     import torch as th
 
+    fixed = _fixed_facts()
     return {
-        "cpu": cpu_info(),
+        "cpu": dict(fixed["cpu"]),
         "math_mode": math_mode(),
-        "torch_cpu_capability": th.backends.cpu.get_cpu_capability(),
-        "mkl": _mkl_version(th.__config__.show()) if th.backends.mkl.is_available() else None,
+        "torch_cpu_capability": fixed["torch_cpu_capability"],
+        "mkl": fixed["mkl"],
         "mkl_cbwr": os.environ.get("MKL_CBWR", "auto"),
         "onednn_max_cpu_isa": os.environ.get("ONEDNN_MAX_CPU_ISA", "all"),
         "torch_threads": th.get_num_threads(),
