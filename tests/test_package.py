@@ -241,6 +241,11 @@ def test_the_api_page_lists_every_public_name_under_its_module():
     assert not missing, f"docs/api.md leaves out {missing}"
 
 
+def test_the_api_page_is_what_its_script_writes():
+    result = subprocess.run([sys.executable, str(PACKAGE.parent / "scripts" / "api_page.py"), "--check"])
+    assert result.returncode == 0, "docs/api.md is stale: run python scripts/api_page.py"
+
+
 # ---- short pieces -----------------------------------------------------------------------------------------
 
 MAX_FUNCTION_LINES = 80
