@@ -9,6 +9,11 @@ only knows how to start one job and how to wait for some:
 - :class:`PoolExecutor`: a spawn-context process pool, ``n_jobs`` jobs in flight;
 - ``fv_sb3.launch.ray_tasks.RayExecutor``: one Ray task per job (``--launcher ray``).
 
+The grid (``fv_sb3.study.grid.run_grid``), the comparison (:func:`map_tasks`) and tuning's worker loops
+(``fv_sb3.tuning.study.run_study``, whose executors are its worker processes or Ray tasks) all run here.
+An executor's ``wait`` may also return no handle after a while, so that the loop asks the book again
+which jobs are ready (tuning's later worker loops start once the first took the enqueued trials).
+
 A job whose inputs cannot be read (``OSError`` while submitting) or whose execution raises is recorded
 as failed and the others go on; Ctrl-C cancels what is pending, lets the running jobs stop cleanly
 (a training saves its checkpoint) and re-raises ``KeyboardInterrupt``. :func:`map_tasks` runs
@@ -48,7 +53,7 @@ class Executor(Protocol):
         """Start ``task``; return a handle. May raise ``OSError`` (its inputs could not be read)."""
 
     def wait(self, handles: Sequence[Any]) -> list[Any]:
-        """Block until at least one of ``handles`` is done; return the done ones."""
+        """Block until at least one of ``handles`` is done, or a polling interval passed; return the done ones."""
 
     def result(self, handle: Any, task: Any) -> Any:
         """The done job's result; raises what the job raised, or :class:`TaskFailed`."""

@@ -53,7 +53,7 @@ from fv_sb3.study.grid import has_checkpoint, run_job
 from fv_sb3.study.jobs import AblationSettings, Job, hyperparams_file_of
 from fv_sb3.training.run_folder import FINAL_MODEL
 from fv_sb3.tuning.objective import ObjectiveFactory
-from fv_sb3.tuning.study import StudySpec, worker_main
+from fv_sb3.tuning.study import StudySpec, WorkerLoop, worker_main
 
 __all__ = [
     "AUTO", "MAX_RETRIES", "RayExecutor", "RayStats", "RayUnavailable", "StudyWorkers", "alive_node_ips", "connect",
@@ -329,61 +329,54 @@ def run_study_worker(spec: StudySpec, worker: int, n_trials: int, objective_fact
 
 
 class StudyWorkers:
-    """Starts a study's worker loops as Ray tasks of one CPU; a :func:`fv_sb3.tuning.run_study` ``launcher``.
+    """A study's worker loops as Ray tasks of one CPU: the :class:`fv_sb3.scheduler.Executor` of
+    :class:`fv_sb3.tuning.study.WorkerLoop` tasks that :func:`fv_sb3.tuning.run_study` takes as ``launcher``.
 
-    Worker 0 starts first and the others once the enqueued trials are taken (as the local processes
-    do); each returns its trials' run folders, written under the driver's ``--out/trials/``.
+    Worker 0 starts first and the others once the enqueued trials are taken (the study's bookkeeping, as
+    for the local processes); each returns its trials' run folders, written under the driver's
+    ``--out/trials/``. ``per_node``: worker loops run on each node's IP address.
+
+    :param poll_s: how often :meth:`wait` returns to the loop, which then starts the loops that became ready
     """
 
-    def __init__(self, max_retries: int = MAX_RETRIES) -> None:
+    slots: int | None = None
+
+    def __init__(self, max_retries: int = MAX_RETRIES, poll_s: float = 0.05) -> None:
         self._task = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(run_study_worker)
+        self.poll_s = poll_s
         self.per_node: dict[str, int] = {}
 
-    def __call__(self, spec: StudySpec, shares: Sequence[int], objective_factory: ObjectiveFactory,
-                 waiting_trials: Any) -> list[str]:
-        """Run the loops with ``shares[i]`` trials each and wait for them; return the failures, one line each.
+    def submit(self, loop: WorkerLoop) -> Any:
+        return self._task.remote(loop.spec, loop.worker, loop.n_trials, loop.objective_factory)
 
-        :param waiting_trials: a callable giving the number of WAITING trials of the study
-        """
-        refs: dict[Any, int] = {}
-        failed: list[str] = []
-        try:
-            for i, n in enumerate(shares):
-                if n <= 0:
-                    continue
-                refs[self._task.remote(spec, i, n, objective_factory)] = i
-                if len(refs) == 1:
-                    first = next(iter(refs))
-                    end = time.monotonic() + 300
-                    while waiting_trials() and time.monotonic() < end and not ray.wait([first], timeout=0)[0]:
-                        time.sleep(0.05)
-            pending = list(refs)
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                failed += self._collect(done[0], refs[done[0]], spec)
-        except KeyboardInterrupt:
-            for ref in refs:
-                ray.cancel(ref, force=False)
-            done, _ = ray.wait(list(refs), num_returns=len(refs), timeout=20)
-            for ref in done:
-                self._collect(ref, refs[ref], spec)
-            raise
-        return failed
+    def wait(self, handles: Sequence[Any]) -> list[Any]:
+        done, _ = ray.wait(list(handles), num_returns=1, timeout=self.poll_s)
+        return list(done)
 
-    def _collect(self, ref: Any, worker: int, spec: StudySpec) -> list[str]:
+    def result(self, ref: Any, loop: WorkerLoop) -> None:
         try:
             res = ray.get(ref)
         except (ray.exceptions.RayError, OSError) as exc:
             why = " ".join(str(exc).split())[:300]
-            print(f"[worker {worker}] lost on the cluster: {type(exc).__name__}: {why}", file=sys.stderr)
-            return [f"ray worker {worker}: {type(exc).__name__}"]
+            raise TaskFailed(f"ray worker {loop.worker}: {type(exc).__name__}",
+                             f"lost on the cluster: {type(exc).__name__}: {why}") from None
         self.per_node[res["ip"]] = self.per_node.get(res["ip"], 0) + 1
         for name, data in res["trials"].items():
-            unpack_folder(data, Path(spec.settings.out) / "trials" / name)
+            unpack_folder(data, Path(loop.spec.settings.out) / "trials" / name)
         if res["error"]:
-            print(f"[worker {worker}] failed on {res['ip']}: {res['error']}\n{res['traceback']}", file=sys.stderr)
-            return [f"ray worker {worker}: {res['error']}"]
-        return []
+            raise TaskFailed(f"ray worker {loop.worker}: {res['error']}", f"on {res['ip']}: {res['error']}\n{res['traceback']}")
+
+    def cancel(self, running: Mapping[Any, Any], book: Book) -> None:
+        """After Ctrl-C: interrupt the loops; the trials of those that end within 20 s are written here."""
+        for ref in running:
+            ray.cancel(ref, force=False)
+        done, _ = ray.wait(list(running), num_returns=len(running), timeout=20)
+        for ref in done:
+            with contextlib.suppress(TaskFailed):
+                self.result(ref, running[ref])
+
+    def close(self) -> None:
+        pass
 
 
 # ---- any function with folders: the comparison's runs ----------------------------------------------

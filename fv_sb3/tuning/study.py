@@ -17,13 +17,14 @@ from __future__ import annotations
 import contextlib
 import logging
 import multiprocessing as mp
+import multiprocessing.connection
 import os
 import pickle
 import signal
 import socket
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,7 @@ from optuna.trial import TrialState
 
 from fv_sb3.lifecycle import light_spawn_main, run_guarded
 from fv_sb3.runtime import configure_process
+from fv_sb3.scheduler import Executor, SerialExecutor, TaskFailed, run_tasks
 from fv_sb3.tuning.objective import Objective, ObjectiveFactory
 from fv_sb3.tuning.settings import TuneSettings
 from fv_sb3.tuning.space import default_trial_params
@@ -43,7 +45,8 @@ from fv_sb3.tuning.storage import create_study
 __all__ = [
     "PRUNERS", "SAMPLERS", "DuplicateTrial", "StopAtTotal", "StudySpec", "count_finished", "defaults_trials",
     "duplicate_of", "fail_lost_trials", "make_pruner",
-    "make_sampler", "run_study", "setup_process", "StudyLauncher", "trial_seed", "worker_main",
+    "make_sampler", "run_study", "setup_process", "trial_seed", "WAITING_GRACE_S", "WorkerLoop", "WorkerProcesses",
+    "worker_main",
 ]
 
 SAMPLERS = ("tpe", "random", "cmaes")
@@ -393,16 +396,6 @@ def _worker_entry(spec: StudySpec, worker: int, n_trials: int, objective_factory
         pass
 
 
-def _wait_no_waiting_trials(study: optuna.Study, first, timeout: float = 300.0) -> None:
-    """Start the other workers only once the enqueued trials are taken: on SQLite, two processes popping one
-    WAITING trial at the same moment would both run it (SQLite ignores SELECT ... FOR UPDATE)."""
-    end = time.time() + timeout
-    while time.time() < end and first.is_alive():
-        if not study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
-            return
-        time.sleep(0.05)
-
-
 def _stop_workers(procs: list) -> None:
     """After Ctrl-C: let the workers finish their trial's bookkeeping, then interrupt and end what is left."""
     end = time.time() + 15  # a terminal's Ctrl-C reached the workers too: let them finish up first
@@ -421,23 +414,120 @@ def _stop_workers(procs: list) -> None:
             p.join()
 
 
-StudyLauncher = Callable[[StudySpec, Sequence[int], ObjectiveFactory, Callable[[], int]], list[str]]
-"""Runs the worker loops elsewhere (:class:`fv_sb3.launch.ray_tasks.StudyWorkers`): called with the spec, each
-loop's trial share, the objective factory and a count of the study's WAITING trials; returns the failures."""
+WAITING_GRACE_S = 300.0
+"""How long the other worker loops wait for the first to take the enqueued trials before they start anyway."""
+
+
+@dataclass(eq=False)
+class WorkerLoop:
+    """One worker loop of a study, a task of :func:`fv_sb3.scheduler.run_tasks`: worker ``worker`` runs
+    ``n_trials`` trials of ``spec``'s study (:func:`worker_main`)."""
+
+    spec: StudySpec
+    worker: int
+    n_trials: int
+    objective_factory: ObjectiveFactory = Objective
+
+    def run(self) -> None:
+        """The loop in this process."""
+        worker_main(self.spec, self.worker, self.n_trials, self.objective_factory)
+
+
+def _run_in_this_process(loop: WorkerLoop) -> None:
+    loop.run()
+
+
+class _LoopsBook:
+    """The worker loops' bookkeeping: the first loop starts at once, the others once the enqueued trials are
+    taken (on SQLite, two processes popping one WAITING trial at the same moment would both run it: SQLite
+    ignores SELECT ... FOR UPDATE), once the first loop ended, or after :data:`WAITING_GRACE_S`."""
+
+    def __init__(self, study: optuna.Study) -> None:
+        self.study = study
+        self.failed: list[str] = []
+        self.first: WorkerLoop | None = None
+        self.first_started = 0.0
+        self.first_over = False
+
+    def label(self, loop: WorkerLoop) -> str:
+        return f"worker {loop.worker}"
+
+    def blocked(self, loop: WorkerLoop) -> str | None:
+        return None
+
+    def unreachable(self, loop: WorkerLoop) -> str:
+        return f"worker {loop.worker} never started"
+
+    def ready(self, loop: WorkerLoop) -> bool:
+        if self.first is None or self.first_over or time.monotonic() - self.first_started > WAITING_GRACE_S:
+            return True
+        return not self.study.get_trials(deepcopy=False, states=(TrialState.WAITING,))
+
+    def start(self, loop: WorkerLoop) -> None:
+        if self.first is None:
+            self.first, self.first_started = loop, time.monotonic()
+
+    def fail(self, loop: WorkerLoop, why: str) -> None:
+        self.failed.append(why)
+        self.first_over = self.first_over or loop is self.first
+
+    def account(self, loop: WorkerLoop, result: Any) -> None:
+        self.first_over = self.first_over or loop is self.first
+
+    def interrupted(self) -> None:
+        pass
+
+
+class WorkerProcesses:
+    """Each worker loop in a ``spawn`` process of its own, guarded by :func:`fv_sb3.lifecycle.run_guarded`
+    (it ends with this process): an :class:`fv_sb3.scheduler.Executor` of :class:`WorkerLoop` tasks.
+
+    :param poll_s: how often :meth:`wait` returns to the loop, which then starts the loops that became ready
+    """
+
+    slots: int | None = None
+
+    def __init__(self, poll_s: float = 0.05) -> None:
+        self.poll_s = poll_s
+
+    def submit(self, loop: WorkerLoop) -> Any:
+        # started from fv_sb3.lifecycle, guarded before the study's modules are imported (run_guarded)
+        call = pickle.dumps((_worker_entry, (loop.spec, loop.worker, loop.n_trials, loop.objective_factory)))
+        p = mp.get_context("spawn").Process(target=run_guarded, name=f"hpo-worker-{loop.worker}", args=(os.getpid(), call))
+        with light_spawn_main():
+            p.start()
+        return p
+
+    def wait(self, handles: Sequence[Any]) -> list[Any]:
+        mp.connection.wait([p.sentinel for p in handles], timeout=self.poll_s)
+        return [p for p in handles if not p.is_alive()]
+
+    def result(self, p: Any, loop: WorkerLoop) -> None:
+        p.join()
+        if p.exitcode:
+            raise TaskFailed(f"{p.name} exit code {p.exitcode}")
+
+    def cancel(self, running: Mapping[Any, Any], book: Any) -> None:
+        _stop_workers(list(running))
+
+    def close(self) -> None:
+        pass
 
 
 def run_study(spec: StudySpec, n_jobs: int = 1, objective_factory: ObjectiveFactory = Objective,
-              launcher: StudyLauncher | None = None) -> dict[str, Any]:
-    """Run the study up to ``spec.n_trials_total`` finished trials with ``n_jobs`` worker processes.
+              launcher: Executor | None = None) -> dict[str, Any]:
+    """Run the study up to ``spec.n_trials_total`` finished trials with ``n_jobs`` worker loops.
 
     The study (and a new database's schema) is created here, once, before any worker starts; trials
     left RUNNING by a worker that is gone are marked FAIL first (:func:`fail_lost_trials`), and a new
-    study gets the paper's defaults as trial 0 (enqueued again if that trial was lost or interrupted). With ``n_jobs ==
-    1`` the trials run in this process.
+    study gets the paper's defaults as trial 0 (enqueued again if that trial was lost or interrupted). The loops
+    (:class:`WorkerLoop`, each its share of the trials left) run through :func:`fv_sb3.scheduler.run_tasks`:
+    in this process when ``n_jobs == 1``, else each in a process of its own (:class:`WorkerProcesses`).
 
     :param objective_factory: builds each worker's objective from ``spec.settings`` (default
         :class:`Objective`); it must be picklable when ``n_jobs > 1``
-    :param launcher: runs the ``n_jobs`` worker loops instead of this machine's processes (e.g. as Ray tasks)
+    :param launcher: the executor of the worker loops instead of this machine's processes (e.g.
+        :class:`fv_sb3.launch.ray_tasks.StudyWorkers`, Ray tasks)
     :return: ``{"ran": trials this run finished (other runs may share the study), "finished": finished trials,
         "wall_s", "interrupted", "shares", "worker_errors", "lost": numbers of the trials marked FAIL at start}``
     """
@@ -451,41 +541,18 @@ def run_study(spec: StudySpec, n_jobs: int = 1, objective_factory: ObjectiveFact
     before = count_finished(study)
     remaining = max(0, spec.n_trials_total - before)
     shares = [remaining // n_jobs + (1 if i < remaining % n_jobs else 0) for i in range(n_jobs)]
+    loops = [WorkerLoop(spec, i, n, objective_factory) for i, n in enumerate(shares) if n > 0]
+    if launcher is None:
+        launcher = SerialExecutor(_run_in_this_process) if n_jobs == 1 else WorkerProcesses()
+    book = _LoopsBook(study)
     t0 = time.perf_counter()
     interrupted = False
-    failed: list[str] = []
-    if remaining:
-        if launcher is not None:
-            try:
-                failed = launcher(spec, [s for s in shares if s > 0], objective_factory,
-                                  lambda: len(study.get_trials(deepcopy=False, states=(TrialState.WAITING,))))
-            except KeyboardInterrupt:
-                interrupted = True
-        elif n_jobs == 1:
-            try:
-                worker_main(spec, 0, shares[0], objective_factory)
-            except KeyboardInterrupt:
-                interrupted = True
-        else:
-            ctx = mp.get_context("spawn")
-            # started from fv_sb3.lifecycle, guarded before the study's modules are imported (run_guarded)
-            procs = [ctx.Process(target=run_guarded, name=f"hpo-worker-{i}", args=(
-                os.getpid(), pickle.dumps((_worker_entry, (spec, i, shares[i], objective_factory)))))
-                for i in range(n_jobs) if shares[i] > 0]
-            try:
-                for i, p in enumerate(procs):
-                    with light_spawn_main():
-                        p.start()
-                    if i == 0:
-                        _wait_no_waiting_trials(study, procs[0])
-                for p in procs:
-                    p.join()
-                failed = [f"{p.name} exit code {p.exitcode}" for p in procs if p.exitcode]
-            except KeyboardInterrupt:
-                interrupted = True
-                _stop_workers(procs)
+    try:
+        run_tasks(loops, launcher, book)
+    except KeyboardInterrupt:
+        interrupted = True
     after = count_finished(study)
     ran = sum(_counts(t) for t in study.get_trials(deepcopy=False)
               if t.user_attrs.get("invocation") == spec.invocation) if spec.invocation else after - before
     return {"ran": ran, "finished": after, "wall_s": time.perf_counter() - t0, "interrupted": interrupted,
-            "shares": shares, "worker_errors": failed, "lost": lost}
+            "shares": shares, "worker_errors": book.failed, "lost": lost}
