@@ -22,7 +22,6 @@ same parameters, eval.csv and progress.csv). A finished run is left as it is; --
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import warnings
 from dataclasses import dataclass
@@ -41,35 +40,34 @@ from fv_sb3.cli import (
     settings_from,
 )
 from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
+from fv_sb3.inputs import option
 from fv_sb3.lifecycle import ignore_interrupts
 from fv_sb3.runtime import configure_process
 from fv_sb3.training.checkpoints import CheckpointWarning
 from fv_sb3.training.locks import FolderInUse
 from fv_sb3.training.ownership import check_new_run
-from fv_sb3.training.session import TrainConfig, plan_resume, resolve, run_resume, train
+from fv_sb3.training.session import EXECUTION, RESUMING, RUN, TrainConfig, plan_resume, resolve, run_resume, train
 
 
 @dataclass
 class Args(TrainConfig):
-    """The command line: :class:`fv_sb3.training.session.TrainConfig`'s options (defined there), then this script's own."""
+    """The command line: :class:`fv_sb3.training.session.TrainConfig`'s options (declared there), then this script's own."""
 
-    hp: list[str] = dataclasses.field(default_factory=list)
-    """override one hyperparameter, repeatable, e.g. --hp n_epochs=10 --hp normalize_value=true"""
-    resume: bool = False
-    """continue the run in --run-dir exactly from its newest checkpoint, as configured in its config.yml (other
-    flags: only --env-steps, --extend, --no-progress-bar, --verbose)"""
-    extend: bool = False
-    """with --resume: train a finished run further, to a larger --env-steps (from its final model's state)"""
-    no_progress_bar: bool = False
-    """hide the progress bar"""
-    portable_math: bool = False
-    """the portable math mode: the same bytes on every x86-64 CPU with AVX2, at a cost in speed
-    (docs/results.md#reproducing-on-another-machine); FV_PORTABLE_MATH=1 does the same"""
-    overwrite: bool = False
-    """clear the run files --run-dir holds (another run, finished or not) before training a new run there"""
+    hp: list[str] = option([], "override one hyperparameter, repeatable, e.g. --hp n_epochs=10 --hp normalize_value=true",
+                           group=RUN)
+    resume: bool = option(False, "continue the run in --run-dir exactly from its newest checkpoint, as configured in its "
+                          "config.yml (other flags: only --env-steps, --extend, --no-progress-bar, --verbose)", group=RESUMING)
+    extend: bool = option(False, "with --resume: train a finished run further, to a larger --env-steps (from its final "
+                          "model's state)", group=RESUMING)
+    overwrite: bool = option(False, "clear the run files --run-dir holds (another run, finished or not) before training a "
+                             "new run there", group=RESUMING)
+    no_progress_bar: bool = option(False, "hide the progress bar", group=EXECUTION)
+    portable_math: bool = option(False, "the portable math mode: the same bytes on every x86-64 CPU with AVX2, at a cost "
+                                 "in speed (docs/results.md#reproducing-on-another-machine); FV_PORTABLE_MATH=1 does the "
+                                 "same", group=EXECUTION)
 
 
-NOT_FLAGS = ("env_overrides", "hyperparams", "final_eval", "device", "fast", "progress_bar", "tensorboard")
+NOT_FLAGS = ("env_overrides", "hyperparams", "final_eval", "device", "progress_bar", "tensorboard")
 """TrainConfig fields without a flag: --set / --env.* give env_overrides, --hp the hyperparameters."""
 FLAGS = {"hyperparams_file": "--hyperparams"}
 RESUME_FLAGS = {"resume", "run_dir", "env_steps", "extend", "no_progress_bar", "verbose", "portable_math"}
@@ -77,9 +75,10 @@ RESUME_FLAGS = {"resume", "run_dir", "env_steps", "extend", "no_progress_bar", "
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The training options in groups, then the simulator's (each ``--env.OPTION`` listed by ``--help-env``)."""
     parser = ShortUsageParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_dataclass_args(parser, Args, append=("hp",), exclude=NOT_FLAGS, rename=FLAGS)
-    add_env_args(parser)
+    add_env_args(parser, listed=False)
     return parser
 
 

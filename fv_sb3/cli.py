@@ -32,11 +32,14 @@ T = TypeVar("T")
 
 
 def field_docs(cls: type) -> dict[str, str]:
-    """The docstring written under each dataclass field (a subclass's own docs win over its bases')."""
+    """The help of each dataclass field: its declaration's (:func:`fv_sb3.inputs.option`), else the docstring
+    written under it (a subclass's own docs win over its bases')."""
     docs: dict[str, str] = {}
     for klass in reversed(cls.__mro__):
         if not dataclasses.is_dataclass(klass) or klass is object:
             continue
+        own = vars(klass).get("__annotations__", {})
+        docs.update({f.name: f.metadata["help"] for f in dataclasses.fields(klass) if f.name in own and "help" in f.metadata})
         node = ast.parse(textwrap.dedent(inspect.getsource(klass))).body[0]
         assert isinstance(node, ast.ClassDef)
         body = node.body
@@ -64,8 +67,10 @@ def add_dataclass_args(
     exclude: Iterable[str] = (),
     rename: Mapping[str, str] | None = None,
 ) -> None:
-    """Add one flag per field of ``cls``: bools are switches, ``list`` fields take several values
-    (or one per flag, for the fields named in ``append``), ``int``/``float`` fields are converted.
+    """Add one flag per field of ``cls``: bools are switches (``--x/--no-x`` when on by default), ``list``
+    fields take several values (or one per flag, for the fields named in ``append``), ``int``/``float``
+    fields are converted. A field declared with a ``group`` (:func:`fv_sb3.inputs.option`) goes to that
+    section of ``--help``, the sections in the order the fields first name them.
 
     :param aliases: extra flags of a field, e.g. ``{"trials": ["--n-trials"]}``
     :param append: list fields given once per value (``--hp a=1 --hp b=2``)
@@ -77,9 +82,12 @@ def add_dataclass_args(
     rename = rename or {}
     append = set(append)
     excluded = set(exclude)
+    groups: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
         if f.name in excluded:
             continue
+        group = f.metadata.get("group")
+        where = parser if group is None else groups.setdefault(group, parser.add_argument_group(group))
         flags = [rename.get(f.name, f"--{f.name.replace('_', '-')}"), *aliases.get(f.name, ())]
         default = _default(f)
         named: dict[str, Any] = {"metavar": flags[0].lstrip("-").replace("-", "_").upper()} if f.name in rename else {}
@@ -87,14 +95,15 @@ def add_dataclass_args(
         shown = doc if default is None else f"{doc} (default: {default})"
         kind = str(f.type)
         if kind == "bool" or f.type is bool:
-            parser.add_argument(*flags, dest=f.name, action="store_true", default=default, help=doc)
+            action = argparse.BooleanOptionalAction if default is True else "store_true"
+            where.add_argument(*flags, dest=f.name, action=action, default=default, help=doc)
         elif f.name in append:
-            parser.add_argument(*flags, dest=f.name, action="append", default=default, metavar="KEY=VALUE", help=doc)
+            where.add_argument(*flags, dest=f.name, action="append", default=default, metavar="KEY=VALUE", help=doc)
         elif kind.startswith("list"):
-            parser.add_argument(*flags, dest=f.name, nargs="+", default=default, help=shown)
+            where.add_argument(*flags, dest=f.name, nargs="+", default=default, help=shown)
         else:
             conv = int if kind.startswith("int") else float if kind.startswith("float") else str
-            parser.add_argument(*flags, dest=f.name, type=conv, default=default, help=shown, **named)
+            where.add_argument(*flags, dest=f.name, type=conv, default=default, help=shown, **named)
 
 
 def dataclass_from_namespace(cls: type[T], ns: argparse.Namespace) -> T:

@@ -5,19 +5,24 @@ rows) is read through :func:`read_text` (and YAML through :func:`read_yaml`), an
 :class:`InputError` (a ``ValueError``; the env's ``ConfigError`` and the trace's ``TraceFileError``
 are kinds of it) whose message reads ``<what> <file>, line L, column C: <what is wrong>; <what is
 expected>``, the line and column where the file has them. :func:`not_allowed` is the one message of an
-option with a value it may not take: ``option=value is not allowed; allowed: ...``.
+option with a value it may not take: ``option=value is not allowed; allowed: ...``; :func:`option`
+declares a settings field (default, check, help, ``--help`` group) and :func:`check_declared` checks them.
 
 This module imports no other module of the package.
 """
 
 from __future__ import annotations
 
+import copy
+from collections.abc import Mapping, Sequence
+from dataclasses import field, fields
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-__all__ = ["InputError", "at", "not_allowed", "read_text", "read_yaml", "yaml_problem"]
+__all__ = ["CHECKS", "InputError", "at", "check_declared", "not_allowed", "option", "option_problem", "read_text", "read_yaml",
+           "yaml_problem"]
 
 
 class InputError(ValueError):
@@ -78,3 +83,65 @@ def read_yaml(path: str | Path, what: str, error: type[InputError] = InputError)
         return yaml.safe_load(text)
     except yaml.YAMLError as e:
         raise error(f"{where}{yaml_problem(e)}") from None
+
+
+# ---- declared options -------------------------------------------------------------------------------
+
+
+def _whole(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+CHECKS: dict[str, tuple[Any, str]] = {
+    "int": (_whole, "an integer"),
+    "int>=0": (lambda v: _whole(v) and v >= 0, "an integer >= 0"),
+    "int>=1": (lambda v: _whole(v) and v >= 1, "an integer >= 1"),
+    "number>0": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0, "a number > 0"),
+    "bool": (lambda v: isinstance(v, bool), "True or False"),
+    "str": (lambda v: isinstance(v, str), "a string"),
+    "mapping": (lambda v: isinstance(v, Mapping), "a mapping"),
+}
+"""The checks an :func:`option` may name: ``name -> (test, what is allowed)``."""
+
+
+def option(default: Any, help: str, check: str | None = None, choices: Sequence[Any] | None = None,
+           allowed: str | None = None, none: str | None = None, group: str | None = None) -> Any:
+    """Declare one option of a settings dataclass (``TrainConfig``, ``AblationSettings``): the one place of
+    its default, its check, its ``--help`` text and its group in ``--help``; :func:`option_problem` checks a
+    value against it, :func:`fv_sb3.cli.add_dataclass_args` makes its flag.
+
+    :param check: a key of :data:`CHECKS` (``"int>=1"`` ...)
+    :param choices: the values allowed (checked before ``check``)
+    :param allowed: the words of a message for what is allowed (default: the check's or the choices')
+    :param none: None is allowed too, meaning this (e.g. ``"YAML default"``; ``""``: said without meaning)
+    :param group: the ``--help`` section of its flag
+    """
+    meta = {"help": help, "check": check, "choices": tuple(choices) if choices is not None else None,
+            "allowed": allowed, "none": none, "group": group}
+    if isinstance(default, (dict, list)):
+        return field(default_factory=lambda: copy.deepcopy(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def option_problem(name: str, value: Any, meta: Mapping[str, Any]) -> str | None:
+    """The :func:`not_allowed` message of ``name=value`` against its declaration (an :func:`option`'s metadata),
+    or None when the value is allowed."""
+    if value is None and meta.get("none") is not None:
+        return None
+    choices, check = meta.get("choices"), meta.get("check")
+    words = meta.get("allowed") or (", ".join(map(str, choices)) if choices is not None else CHECKS[check][1] if check else "")
+    if meta.get("none") is not None:
+        words += f" or None ({meta['none']})" if meta["none"] else " or None"
+    if (choices is not None and value not in choices) or (check is not None and not CHECKS[check][0](value)):
+        return not_allowed(name, value, words)
+    return None
+
+
+def check_declared(obj: Any) -> None:
+    """Check every declared option of the dataclass instance ``obj`` (fields made by :func:`option`).
+
+    :raises ValueError: the first option whose value is not allowed (:func:`not_allowed`'s message)
+    """
+    for f in fields(obj):
+        if "check" in f.metadata and (problem := option_problem(f.name, getattr(obj, f.name), f.metadata)):
+            raise ValueError(problem)

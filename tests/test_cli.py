@@ -74,6 +74,22 @@ def test_parsed_command_line_gives_back_the_settings(rel):
             assert getattr(got, f.name) == getattr(defaults, f.name), f.name
 
 
+def test_train_help_shows_the_training_options_first_and_the_env_options_behind_help_env(capsys):
+    from fv_sb3.env import list_presets
+
+    parser = _script("experiments/train.py").build_parser()
+    text = parser.format_help()
+    assert "--env.n_drones" not in text and "--help-env" in text
+    assert text.index("--method") < text.index("--eval-freq") < text.index("--env-config")
+    assert all(name in text for name in list_presets())  # --scenario's help names the presets
+    with pytest.raises(SystemExit) as exc:
+        parser.parse_args(["--help-env"])
+    assert exc.value.code == 0 and "--env.n_drones" in capsys.readouterr().out
+    assert parser.parse_args(["--env.n_drones", "8"]).env__n_drones == "8"  # listed or not, every flag works
+    assert parser.parse_args(["--no-fast"]).fast is False and parser.parse_args(["--fast"]).fast is True
+    assert parser.parse_args([]).fast is True
+
+
 @pytest.mark.parametrize(
     ("make", "kind", "problem"),
     [

@@ -176,6 +176,10 @@ def test_evaluation_protocol_runs_saved_models(tmp_path):
     (dict(hyperparams={"n_epoch": 3}), "Did you mean 'n_epochs'"),
     (dict(hyperparams={"lr_schedule": "cosine"}), "lr_schedule='cosine' is not allowed; allowed: constant, linear"),
     (dict(eval_seed_base=2_000_000_000), "eval_seed_base"),
+    (dict(env_steps=0), r"env_steps=0 is not allowed; allowed: an integer >= 1 or None \(YAML default\)"),
+    (dict(seed=True), "seed=True is not allowed; allowed: an integer >= 0"),
+    (dict(fast="yes"), "fast='yes' is not allowed; allowed: True or False"),
+    (dict(backend="gym"), "backend='gym' is not allowed; allowed: native, supersuit"),
     (dict(env_overrides={"n_drone": 3}), "n_drone"),
 ])
 def test_invalid_config_is_refused_before_any_work(tmp_path, cfg, match):

@@ -576,12 +576,17 @@ def _kind(value: Any) -> str:
     return names.get(type(value), f"a {type(value).__name__}")
 
 
-def add_env_args(parser: argparse.ArgumentParser) -> None:
-    """Add ``--scenario``, ``--env-config FILE`` and ``--env.OPTION VALUE`` flags for every option.
+def add_env_args(parser: argparse.ArgumentParser, listed: bool = True) -> None:
+    """Add ``--env-config FILE``, ``--set KEY=VALUE`` and ``--env.OPTION VALUE`` flags for every option.
 
-    The flags are generated from :class:`EnvConfig`; read them back with :func:`config_from_args`.
+    The flags are generated from :class:`EnvConfig`; read them back with :func:`env_overrides_from_args`.
+
+    :param listed: list every ``--env.OPTION`` in ``--help``; False: they work the same, and ``--help-env``
+        lists them (a script whose own options come first)
     """
-    g = parser.add_argument_group("simulator options (any EnvConfig field; default: the preset's value)")
+    title = "simulator options (any EnvConfig field; default: the preset's value)"
+    g = parser.add_argument_group(title, None if listed else f"--env.OPTION VALUE sets any of the {len(FIELDS)} "
+                                  "simulator options, listed by --help-env")
     g.add_argument("--env-config", metavar="FILE", default=None, help="YAML file of env options (flat or by section)")
     g.add_argument(
         "--set",
@@ -590,11 +595,27 @@ def add_env_args(parser: argparse.ArgumentParser) -> None:
         default=[],
         help="override one env option, repeatable, e.g. --set edge_busy_prob=0.3 --set n_drones=8",
     )
+    if not listed:
+        g.add_argument("--help-env", action=_EnvHelp, help="list every --env.OPTION flag and exit")
     for name, f in FIELDS.items():
         g.add_argument(
             f"--env.{name}", dest=f"env__{name}", metavar=name.upper(), default=None,
-            help=f"[{f.metadata['section']}] {f.metadata['help']}",
+            help=f"[{f.metadata['section']}] {f.metadata['help']}" if listed else argparse.SUPPRESS,
         )
+
+
+class _EnvHelp(argparse.Action):
+    """``--help-env``: print the simulator options' flags, then exit."""
+
+    def __init__(self, option_strings: list[str], dest: str = argparse.SUPPRESS, default: Any = argparse.SUPPRESS,
+                 help: str | None = None) -> None:
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: Any, values: Any, option_string: str | None = None) -> None:
+        full = argparse.ArgumentParser(prog=parser.prog, usage=f"{parser.prog} [--env.OPTION VALUE ...]", add_help=False)
+        add_env_args(full)
+        full.print_help()
+        parser.exit()
 
 
 def env_overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:

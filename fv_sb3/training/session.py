@@ -55,10 +55,10 @@ from stable_baselines3.common.callbacks import CallbackList
 
 from fv_sb3.dashboards import RUN_LAYOUT, end_run_session, start_run_session, tensorboard_writer
 from fv_sb3.deploy.model_policy import policy_from_model
-from fv_sb3.env import make_config
-from fv_sb3.env.layout import EVAL_SEED_BASE
+from fv_sb3.env import list_presets, make_config
+from fv_sb3.env.layout import EVAL_SEED_BASE, TRAIN_SEED_START
 from fv_sb3.evaluation.protocol import evaluate
-from fv_sb3.inputs import not_allowed, read_yaml
+from fv_sb3.inputs import check_declared, not_allowed, option, read_yaml
 from fv_sb3.io import atomic_write_bytes, atomic_write_text
 from fv_sb3.lifecycle import fault_point
 from fv_sb3.marl.hyperparams import (
@@ -123,55 +123,61 @@ RESUME_CHANGES = ("env_steps", "progress_bar", "verbose")
 # ---- the training config -----------------------------------------------------------------------
 
 
+RUN, EVALUATION, RESUMING, EXECUTION = "the run", "held-out evaluation", "checkpoints and resume", "execution"
+"""The groups of TrainConfig's options in ``experiments/train.py --help``."""
+
+
 @dataclass
 class TrainConfig:
-    """One training run. ``None`` fields take the method's YAML value."""
+    """One training run. ``None`` fields take the method's YAML value. Each field is declared once
+    (:func:`fv_sb3.inputs.option`: default, check, help): :func:`validate_config` checks it, and
+    ``experiments/train.py`` makes its flag from it."""
 
-    method: str = "mappo"
-    """mappo | ippo (the paper's Single-Agent PPO) | cppo (Centralized PPO, upper bound) | mappo_masked | mappo_lstm"""
-    scenario: str = "network_aware"
-    """env preset (fv_sb3.env.list_presets())"""
-    env_steps: int | None = None
-    """simulator steps (all drones act once) summed over env copies (None: the YAML's, 200000); SB3 timesteps = env_steps x N drones"""
-    seed: int = 0
-    """run seed: torch, SB3's sampler and the training env seeds 1e9*(seed+1) + 1e6*copy + episode"""
-    run_dir: str | None = None
-    """run folder (config, command, versions, TensorBoard, checkpoints, final model); None: runs/<method>_<scenario>_s<seed>_<time>"""
-    n_envs: int | None = None
-    """env copies, each giving N drone slots (None: the YAML's, 8)"""
-    env_overrides: dict[str, Any] = field(default_factory=dict)
-    """env options overriding the preset, e.g. {"n_drones": 8}"""
-    reward_mode: str | None = None
-    """team | own (None: the method's default, own for ippo, team for the others)"""
-    hyperparams: dict[str, Any] = field(default_factory=dict)
-    """overrides of the method's YAML, key by key (Hyperparams fields)"""
-    hyperparams_file: str | None = None
-    """a YAML replacing fv_sb3/marl/hyperparams/<method>.yml (same format: a default: block, optional per-scenario blocks)"""
-    eval_freq: int = 20_000
-    """simulator steps between held-out evaluations (0: none during training)"""
-    eval_episodes: int = 10
-    """episodes per held-out evaluation (env seeds eval_seed_base + i)"""
-    eval_seed_base: int = EVAL_SEED_BASE
-    """held-out evaluation episode i uses env seed eval_seed_base + i (must stay below 1e9, where training seeds start)"""
-    final_eval: bool = True
-    """evaluate the final model on the held-out seeds (result['final_eval'])"""
-    checkpoint_freq: int = 50_000
-    """simulator steps between checkpoints (0: only at a Ctrl-C; final_model.zip carries the run's state too)"""
-    backend: str = "native"
-    """VecEnv backend: native (thin loop, faster) | supersuit"""
-    device: str = "cpu"
-    """torch device"""
-    torch_threads: int = 1
-    """torch threads of this process (1: small networks gain nothing from more, and their timings stay steady)"""
-    fast: bool = True
-    """train with the fast path (fv_sb3.marl.fast: the same math, random draws and floats as SB3, with less overhead;
-    docs/performance.md); False: SB3's own rollout and update loops, and no process setting changed"""
-    progress_bar: bool = True
-    """show a progress bar in simulator steps (it ends at the steps done: whole rollouts)"""
-    tensorboard: bool = True
-    """write TensorBoard events in run_dir"""
-    verbose: int = 0
-    """SB3 verbosity (1: print the logger's tables)"""
+    method: str = option("mappo", "mappo | ippo (the paper's Single-Agent PPO) | cppo (Centralized PPO, upper bound) | "
+                         "mappo_masked | mappo_lstm", choices=METHODS, group=RUN)
+    scenario: str = option("network_aware", f"env preset: {', '.join(list_presets())}", check="str", group=RUN)
+    env_steps: int | None = option(None, "simulator steps (all drones act once) summed over env copies (None: the YAML's, "
+                                   "200000); SB3 timesteps = env_steps x N drones", check="int>=1", none="YAML default",
+                                   group=RUN)
+    seed: int = option(0, "run seed: torch, SB3's sampler and the training env seeds 1e9*(seed+1) + 1e6*copy + episode",
+                       check="int>=0", group=RUN)
+    run_dir: str | None = option(None, "run folder (config, command, versions, TensorBoard, checkpoints, final model); "
+                                 "None: runs/<method>_<scenario>_s<seed>_<time>", check="str",
+                                 allowed="a folder path (str)", none="", group=RUN)
+    n_envs: int | None = option(None, "env copies, each giving N drone slots (None: the YAML's, 8)", check="int>=1",
+                                none="YAML default", group=RUN)
+    env_overrides: dict[str, Any] = option({}, 'env options overriding the preset, e.g. {"n_drones": 8}', check="mapping",
+                                           allowed="a mapping of env option -> value")
+    reward_mode: str | None = option(None, "team | own (None: the method's default, own for ippo, team for the others)",
+                                     choices=REWARD_MODES, none="method default", group=RUN)
+    hyperparams: dict[str, Any] = option({}, "overrides of the method's YAML, key by key (Hyperparams fields)",
+                                         check="mapping", allowed="a mapping of hyperparameter -> value")
+    hyperparams_file: str | None = option(None, "a YAML replacing fv_sb3/marl/hyperparams/<method>.yml (same format: a "
+                                          "default: block, optional per-scenario blocks)", group=RUN)
+    eval_freq: int = option(20_000, "simulator steps between held-out evaluations (0: none during training)",
+                            check="int>=0", allowed="an integer >= 0 (0 disables)", group=EVALUATION)
+    eval_episodes: int = option(10, "episodes per held-out evaluation (env seeds eval_seed_base + i)", check="int>=1",
+                                group=EVALUATION)
+    eval_seed_base: int = option(EVAL_SEED_BASE, "held-out evaluation episode i uses env seed eval_seed_base + i (must "
+                                 f"stay below {TRAIN_SEED_START:,}, where training seeds start)", check="int>=0",
+                                 allowed=f"0 .. {TRAIN_SEED_START:,} - eval_episodes (training seeds start there)",
+                                 group=EVALUATION)
+    final_eval: bool = option(True, "evaluate the final model on the held-out seeds (result['final_eval'])", check="bool")
+    checkpoint_freq: int = option(50_000, "simulator steps between checkpoints (0: only at a Ctrl-C; final_model.zip "
+                                  "carries the run's state too)", check="int>=0", allowed="an integer >= 0 (0 disables)",
+                                  group=RESUMING)
+    backend: str = option("native", "VecEnv backend: native (thin loop, faster) | supersuit", choices=BACKENDS,
+                          group=EXECUTION)
+    device: str = option("cpu", "torch device")
+    torch_threads: int = option(1, "torch threads of this process (1: small networks gain nothing from more, and their "
+                                "timings stay steady)", check="int>=1", group=EXECUTION)
+    fast: bool = option(True, "train with the fast path (fv_sb3.marl.fast: the same math, random draws and floats as SB3, "
+                        "with less overhead; docs/performance.md); --no-fast: SB3's own rollout and update loops, and no "
+                        "process setting changed", check="bool", group=EXECUTION)
+    progress_bar: bool = option(True, "show a progress bar in simulator steps (it ends at the steps done: whole rollouts)",
+                                check="bool")
+    tensorboard: bool = option(True, "write TensorBoard events in run_dir", check="bool")
+    verbose: int = option(0, "SB3 verbosity (1: print the logger's tables)", check="int>=0", group=EXECUTION)
 
 
 def validate_config(cfg: TrainConfig) -> None:
@@ -183,40 +189,14 @@ def validate_config(cfg: TrainConfig) -> None:
 
 
 def _validate_options(cfg: TrainConfig) -> None:
-    """The options' types and ranges (not the files they name)."""
-    if cfg.method not in METHODS:
-        raise ValueError(not_allowed("method", cfg.method, ", ".join(METHODS)))
-    if cfg.reward_mode is not None and cfg.reward_mode not in REWARD_MODES:
-        raise ValueError(not_allowed("reward_mode", cfg.reward_mode, ", ".join(REWARD_MODES) + " or None (method default)"))
-    if cfg.backend not in BACKENDS:
-        raise ValueError(not_allowed("backend", cfg.backend, ", ".join(BACKENDS)))
-    for k in ("env_steps", "n_envs"):
-        v = getattr(cfg, k)
-        if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
-            raise ValueError(not_allowed(k, v, "an integer >= 1 or None (YAML default)"))
-    if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool) or cfg.seed < 0:
-        raise ValueError(not_allowed("seed", cfg.seed, "an integer >= 0"))
-    for k in ("eval_freq", "checkpoint_freq"):
-        v = getattr(cfg, k)
-        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-            raise ValueError(not_allowed(k, v, "an integer >= 0 (0 disables)"))
-    if not isinstance(cfg.eval_episodes, int) or isinstance(cfg.eval_episodes, bool) or cfg.eval_episodes < 1:
-        raise ValueError(not_allowed("eval_episodes", cfg.eval_episodes, "an integer >= 1"))
-    if not isinstance(cfg.eval_seed_base, int) or not 0 <= cfg.eval_seed_base <= 1_000_000_000 - cfg.eval_episodes:
-        raise ValueError(not_allowed("eval_seed_base", cfg.eval_seed_base, "0 .. 1e9 - eval_episodes (training seeds start at 1e9)"))
-    for k in ("fast", "final_eval", "progress_bar", "tensorboard"):
-        if not isinstance(getattr(cfg, k), bool):
-            raise ValueError(not_allowed(k, getattr(cfg, k), "True or False"))
-    if not isinstance(cfg.torch_threads, int) or isinstance(cfg.torch_threads, bool) or cfg.torch_threads < 1:
-        raise ValueError(not_allowed("torch_threads", cfg.torch_threads, "an integer >= 1"))
-    if not isinstance(cfg.verbose, int) or isinstance(cfg.verbose, bool) or cfg.verbose < 0:
-        raise ValueError(not_allowed("verbose", cfg.verbose, "an integer >= 0"))
-    if not isinstance(cfg.env_overrides, Mapping):
-        raise ValueError(not_allowed("env_overrides", cfg.env_overrides, "a mapping of env option -> value"))
-    if not isinstance(cfg.hyperparams, Mapping):
-        raise ValueError(not_allowed("hyperparams", cfg.hyperparams, "a mapping of hyperparameter -> value"))
-    if cfg.run_dir is not None and not isinstance(cfg.run_dir, str):
-        raise ValueError(not_allowed("run_dir", cfg.run_dir, "a folder path (str) or None"))
+    """The options' types and ranges as declared (not the files they name), and the held-out seeds below training's."""
+    check_declared(cfg)
+    if cfg.eval_seed_base > TRAIN_SEED_START - cfg.eval_episodes:
+        raise ValueError(not_allowed("eval_seed_base", cfg.eval_seed_base, FIELDS["eval_seed_base"].metadata["allowed"]))
+
+
+FIELDS = {f.name: f for f in dataclasses.fields(TrainConfig)}
+"""TrainConfig's fields by name (each one's declaration in its ``metadata``)."""
 
 
 def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
