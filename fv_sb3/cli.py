@@ -193,3 +193,25 @@ def module_installed(module: str) -> bool:
         return importlib.util.find_spec(module) is not None
     except (ImportError, ValueError):  # a broken or blocked installation
         return False
+
+
+def options_table(cls: type, flags: Mapping[str, str] | None = None) -> str:
+    """The Markdown table of ``cls``'s declared options (:func:`fv_sb3.inputs.option`): field and flag,
+    default, what is allowed, meaning; the docs' table of the settings is this text.
+
+    :param flags: the flag of a field when it is not ``--<field>`` (``""``: none)
+    """
+    from fv_sb3.inputs import allowed_words  # the declarations' vocabulary
+
+    flags = flags or {}
+    rows = ["| field | flag | default | allowed | meaning |", "|---|---|---|---|---|"]
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        meta = f.metadata
+        if "help" not in meta:
+            continue
+        flag = flags.get(f.name, f"--{f.name.replace('_', '-')}")
+        if f.type in (bool, "bool") and _default(f) is True and f.name not in flags:
+            flag += f", --no-{flag[2:]}"
+        cells = [f"`{f.name}`", f"`{flag}`" if flag else "", f"`{_default(f)!r}`", allowed_words(meta), meta["help"]]
+        rows.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    return "\n".join(rows) + "\n"

@@ -21,8 +21,8 @@ from typing import Any
 
 import yaml
 
-__all__ = ["CHECKS", "InputError", "at", "check_declared", "not_allowed", "option", "option_problem", "read_text", "read_yaml",
-           "yaml_problem"]
+__all__ = ["CHECKS", "InputError", "allowed_words", "at", "check_declared", "is_allowed", "not_allowed", "option",
+           "option_problem", "read_text", "read_yaml", "yaml_problem"]
 
 
 class InputError(ValueError):
@@ -123,18 +123,27 @@ def option(default: Any, help: str, check: str | None = None, choices: Sequence[
     return field(default=default, metadata=meta)
 
 
-def option_problem(name: str, value: Any, meta: Mapping[str, Any]) -> str | None:
-    """The :func:`not_allowed` message of ``name=value`` against its declaration (an :func:`option`'s metadata),
-    or None when the value is allowed."""
-    if value is None and meta.get("none") is not None:
-        return None
+def allowed_words(meta: Mapping[str, Any]) -> str:
+    """What a declared option (an :func:`option`'s metadata) allows, in the words of its messages."""
     choices, check = meta.get("choices"), meta.get("check")
     words = meta.get("allowed") or (", ".join(map(str, choices)) if choices is not None else CHECKS[check][1] if check else "")
     if meta.get("none") is not None:
         words += f" or None ({meta['none']})" if meta["none"] else " or None"
-    if (choices is not None and value not in choices) or (check is not None and not CHECKS[check][0](value)):
-        return not_allowed(name, value, words)
-    return None
+    return words
+
+
+def is_allowed(value: Any, meta: Mapping[str, Any]) -> bool:
+    """Whether ``value`` passes a declared option's choices and check (an :func:`option`'s metadata)."""
+    if value is None and meta.get("none") is not None:
+        return True
+    choices, check = meta.get("choices"), meta.get("check")
+    return (choices is None or value in choices) and (check is None or bool(CHECKS[check][0](value)))
+
+
+def option_problem(name: str, value: Any, meta: Mapping[str, Any]) -> str | None:
+    """The :func:`not_allowed` message of ``name=value`` against its declaration (an :func:`option`'s metadata),
+    or None when the value is allowed."""
+    return None if is_allowed(value, meta) else not_allowed(name, value, allowed_words(meta))
 
 
 def check_declared(obj: Any) -> None:

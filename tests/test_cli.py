@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import subprocess
 import sys
 from pathlib import Path
 
@@ -88,6 +89,11 @@ def test_train_help_shows_the_training_options_first_and_the_env_options_behind_
     assert parser.parse_args(["--env.n_drones", "8"]).env__n_drones == "8"  # listed or not, every flag works
     assert parser.parse_args(["--no-fast"]).fast is False and parser.parse_args(["--fast"]).fast is True
     assert parser.parse_args([]).fast is True
+
+
+def test_the_docs_table_of_train_options_is_written_from_their_declarations():
+    result = subprocess.run([sys.executable, str(ROOT / "scripts" / "options_table.py"), "--check"])
+    assert result.returncode == 0, "docs/training.md's options table is stale: run python scripts/options_table.py"
 
 
 @pytest.mark.parametrize(

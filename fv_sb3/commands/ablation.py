@@ -39,6 +39,7 @@ from fv_sb3.env import ConfigError, list_presets, make_config, mixture_members
 from fv_sb3.env.config import SERVER_SCALINGS
 from fv_sb3.evaluation.heuristics import HEURISTICS
 from fv_sb3.evaluation.policy_spec import PolicySpecError, load_policy_spec
+from fv_sb3.inputs import allowed_words, is_allowed
 from fv_sb3.io import atomic_write_text
 from fv_sb3.marl.saved_models import METHODS
 from fv_sb3.study.grid import GridPlan, GridReport, mismatch_message, run_grid, training_settings
@@ -327,14 +328,11 @@ def validate(args: Args, given: set[str] | frozenset[str] = frozenset()) -> Grid
     cpus = os.cpu_count() or 1
     if not isinstance(args.jobs, int) or not 0 <= args.jobs <= max(cpus, 1) * 4:
         raise _bad("jobs", args.jobs, f"an integer 0..{max(cpus, 1) * 4} (this machine has {cpus} cores; 0 = in-process)")
-    for k in ("episodes", "heuristic_episodes", "bootstrap_reps"):
-        if getattr(args, k) < 1:
-            raise _bad(k, getattr(args, k), "an integer >= 1")
-    if args.env_steps is not None and args.env_steps < 1:
-        raise _bad("env_steps", args.env_steps, "an integer >= 1 (default: the YAML's 200000)")
-    for k in ("eval_freq", "checkpoint_freq"):
-        if getattr(args, k) < 0:
-            raise _bad(k, getattr(args, k), "an integer >= 0 (0 disables)")
+    for f in dataclasses.fields(AblationSettings):  # as declared: type, range, choices
+        if not is_allowed(getattr(args, f.name), f.metadata):
+            raise _bad(f.name, getattr(args, f.name), allowed_words(f.metadata))
+    if not is_allowed(args.bootstrap_reps, {"check": "int>=1"}):
+        raise _bad("bootstrap_reps", args.bootstrap_reps, "an integer >= 1")
     problem = output_dir_problem(args.out)
     if problem:
         raise OptionError(f"--out {args.out!r} {problem}; allowed: a folder this user can write in (it is created)")

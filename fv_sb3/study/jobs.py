@@ -28,14 +28,14 @@ row: a tuned configuration is its own row of the table, never a replacement of t
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from fv_sb3.env.layout import EVAL_SEED_BASE, HEURISTIC_SEED_BASE
 from fv_sb3.env.presets import study_name
 from fv_sb3.evaluation.heuristics import HEURISTICS
-from fv_sb3.inputs import read_yaml
+from fv_sb3.inputs import option, read_yaml
 from fv_sb3.marl.saved_models import METHODS
 
 __all__ = [
@@ -62,39 +62,39 @@ RECORDED_ONLY = ("hyperparams_file", "hyperparams_sha256")
 
 @dataclass
 class AblationSettings:
-    """What every job of one ablation shares (the budget and the evaluation protocol)."""
+    """What every job of one ablation shares (the budget and the evaluation protocol). Each field is declared
+    once (:func:`fv_sb3.inputs.option`: default, check, help); ``experiments/ablation.py`` makes its flags
+    and checks from the declarations."""
 
-    env_steps: int | None = None
-    """training budget in simulator steps (None: the method's YAML, the paper's 200k)"""
-    episodes: int = 10
-    """held-out evaluation episodes per trained seed (env seeds eval_seed_base + i), also per generalization cell"""
-    heuristic_episodes: int = 30
-    """episodes per heuristic (env seeds heuristic_seed + i; reference protocol: 30)"""
-    eval_seed_base: int = EVAL_SEED_BASE
-    """held-out episode i of a learned method runs on env seed eval_seed_base + i"""
-    heuristic_seed: int = HEURISTIC_SEED_BASE
-    """heuristic episode i runs on env seed heuristic_seed + i (reference protocol)"""
-    hyperparams_file: str | None = None
-    """a YAML replacing fv_sb3/marl/hyperparams/<method>.yml for every learned method (e.g. hpo/tune_reward.py's best.yaml)"""
-    eval_freq: int = 20_000
-    """simulator steps between held-out evaluations during training (the learning curves of Fig. 4)"""
-    eval_episodes_during_training: int = 10
-    """episodes per held-out evaluation during training"""
-    checkpoint_freq: int = 50_000
-    """simulator steps between checkpoints (what an interrupted job resumes from)"""
-    n_envs: int | None = None
-    """env copies per training run (None: the YAML's)"""
-    fast: bool = True
-    """train through fv_sb3.marl.algorithms' fast rollout and update loops (same math and draws as SB3); False: SB3's own"""
-    env_overrides: dict[str, Any] = field(default_factory=dict)
-    """env options every job trains and evaluates with on top of its scenario's preset (a fleet-size study's
-    ``n_drones`` and ``server_scaling``); recorded in each job's settings"""
-    configs: dict[str, str] = field(default_factory=dict)
-    """row name of a configuration (``<method>+<name>``) -> its YAML, which replaces the method's own for that row"""
-    portable_math: bool = False
-    """the portable math mode (fv_sb3.machine): the same bytes on every x86-64 CPU with AVX2, at a cost in speed
-    (docs/results.md#reproducing-on-another-machine); FV_PORTABLE_MATH=1 does the same; recorded in the settings
-    of the learned methods' jobs, so a folder of the other mode is never reused"""
+    env_steps: int | None = option(None, "training budget in simulator steps (None: the method's YAML, the paper's 200k)",
+                                   check="int>=1", none="the method's YAML")
+    episodes: int = option(10, "held-out evaluation episodes per trained seed (env seeds eval_seed_base + i), also per "
+                           "generalization cell", check="int>=1")
+    heuristic_episodes: int = option(30, "episodes per heuristic (env seeds heuristic_seed + i; reference protocol: 30)",
+                                     check="int>=1")
+    eval_seed_base: int = option(EVAL_SEED_BASE, "held-out episode i of a learned method runs on env seed eval_seed_base + i",
+                                 check="int>=0")
+    heuristic_seed: int = option(HEURISTIC_SEED_BASE, "heuristic episode i runs on env seed heuristic_seed + i (reference "
+                                 "protocol)", check="int>=0")
+    hyperparams_file: str | None = option(None, "a YAML replacing fv_sb3/marl/hyperparams/<method>.yml for every learned "
+                                          "method (e.g. hpo/tune_reward.py's best.yaml)", check="str", none="")
+    eval_freq: int = option(20_000, "simulator steps between held-out evaluations during training (the learning curves of "
+                            "Fig. 4)", check="int>=0", allowed="an integer >= 0 (0 disables)")
+    eval_episodes_during_training: int = option(10, "episodes per held-out evaluation during training", check="int>=1")
+    checkpoint_freq: int = option(50_000, "simulator steps between checkpoints (what an interrupted job resumes from)",
+                                  check="int>=0", allowed="an integer >= 0 (0 disables)")
+    n_envs: int | None = option(None, "env copies per training run (None: the YAML's)", check="int>=1", none="the YAML's")
+    fast: bool = option(True, "train through fv_sb3.marl.algorithms' fast rollout and update loops (same math and draws as "
+                        "SB3); False: SB3's own", check="bool")
+    env_overrides: dict[str, Any] = option({}, "env options every job trains and evaluates with on top of its scenario's "
+                                           "preset (a fleet-size study's n_drones and server_scaling); recorded in each "
+                                           "job's settings", check="mapping")
+    configs: dict[str, str] = option({}, "row name of a configuration (<method>+<name>) -> its YAML, which replaces the "
+                                     "method's own for that row", check="mapping")
+    portable_math: bool = option(False, "the portable math mode (fv_sb3.machine): the same bytes on every x86-64 CPU with "
+                                 "AVX2, at a cost in speed (docs/results.md#reproducing-on-another-machine); "
+                                 "FV_PORTABLE_MATH=1 does the same; recorded in the settings of the learned methods' jobs, "
+                                 "so a folder of the other mode is never reused", check="bool")
 
 
 @dataclass(frozen=True)
