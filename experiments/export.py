@@ -24,6 +24,7 @@ from fv_sb3.cli import (
     dataclass_from_namespace,
     output_dir_problem,
     output_file_problem,
+    usage_error,
 )
 from fv_sb3.deploy.onnx_export import (
     EXPORTABLE_METHODS,
@@ -53,11 +54,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _fail(message: str) -> int:
-    print(f"{PROG}: error: {message}", file=sys.stderr)
-    return 2
-
-
 def _check_onnx() -> str | None:
     try:
         import onnx  # noqa: F401
@@ -73,45 +69,45 @@ def main(argv: list[str] | None = None) -> int:
     model = ns.model
     # ---- every input checked before any work starts ----
     if (model is None) == (args.runs is None):
-        return _fail("give one model (RUN_DIR/final_model.zip) or --runs DIR, not both and not neither")
+        return usage_error(PROG, "give one model (RUN_DIR/final_model.zip) or --runs DIR, not both and not neither")
     if args.out is None:
-        return _fail("--out is required: the actor file PATH.onnx (with --runs: the folder of the actor files)")
+        return usage_error(PROG, "--out is required: the actor file PATH.onnx (with --runs: the folder of the actor files)")
     out = Path(args.out)
     if model is not None:
         if out.suffix != ".onnx":
-            return _fail(f"--out {args.out!r}: an actor file name must end in .onnx")
+            return usage_error(PROG, f"--out {args.out!r}: an actor file name must end in .onnx")
         if out.is_dir():
-            return _fail(f"--out {args.out!r} is a folder; give the actor file PATH.onnx")
+            return usage_error(PROG, f"--out {args.out!r} is a folder; give the actor file PATH.onnx")
         problem = output_file_problem(out)
         if problem:
-            return _fail(f"--out {args.out!r} {problem}; allowed: a file path in a folder this user can write in")
+            return usage_error(PROG, f"--out {args.out!r} {problem}; allowed: a file path in a folder this user can write in")
         try:
             method = saved_method(model)
         except (FileNotFoundError, ExportError) as exc:
-            return _fail(str(exc))
+            return usage_error(PROG, str(exc))
         if method not in EXPORTABLE_METHODS:
-            return _fail(f"{model} is a {method} model: its actor reads the global state (every drone's features), "
+            return usage_error(PROG, f"{model} is a {method} model: its actor reads the global state (every drone's features), "
                          f"so it cannot run on one drone; export one of {', '.join(EXPORTABLE_METHODS)}")
     else:
         if not Path(args.runs).is_dir():
-            return _fail(f"--runs {args.runs!r}: no such folder (give an ablation scenario folder, e.g. reports/network_aware)")
+            return usage_error(PROG, f"--runs {args.runs!r}: no such folder (give an ablation scenario folder, e.g. reports/network_aware)")
         if out.exists() and not out.is_dir():
-            return _fail(f"--out {args.out!r} is a file; with --runs it is the folder of the actor files")
+            return usage_error(PROG, f"--out {args.out!r} is a file; with --runs it is the folder of the actor files")
         problem = output_dir_problem(out)
         if problem:
-            return _fail(f"--out {args.out!r} {problem}; allowed: a folder this user can write in (it is created)")
+            return usage_error(PROG, f"--out {args.out!r} {problem}; allowed: a folder this user can write in (it is created)")
         try:
             found = find_run_models(args.runs)
             for path in found.values():
                 saved_method(path)
         except (FileNotFoundError, ExportError) as exc:
-            return _fail(str(exc))
+            return usage_error(PROG, str(exc))
         if not found:
-            return _fail(f"--runs {args.runs!r}: no */train/final_model.zip under it (an ablation writes "
+            return usage_error(PROG, f"--runs {args.runs!r}: no */train/final_model.zip under it (an ablation writes "
                          "<scenario>/runs/<method>_s<seed>/train/final_model.zip)")
     missing = _check_onnx()
     if missing:
-        return _fail(missing)
+        return usage_error(PROG, missing)
 
     # ---- export ----
     try:
@@ -121,9 +117,9 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         written = export_runs(args.runs, out)
     except ExportError as exc:  # a file that passed the checks above but does not load
-        return _fail(str(exc))
+        return usage_error(PROG, str(exc))
     except OSError as exc:  # the output folder changed since it was checked
-        return _fail(f"--out {args.out!r} cannot be written ({exc.strerror or exc})")
+        return usage_error(PROG, f"--out {args.out!r} cannot be written ({exc.strerror or exc})")
     print(f"{len(written)} actor files in {out}")
     return 0
 

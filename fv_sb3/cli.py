@@ -8,7 +8,9 @@ the settings. Script-specific behaviour stays in the script: ``aliases`` adds fl
 (rl-baselines3-zoo's ``--n-trials``), ``rename`` gives a field another flag, ``exclude`` keeps
 fields off the command line, ``append`` marks list fields given once per value.
 
-:class:`ShortUsageParser` answers a mistyped option with one error line and a short usage, and
+:class:`ShortUsageParser` answers a mistyped option with one error line and a short usage
+(:func:`usage_error`, the one exit-2 message of every script; :func:`bad_option` the one message of an
+option value not allowed), and
 :func:`explicit_dests` tells which options the command line gave, so that an explicit option always
 beats a preset such as ``--quick``. :func:`output_dir_problem` and :func:`output_file_problem` check an
 output path before any work starts.
@@ -27,6 +29,8 @@ import textwrap
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NoReturn, TypeVar
+
+from fv_sb3.inputs import allowed_words
 
 T = TypeVar("T")
 
@@ -116,12 +120,25 @@ def settings_from(cls: type[T], args: Any, **changes: Any) -> T:
     return cls(**{**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)}, **changes})  # type: ignore[arg-type]
 
 
+def bad_option(option: str, value: Any, allowed: str) -> str:
+    """``--option 'value' is not allowed; allowed: <allowed>``: the one message of a command-line option with a
+    value it may not take (``option`` as the field or the flag: ``n_jobs`` and ``--n-jobs`` read the same)."""
+    return f"--{option.lstrip('-').replace('_', '-')} {value!r} is not allowed; allowed: {allowed}"
+
+
+def usage_error(prog: str, message: str) -> int:
+    """Print the exit-2 message of the script ``prog`` on stderr: ``usage: PROG [options]``, the message and a
+    pointer to ``--help`` (three lines, no traceback), as :class:`ShortUsageParser` does; return 2."""
+    sys.stderr.write(f"usage: {prog} [options]\n{prog}: error: {message}\nrun {prog} --help for every option\n")
+    return 2
+
+
 class ShortUsageParser(argparse.ArgumentParser):
     """An ``ArgumentParser`` whose errors print ``usage: PROG [options]``, the message and a pointer to
-    ``--help`` (three lines, not the whole usage), then exit with status 2."""
+    ``--help`` (three lines, not the whole usage, :func:`usage_error`), then exit with status 2."""
 
     def error(self, message: str) -> NoReturn:
-        self.exit(2, f"usage: {self.prog} [options]\n{self.prog}: error: {message}\nrun {self.prog} --help for every option\n")
+        self.exit(usage_error(self.prog, message))
 
 
 def explicit_dests(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None) -> set[str]:
@@ -201,8 +218,6 @@ def options_table(cls: type, flags: Mapping[str, str] | None = None) -> str:
 
     :param flags: the flag of a field when it is not ``--<field>`` (``""``: none)
     """
-    from fv_sb3.inputs import allowed_words  # the declarations' vocabulary
-
     flags = flags or {}
     rows = ["| field | flag | default | allowed | meaning |", "|---|---|---|---|---|"]
     for f in dataclasses.fields(cls):  # type: ignore[arg-type]

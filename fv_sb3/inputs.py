@@ -1,7 +1,8 @@
 """Reading the files a user gives the suite, and saying what is wrong with them, in one shape.
 
 Every input file (hyperparameter YAML, env config YAML, network trace CSV, run config, configuration
-rows) is read through :func:`read_text` (and YAML through :func:`read_yaml`), and every problem is an
+rows, a run's eval.csv and result.json) is read through :func:`read_text` (YAML through :func:`read_yaml`,
+CSV through :func:`read_csv`, JSON through :func:`read_json`), and every problem is an
 :class:`InputError` (a ``ValueError``; the env's ``ConfigError`` and the trace's ``TraceFileError``
 are kinds of it) whose message reads ``<what> <file>, line L, column C: <what is wrong>; <what is
 expected>``, the line and column where the file has them. :func:`not_allowed` is the one message of an
@@ -14,15 +15,17 @@ This module imports no other module of the package.
 from __future__ import annotations
 
 import copy
+import csv
+import json
 from collections.abc import Mapping, Sequence
-from dataclasses import field, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-__all__ = ["CHECKS", "InputError", "allowed_words", "at", "check_declared", "is_allowed", "not_allowed", "option",
-           "option_problem", "read_text", "read_yaml", "yaml_problem"]
+__all__ = ["CHECKS", "CsvRows", "InputError", "allowed_words", "at", "check_declared", "is_allowed", "not_allowed",
+           "option", "option_problem", "read_csv", "read_json", "read_text", "read_yaml", "yaml_problem"]
 
 
 class InputError(ValueError):
@@ -154,3 +157,82 @@ def check_declared(obj: Any) -> None:
     for f in fields(obj):
         if "check" in f.metadata and (problem := option_problem(f.name, getattr(obj, f.name), f.metadata)):
             raise ValueError(problem)
+
+
+# ---- CSV and JSON -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CsvRows:
+    """A CSV file read by :func:`read_csv`: its header, and each row with its line in the file."""
+
+    header: list[str]
+    header_line: int
+    rows: list[tuple[int, list[str]]]
+    """``(line, fields)`` of each row after the header, fields stripped"""
+
+    def column(self, name: str) -> int:
+        """The index of column ``name`` in :attr:`header`."""
+        return self.header.index(name)
+
+
+def read_csv(path: str | Path, where: str, columns: Sequence[str] = (), rows: str = "rows",
+             error: type[InputError] = InputError, comments: bool = False) -> CsvRows:
+    """The header and rows of the CSV file ``path``; blank lines (and, with ``comments``, lines starting with
+    ``#``) skipped. Each problem is an ``error`` whose message reads ``<where>, line L: <what is wrong>``.
+
+    :param where: the file as messages name it, e.g. ``"network_trace file 'a.csv'"``
+    :param columns: the columns the header must name, once each (other columns are allowed)
+    :param rows: what the rows should be, for a file without any, e.g. ``"one row per step and drone"``
+    :raises InputError: (or ``error``) the file is missing, unreadable, not UTF-8 or not CSV; it has no header
+        or no rows; the header lacks a column or names one twice; a row has more or fewer fields than the header
+    """
+    must = f"{','.join(columns)}" if columns else "the column names"
+    text = read_text(path, where, f"a CSV file with columns {must}", error)
+    header: list[str] | None = None
+    header_line, body = 0, []
+    for number, line in enumerate(text.splitlines(), start=1):
+        s = line.strip()
+        if not s or (comments and s.startswith("#")):
+            continue
+        try:
+            fields = [f.strip() for f in next(csv.reader([s]))]
+        except csv.Error as exc:
+            raise error(f"{at(where, number)}: not a readable CSV line ({exc})") from None
+        if header is None:
+            header, header_line = fields, number
+            _check_header(fields, s, columns, error, at(where, number))
+        elif len(fields) != len(header):
+            short = "cut short" if len(fields) < len(header) else "too long"
+            raise error(f"{at(where, number)}: {len(fields)} fields, the header has {len(header)} (a row {short})")
+        else:
+            body.append((number, fields))
+    if header is None:
+        after = " (after # comments)" if comments else ""
+        raise error(f"{where} is empty: it holds no header; its first line{after} must name {must}")
+    if not body:
+        raise error(f"{where} holds no rows after its header: give {rows}")
+    return CsvRows(header, header_line, body)
+
+
+def _check_header(fields: list[str], line: str, columns: Sequence[str], error: type[InputError], where: str) -> None:
+    missing = [c for c in columns if c not in fields]
+    if missing:
+        raise error(f"{where}: header {line!r} lacks column(s) {', '.join(missing)}: the header must name {','.join(columns)}")
+    twice = sorted({f for f in fields if fields.count(f) > 1})
+    if twice:
+        raise error(f"{where}: header names column(s) {', '.join(twice)} more than once")
+
+
+def read_json(path: str | Path, where: str, expected: str, error: type[InputError] = InputError) -> Any:
+    """The parsed JSON of ``path``.
+
+    :param where: the file as messages name it, e.g. ``"result file 'runs/a/result.json'"``
+    :param expected: what the file should hold, e.g. ``"a job's result (a JSON object)"``
+    :raises InputError: (or ``error``) the file is missing, unreadable, not UTF-8, or not JSON (its line and column)
+    """
+    text = read_text(path, where, expected, error)
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise error(f"{at(where, e.lineno, e.colno)}: malformed JSON: {e.msg}; expected {expected}") from None

@@ -38,7 +38,7 @@ from fv_sb3.machine import apply_math_mode, mode_problem  # noqa: E402
 apply_math_mode()  # --portable-math or FV_PORTABLE_MATH=1 takes effect before torch loads (fv_sb3.machine)
 
 from fv_sb3.analysis import stats  # noqa: E402
-from fv_sb3.cli import ShortUsageParser, module_installed  # noqa: E402
+from fv_sb3.cli import ShortUsageParser, bad_option, module_installed  # noqa: E402
 from fv_sb3.deploy.model_policy import policy_from_model  # noqa: E402
 from fv_sb3.env import list_presets  # noqa: E402
 from fv_sb3.env.layout import EVAL_SEED_BASE, TUNING_SEED_BASE  # noqa: E402
@@ -201,32 +201,31 @@ def validate(a: argparse.Namespace, best: Path, out: Path) -> list[str]:
     """Every option checked before any work starts: the messages name the option, the value and what is allowed."""
     errors = []
     if not best.is_file():
-        errors.append(f"--best={str(best)!r} does not exist; allowed: a tuned YAML such as <study-dir>/best.yaml "
+        errors.append(f"--best {str(best)!r} does not exist; allowed: a tuned YAML such as <study-dir>/best.yaml "
                       "(run hpo/tune_reward.py first)")
     if a.method not in METHODS:
-        errors.append(f"--method={a.method!r} is not allowed; allowed: {', '.join(METHODS)}")
+        errors.append(bad_option("method", a.method, ", ".join(METHODS)))
     if a.scenario not in list_presets():
-        errors.append(f"--scenario={a.scenario!r} is not allowed; allowed: {', '.join(list_presets())}")
+        errors.append(bad_option("scenario", a.scenario, ", ".join(list_presets())))
     for opt, val, low in (("seeds", a.seeds, 2), ("n-jobs", a.n_jobs, 1), ("env-steps", a.env_steps, 1),
                           ("episodes", a.episodes, 1)):
         if val < low:
-            errors.append(f"--{opt}={val!r} is not allowed; allowed: an integer >= {low}")
+            errors.append(bad_option(opt, val, f"an integer >= {low}"))
     if out.exists() and not out.is_dir():
-        errors.append(f"--out={str(out)!r} is a regular file; allowed: a folder (created if missing)")
+        errors.append(f"--out {str(out)!r} is a regular file; allowed: a folder (created if missing)")
     try:
         a.defaults_pattern.format(method=a.method, seed=0)
     except (KeyError, IndexError, ValueError) as exc:
-        errors.append(f"--defaults-pattern={a.defaults_pattern!r} is not allowed ({exc}); allowed: a path "
-                      "with the fields {method} and {seed}")
+        errors.append(bad_option("defaults-pattern", a.defaults_pattern, f"a path with the fields {{method}} and {{seed}} ({exc})"))
     if a.launcher not in LAUNCHERS:
-        errors.append(f"--launcher={a.launcher!r} is not allowed; allowed: {', '.join(LAUNCHERS)}")
+        errors.append(bad_option("launcher", a.launcher, ", ".join(LAUNCHERS)))
     elif a.launcher == "ray" and not module_installed("ray"):
-        errors.append("--launcher='ray' needs Ray, which is not installed here; allowed: local, or install it with "
+        errors.append("--launcher 'ray' needs Ray, which is not installed here; allowed: local, or install it with "
                       "pip install -e '.[ray]'")
     if not a.ray_address.strip():
-        errors.append(f"--ray-address={a.ray_address!r} is not allowed; allowed: auto or the head node's HOST:PORT")
+        errors.append(bad_option("ray-address", a.ray_address, "auto or the head node's HOST:PORT"))
     if a.defaults_from is not None and not Path(a.defaults_from).is_dir():
-        errors.append(f"--defaults-from={a.defaults_from!r} is not a folder; allowed: a folder of default runs")
+        errors.append(f"--defaults-from {a.defaults_from!r} is not a folder; allowed: a folder of default runs")
     return errors
 
 

@@ -62,6 +62,7 @@ from fv_sb3.cli import (  # noqa: E402
     ShortUsageParser,
     add_dataclass_args,
     apply_presets,
+    bad_option,
     dataclass_from_namespace,
     module_installed,
     settings_from,
@@ -142,12 +143,12 @@ def parse(argv: Sequence[str] | None = None) -> tuple[argparse.ArgumentParser, A
 
 def _out_problem(out: Path) -> str | None:
     if out.exists() and not out.is_dir():
-        return f"--out={str(out)!r} is a regular file; allowed: a folder (created if missing)"
+        return f"--out {str(out)!r} is a regular file; allowed: a folder (created if missing)"
     existing = out
     while not existing.exists() and existing != existing.parent:
         existing = existing.parent
     if not existing.is_dir():
-        return f"--out={str(out)!r} is under {existing}, a regular file; allowed: a folder (created if missing)"
+        return f"--out {str(out)!r} is under {existing}, a regular file; allowed: a folder (created if missing)"
     return None
 
 
@@ -158,8 +159,8 @@ def validate(args: Args) -> list[str]:
     is created by the check)."""
     errors = []
 
-    def bad(opt, val, allowed):
-        errors.append(f"--{opt}={val!r} is not allowed; allowed: {allowed}")
+    def bad(opt: str, val: object, allowed: str) -> None:
+        errors.append(bad_option(opt, val, allowed))
 
     if args.sampler not in tuning.SAMPLERS:
         bad("sampler", args.sampler, ", ".join(tuning.SAMPLERS))
@@ -176,7 +177,7 @@ def validate(args: Args) -> list[str]:
     if args.launcher not in LAUNCHERS:
         bad("launcher", args.launcher, ", ".join(LAUNCHERS))
     elif args.launcher == "ray" and not module_installed("ray"):
-        errors.append("--launcher='ray' needs Ray, which is not installed here; allowed: local, or install it with "
+        errors.append("--launcher 'ray' needs Ray, which is not installed here; allowed: local, or install it with "
                       "pip install -e '.[ray]'")
     if not args.ray_address.strip():
         bad("ray-address", args.ray_address, "auto or the head node's HOST:PORT, e.g. 10.0.0.1:6379")
@@ -233,7 +234,7 @@ def main(argv: Sequence[str] | None = None, objective_factory: tuning.ObjectiveF
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            parser.error(f"--out={str(out)!r} cannot be created ({exc.strerror or exc}); allowed: a folder this user can write")
+            parser.error(f"--out {str(out)!r} cannot be created ({exc.strerror or exc}); allowed: a folder this user can write")
 
     if args.storage is None:  # the study's SQLite file goes into --out
         make_out()

@@ -213,7 +213,7 @@ def _export_cli(*args: str) -> subprocess.CompletedProcess:
 def test_export_refuses_cppo_with_one_line_and_exit_2(runs, tmp_path):
     res = _export_cli(str(_run_dir(runs, "cppo") / "final_model.zip"), "--out", str(tmp_path / "a.onnx"))
     assert res.returncode == 2 and "Traceback" not in res.stderr
-    assert len(res.stderr.strip().splitlines()) == 1
+    assert len(res.stderr.strip().splitlines()) == 3  # usage, the message, the pointer to --help (every script's shape)
     assert "cppo model: its actor reads the global state" in res.stderr and "cannot run on one drone" in res.stderr
     assert not (tmp_path / "a.onnx").exists()
 
@@ -234,7 +234,7 @@ def test_export_refuses_bad_input_with_one_line_and_exit_2(case, needle, runs, t
             "runs_without_models": ["--runs", str(tmp_path), "--out", str(tmp_path / "actors")]}[case]
     assert load_script("experiments/export.py").main(argv) == 2
     err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and needle in err
+    assert len(err.strip().splitlines()) == 3 and needle in err  # usage, the message, the pointer to --help
     assert not list(tmp_path.glob("**/*.onnx"))
 
 

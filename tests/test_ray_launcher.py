@@ -237,7 +237,7 @@ def test_tune_reward_on_a_cluster_of_two_machines_refuses_its_default_sqlite_in_
     assert exc.value.code == 2
     err = capsys.readouterr().err
     [line] = [ln for ln in err.splitlines() if "error:" in ln]
-    assert f"--storage='sqlite:///{tmp_path / 'study' / 'study.db'}' is a SQLite file" in line
+    assert f"--storage 'sqlite:///{tmp_path / 'study' / 'study.db'}' is a SQLite file" in line
     assert "Traceback" not in err and not (tmp_path / "study" / "study.db").exists()
 
 

@@ -34,10 +34,10 @@ def _main_error(argv: list[str], capsys) -> str:
 
 
 @pytest.mark.parametrize("flags,needle", [
-    (["--sampler", "grid"], "--sampler='grid' is not allowed; allowed: tpe, random, cmaes"),
-    (["--objective", "speed"], "--objective='speed'"),
+    (["--sampler", "grid"], "--sampler 'grid' is not allowed; allowed: tpe, random, cmaes"),
+    (["--objective", "speed"], "--objective 'speed'"),
     (["--multi-objective", "--pruner", "median"], "none with --multi-objective"),
-    (["--trials", "0"], "--trials=0"),
+    (["--trials", "0"], "--trials 0"),
 ])
 def test_bad_options_are_rejected_before_any_work(tmp_path, capsys, no_process_setup, flags, needle):
     assert needle in _main_error([*flags, "--out", str(tmp_path / "o")], capsys)
@@ -118,7 +118,7 @@ def test_a_bad_storage_url_is_rejected_in_one_line_before_any_work(tmp_path, cap
     err = _main_error(["--storage", url, "--out", str(tmp_path / "o"), "--trials", "1"], capsys)
     lines = err.strip().splitlines()
     msg = next(line for line in lines if "error:" in line)
-    assert "--storage=" in msg and "allowed: " in msg and needle in msg, err
+    assert "--storage " in msg and "allowed: " in msg and needle in msg, err
     assert tuning.shown_url(url) in msg and "secret" not in err  # the value, its password hidden
     assert len(lines) <= 6
     assert not (tmp_path / "o").exists()  # nothing started
@@ -128,12 +128,12 @@ def test_a_bad_storage_url_exits_2_without_a_traceback_from_the_command_line(tmp
     r = subprocess.run([sys.executable, str(SCRIPT), "--storage", "redis://localhost/0", "--out", str(tmp_path / "o")],
                        capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert "--storage='redis://localhost/0'" in r.stderr and len(r.stderr.strip().splitlines()) <= 6
+    assert "--storage 'redis://localhost/0'" in r.stderr and len(r.stderr.strip().splitlines()) <= 6
 
 
 def test_an_out_under_a_regular_file_is_rejected(tmp_path, capsys, no_process_setup):
     (tmp_path / "file.txt").write_text("")
-    assert "--out=" in _main_error(["--out", str(tmp_path / "file.txt" / "o")], capsys)
+    assert "--out " in _main_error(["--out", str(tmp_path / "file.txt" / "o")], capsys)
 
 
 # ---- the default study -----------------------------------------------------------------------------

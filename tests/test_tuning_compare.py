@@ -119,9 +119,9 @@ def test_compare_tuned_adds_its_section_to_the_summary_of_the_out_it_is_given(st
 
 
 @pytest.mark.parametrize("flags,needle", [
-    (["--best", "nope.yaml"], "--best='nope.yaml' does not exist"),
-    (["--seeds", "1"], "--seeds=1 is not allowed; allowed: an integer >= 2"),
-    (["--method", "dqn"], "--method='dqn' is not allowed"),
+    (["--best", "nope.yaml"], "--best 'nope.yaml' does not exist"),
+    (["--seeds", "1"], "--seeds 1 is not allowed; allowed: an integer >= 2"),
+    (["--method", "dqn"], "--method 'dqn' is not allowed"),
 ])
 def test_compare_tuned_rejects_bad_options_before_any_work(study_dir, capsys, flags, needle):
     with pytest.raises(SystemExit) as exc:

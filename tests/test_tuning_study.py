@@ -262,7 +262,7 @@ def test_create_study_does_not_retry_an_unreachable_database(tmp_path, monkeypat
         raise sqlalchemy.exc.OperationalError("connect", {}, Exception("could not connect to server: Connection refused"))
 
     monkeypatch.setattr(storage_mod, "make_storage", down)
-    with pytest.raises(tuning.StorageError, match=r"^--storage=.*cannot be opened .*Connection refused"):
+    with pytest.raises(tuning.StorageError, match=r"^--storage .*cannot be opened .*Connection refused"):
         tuning.create_study("postgresql://fv@127.0.0.1:1/db", "s", ["maximize"])
     assert len(calls) == 1
 

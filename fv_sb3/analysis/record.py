@@ -31,6 +31,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fv_sb3.inputs import InputError, read_json
+
 __all__ = ["CellDiff", "IntervalCheck", "RecordCheck", "VERDICTS", "compare_to_record", "describe_machine",
            "protocol_differences", "read_csv_rows", "study_machine", "study_protocol", "study_results"]
 
@@ -245,8 +247,8 @@ def study_results(folder: str | Path, methods: set[str]) -> list[dict[str, Any]]
     out = []
     for path in sorted(Path(folder).glob("runs/*/result.json")):
         try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, ValueError):
+            data = read_json(path, str(path), "a job's result")
+        except InputError:
             continue
         job = data.get("job") if isinstance(data, dict) else None
         if isinstance(job, dict) and job.get("method") in methods:

@@ -29,6 +29,7 @@ from fv_sb3.cli import (
     ShortUsageParser,
     add_dataclass_args,
     apply_presets,
+    bad_option,
     dataclass_from_namespace,
     field_docs,
     module_installed,
@@ -152,7 +153,7 @@ class OptionError(ValueError):
 
 
 def _bad(option: str, value: Any, allowed: str) -> OptionError:
-    return OptionError(f"--{option.replace('_', '-')} {value!r} is not allowed; allowed: {allowed}")
+    return OptionError(bad_option(option, value, allowed))
 
 
 def parse_methods(spec: str) -> tuple[list[str], dict[str, str]]:

@@ -29,7 +29,7 @@ from fv_sb3.env.network import NETWORK_MODELS
 from fv_sb3.env.network.tracefile import COLUMNS as TRACE_COLUMNS
 from fv_sb3.env.network.tracefile import DRONE_RULE as TRACE_DRONE_RULE
 from fv_sb3.env.network.tracefile import TraceFileError, read_trace
-from fv_sb3.inputs import InputError, read_text, yaml_problem
+from fv_sb3.inputs import InputError, not_allowed, read_text, yaml_problem
 
 DRONE_CLASSES = ("MPD", "LPD")
 """Known drone classes: high-capability (MPD) and low-capability (LPD), Table I."""
@@ -307,7 +307,7 @@ FIELDS: dict[str, dataclasses.Field] = {f.name: f for f in dataclasses.fields(En
 
 
 def _fail(name: str, value: Any, allowed: str) -> None:
-    raise ConfigError(f"invalid option {name}={value!r}: allowed {allowed}")
+    raise ConfigError(not_allowed(name, value, allowed))
 
 
 def _is_number(v: Any) -> bool:
@@ -444,7 +444,7 @@ def _coerce(name: str, value: Any) -> Any:
         return value
     except (TypeError, ValueError):
         allowed = _TYPE_WORDS.get(type(proto), type(proto).__name__)
-        raise ConfigError(f"invalid option {name}={value!r}: allowed {allowed} ({f.metadata['help']})") from None
+        raise ConfigError(not_allowed(name, value, f"{allowed} ({f.metadata['help']})")) from None
 
 
 _TYPE_WORDS = {bool: "true or false", int: "an integer", float: "a number", tuple: "a list (or comma-separated values)"}

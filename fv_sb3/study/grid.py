@@ -35,11 +35,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from fv_sb3.deploy.model_policy import policy_from_model
 from fv_sb3.evaluation.policy_spec import load_policy_spec
 from fv_sb3.evaluation.protocol import evaluate
+from fv_sb3.inputs import InputError, read_json, read_yaml
 from fv_sb3.io import atomic_write_json
 from fv_sb3.lifecycle import fault_point, light_spawn_main, pool_worker_start
 from fv_sb3.machine import MathModeError, machine_info, math_mode
@@ -131,7 +130,7 @@ def job_settings(job: Job, st: AblationSettings) -> dict[str, Any]:
 def _settings_from_run_dir(run_dir: Path) -> dict[str, Any] | None:
     """Training and curve settings of a train run, from its ``config.yml``; None when it has none readable."""
     try:
-        saved = yaml.safe_load((run_dir / "config.yml").read_text())
+        saved = read_yaml(run_dir / "config.yml", "run config")
         t, hp = saved["train"], saved["hyperparams"]
         return _plain({
             "method": t["method"], "scenario": t["scenario"], "seed": t["seed"],
@@ -140,7 +139,7 @@ def _settings_from_run_dir(run_dir: Path) -> dict[str, Any] | None:
             "eval_episodes_during_training": t["eval_episodes"], "eval_seed_base": t["eval_seed_base"],
             "hyperparams_file": t.get("hyperparams_file"), "hyperparams_sha256": None,
         })
-    except (OSError, yaml.YAMLError, KeyError, TypeError):
+    except (InputError, KeyError, TypeError):
         return None
 
 
@@ -358,8 +357,8 @@ def result_record(job: Job, settings: AblationSettings, kpis: Mapping[str, Any],
 
 def _read_json(path: Path) -> dict[str, Any]:
     try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
+        data = read_json(path, str(path), "a JSON object")
+    except InputError:
         return {}
     return data if isinstance(data, dict) else {}
 

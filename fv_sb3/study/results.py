@@ -6,12 +6,12 @@ holds is a :class:`CorruptResult`.
 
 from __future__ import annotations
 
-import json
 import logging
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from fv_sb3.inputs import InputError, read_json
 from fv_sb3.study.jobs import CONFIG_MARK, JOB_KINDS, RESULT, Job, study_dir
 
 __all__ = [
@@ -21,7 +21,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 
-class CorruptResult(ValueError):
+class CorruptResult(InputError):
     """A result file that cannot be read back (not JSON, truncated, keys missing); the message names it."""
 
 
@@ -37,10 +37,7 @@ def read_result(folder: str | Path) -> dict[str, Any] | None:
     path = Path(folder) / RESULT
     if not path.is_file():
         return None
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CorruptResult(f"{path}: not a readable JSON result ({exc})") from None
+    data = read_json(path, str(path), "a job's result (a JSON object; rerun the job)", CorruptResult)
     if not isinstance(data, dict):
         raise CorruptResult(f"{path}: not a JSON object")
     bad = [k for k, t in _REQUIRED.items() if not isinstance(data.get(k), t)]

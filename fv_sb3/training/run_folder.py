@@ -47,6 +47,7 @@ from stable_baselines3.common.logger import (
 from torch.utils.tensorboard import SummaryWriter
 
 from fv_sb3 import machine
+from fv_sb3.inputs import InputError, at, read_csv
 from fv_sb3.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 from fv_sb3.machine import machine_info
 from fv_sb3.training.checkpoints import CheckpointWarning
@@ -65,7 +66,7 @@ class RunDirError(ValueError):
     """The run folder cannot be made or written."""
 
 
-class RunFileError(ValueError):
+class RunFileError(InputError):
     """A file of a run folder that cannot be read back (empty, truncated, not UTF-8, not CSV); the message
     names it, in one line."""
 
@@ -155,7 +156,8 @@ def append_csv_row(path: Path, row: Mapping[str, Any]) -> None:
 
 
 def read_eval_csv(path: str | Path, columns: Sequence[str] = ()) -> list[dict[str, float]]:
-    """The rows of an ``eval.csv`` (or any numeric CSV of a run), every value checked.
+    """The rows of an ``eval.csv`` (or any numeric CSV of a run), every value checked
+    (:func:`fv_sb3.inputs.read_csv`).
 
     :param columns: columns the file must have (besides ``env_steps``)
     :raises RunFileError: naming the file and what is wrong: empty, not UTF-8, a column missing, a row cut short
@@ -163,33 +165,16 @@ def read_eval_csv(path: str | Path, columns: Sequence[str] = ()) -> list[dict[st
     :raises FileNotFoundError: the file does not exist
     """
     path = Path(path)
-    raw = path.read_bytes()
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise RunFileError(f"{path}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start}): the file is "
-                           "garbled") from None
-    try:
-        table = list(csv.reader(io.StringIO(text, newline="")))
-    except csv.Error as exc:
-        raise RunFileError(f"{path}: not a readable CSV ({exc})") from None
-    if not table or not any(table[0]):
-        raise RunFileError(f"{path}: empty (no header, no rows)")
-    header = table[0]
-    missing = [c for c in ("env_steps", *columns) if c not in header]
-    if missing:
-        raise RunFileError(f"{path}: no column {', '.join(missing)} (its header: {','.join(header)[:120]})")
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist")
+    table = read_csv(path, str(path), ("env_steps", *columns), "one row per evaluation (the file is garbled)", RunFileError)
     rows = []
-    for i, row in enumerate(table[1:], start=2):
-        if len(row) != len(header):
-            raise RunFileError(f"{path}, line {i}: {len(row)} values for {len(header)} columns (a row cut short)")
+    for line, row in table.rows:
         try:
-            rows.append({k: float(v) for k, v in zip(header, row, strict=True)})
+            rows.append({k: float(v) for k, v in zip(table.header, row, strict=True)})
         except ValueError:
             bad = next(v for v in row if not _is_number(v))
-            raise RunFileError(f"{path}, line {i}: {bad[:40]!r} is not a number") from None
-    if not rows:
-        raise RunFileError(f"{path}: a header and no rows")
+            raise RunFileError(f"{at(str(path), line)}: {bad[:40]!r} is not a number") from None
     return rows
 
 

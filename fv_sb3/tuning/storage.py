@@ -66,7 +66,7 @@ def normalize_url(url: str) -> str:
 
 
 def _bad(url: str, reason: str) -> str:
-    return f"--storage={shown_url(url)!r} {reason}; allowed: {STORAGE_ALLOWED}"
+    return f"--storage {shown_url(url)!r} {reason}; allowed: {STORAGE_ALLOWED}"
 
 
 def _sqlite_problem(url: str, database: str | None, query: Any) -> str | None:
@@ -128,7 +128,7 @@ def cluster_storage_problem(url: str, node_ips: Sequence[str]) -> str | None:
     addresses = sorted(set(node_ips))
     if url.startswith("sqlite") and len(addresses) > 1:
         shown = ", ".join(addresses[:4]) + (f" and {len(addresses) - 4} more" if len(addresses) > 4 else "")
-        return (f"--storage={shown_url(url)!r} is a SQLite file, which the cluster's {len(addresses)} machines "
+        return (f"--storage {shown_url(url)!r} is a SQLite file, which the cluster's {len(addresses)} machines "
                 f"({shown}) cannot share; allowed: {CLUSTER_STORAGE_ALLOWED}")
     return None
 

@@ -34,6 +34,7 @@ import optuna
 from optuna.samplers._lazy_random_state import LazyRandomState
 from optuna.trial import TrialState
 
+from fv_sb3.cli import bad_option
 from fv_sb3.lifecycle import light_spawn_main, run_guarded
 from fv_sb3.runtime import configure_process
 from fv_sb3.scheduler import Executor, SerialExecutor, TaskFailed, run_tasks
@@ -122,7 +123,7 @@ def _make_sampler(name: str, seed: int | None, n_startup_trials: int, multi_obje
             return rnd(seed=seed)
         if name == "cmaes":
             return cma(n_startup_trials=n_startup_trials, seed=seed, warn_independent_sampling=False)
-    raise ValueError(f"--sampler={name!r} is not allowed; allowed: {', '.join(SAMPLERS)}")
+    raise ValueError(bad_option("sampler", name, ", ".join(SAMPLERS)))
 
 
 def make_pruner(name: str, n_startup_trials: int):
@@ -133,7 +134,7 @@ def make_pruner(name: str, n_startup_trials: int):
         return optuna.pruners.SuccessiveHalvingPruner()
     if name == "none":
         return optuna.pruners.NopPruner()
-    raise ValueError(f"--pruner={name!r} is not allowed; allowed: {', '.join(PRUNERS)}")
+    raise ValueError(bad_option("pruner", name, ", ".join(PRUNERS)))
 
 
 def count_finished(study: optuna.Study) -> int:

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from fv_sb3.inputs import InputError, read_text
+from fv_sb3.inputs import InputError, at, read_csv
 from fv_sb3.io import atomic_write_text
 
 COLUMNS = ("step", "drone", "bandwidth_mbps", "latency_ms", "loss")
@@ -80,27 +80,17 @@ def read_trace(path: str | os.PathLike[str]) -> TraceData:
 
 
 def _parse(p: Path, where: str) -> TraceData:
-    text = read_text(p, where, f"a CSV file with columns {','.join(COLUMNS)}", TraceFileError)
+    table = read_csv(p, where, COLUMNS, "one row per step and drone", TraceFileError, comments=True)
+    header = {c: table.column(c) for c in COLUMNS}
 
     def fail(line: int, what: str) -> TraceFileError:
-        return TraceFileError(f"{where}, line {line}: {what}")
+        return TraceFileError(f"{at(where, line)}: {what}")
 
-    header: dict[str, int] | None = None
     rows: list[tuple[float, float, float]] = []
     drone_lines: list[int] = []
     n_drones: int | None = None  # drones per step, known once step 0 is complete
     step, expected = 0, 0  # the step being read and the drone its next row must name
-    width = 0
-    for number, text_line in enumerate(text.splitlines(), start=1):
-        s = text_line.strip()
-        if not s or s.startswith("#"):
-            continue
-        fields = [f.strip() for f in s.split(",")]
-        if header is None:
-            header, width = _header(fields, s, number, fail), len(fields)
-            continue
-        if len(fields) != width:
-            raise fail(number, f"{len(fields)} fields, the header has {width}")
+    for number, fields in table.rows:
         st, dr, bw, lat, loss = _row(fields, header, number, fail)
         if st != step and not (st == step + 1 and rows):
             if not rows:
@@ -114,25 +104,11 @@ def _parse(p: Path, where: str) -> TraceData:
                 raise fail(number, f"step {step} lists drones 0..{expected - 1}, step 0 lists 0..{n_drones - 1}: "
                                    "every step must list the same drones")
             step, expected = st, 0
-        if dr != expected:
-            if dr < expected:
-                raise fail(number, f"drone {dr} of step {st} is given twice: list each drone once per step, in order 0, 1, ...")
-            if n_drones is not None and dr >= n_drones:
-                raise fail(number, f"drone {dr} at step {st}, but step 0 lists drones 0..{n_drones - 1} only: "
-                                   "every step must list the same drones")
-            raise fail(number, f"drone {dr} of step {st} comes where drone {expected} was due: "
-                               "list drones 0, 1, ..., D-1 in order in every step")
-        if n_drones is not None and dr >= n_drones:
-            raise fail(number, f"drone {dr} at step {st}, but step 0 lists drones 0..{n_drones - 1} only: "
-                               "every step must list the same drones")
+        _check_drone(dr, st, expected, n_drones, number, fail)
         if st == 0:
             drone_lines.append(number)
         rows.append((bw, lat, loss))
         expected += 1
-    if header is None:
-        raise TraceFileError(f"{where} holds no header: its first line (after # comments) must be {','.join(COLUMNS)}")
-    if not rows:
-        raise TraceFileError(f"{where} holds no rows after its header: give one row per step and drone")
     if n_drones is not None and expected != n_drones:
         raise TraceFileError(f"{where}: the last step, {step}, lists drones 0..{expected - 1}, step 0 lists "
                              f"0..{n_drones - 1}: every step must list the same drones")
@@ -146,16 +122,16 @@ def _parse(p: Path, where: str) -> TraceData:
     return TraceData(str(p), cols[0], cols[1], cols[2], tuple(drone_lines))
 
 
-def _header(fields: list[str], line_text: str, number: int, fail: Any) -> dict[str, int]:
-    """Column -> its index, from the header line; every column named once."""
-    missing = [c for c in COLUMNS if c not in fields]
-    if missing:
-        raise fail(number, f"header {line_text!r} lacks column(s) {', '.join(missing)}: "
-                           f"the header must name {','.join(COLUMNS)}")
-    twice = sorted({f for f in fields if fields.count(f) > 1})
-    if twice:
-        raise fail(number, f"header names column(s) {', '.join(twice)} more than once")
-    return {c: fields.index(c) for c in COLUMNS}
+def _check_drone(dr: int, st: int, expected: int, n_drones: int | None, number: int, fail: Any) -> None:
+    """The row's drone is the one due at this place of its step."""
+    if n_drones is not None and dr >= n_drones:
+        raise fail(number, f"drone {dr} at step {st}, but step 0 lists drones 0..{n_drones - 1} only: "
+                           "every step must list the same drones")
+    if dr < expected:
+        raise fail(number, f"drone {dr} of step {st} is given twice: list each drone once per step, in order 0, 1, ...")
+    if dr != expected:
+        raise fail(number, f"drone {dr} of step {st} comes where drone {expected} was due: "
+                           "list drones 0, 1, ..., D-1 in order in every step")
 
 
 def _row(fields: list[str], header: dict[str, int], number: int, fail: Any) -> tuple[int, int, float, float, float]:
