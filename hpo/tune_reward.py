@@ -39,6 +39,7 @@ of each run) and each trial run's folder with TensorBoard events under trials/tr
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import socket
 import sys
@@ -68,6 +69,7 @@ from fv_sb3.cli import (  # noqa: E402
     settings_from,
 )
 from fv_sb3.env import list_presets  # noqa: E402
+from fv_sb3.inputs import allowed_words, is_allowed  # noqa: E402
 from fv_sb3.lifecycle import ignore_interrupts  # noqa: E402
 from fv_sb3.marl.saved_models import METHODS  # noqa: E402
 from fv_sb3.tuning import TuneSettings  # noqa: E402
@@ -166,8 +168,6 @@ def validate(args: Args) -> list[str]:
         bad("sampler", args.sampler, ", ".join(tuning.SAMPLERS))
     if args.pruner is not None and args.pruner not in tuning.PRUNERS:
         bad("pruner", args.pruner, ", ".join(tuning.PRUNERS))
-    if args.objective not in tuning.OBJECTIVES:
-        bad("objective", args.objective, ", ".join(tuning.OBJECTIVES))
     if args.method not in METHODS:
         bad("method", args.method, ", ".join(METHODS))
     if args.scenario not in list_presets():
@@ -181,12 +181,12 @@ def validate(args: Args) -> list[str]:
                       "pip install -e '.[ray]'")
     if not args.ray_address.strip():
         bad("ray-address", args.ray_address, "auto or the head node's HOST:PORT, e.g. 10.0.0.1:6379")
-    for k, low in (("trials", 1), ("n_jobs", 1), ("n_evaluations", 1), ("seeds_per_trial", 1), ("eval_episodes", 1),
-                   ("env_steps", 1), ("n_startup_trials", 0)):
-        if getattr(args, k) < low:
-            bad(k.replace("_", "-"), getattr(args, k), f"an integer >= {low}")
-    if args.n_envs is not None and args.n_envs < 1:
-        bad("n-envs", args.n_envs, "an integer >= 1")
+    for f in dataclasses.fields(TuneSettings):  # as declared: type, range, choices
+        if "check" in f.metadata and not is_allowed(getattr(args, f.name), f.metadata):
+            bad(f.name, getattr(args, f.name), allowed_words(f.metadata))
+    for k, low in (("trials", 1), ("n_jobs", 1), ("n_startup_trials", 0)):
+        if not is_allowed(getattr(args, k), {"check": f"int>={low}"}):
+            bad(k, getattr(args, k), f"an integer >= {low}")
     if args.timeout is not None and args.timeout <= 0:
         bad("timeout", args.timeout, "a number of seconds > 0")
     if args.multi_objective:

@@ -11,12 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fv_sb3.analysis.reports import RELEASE_MAPPO
 from fv_sb3.study.grid import run_grid
 from fv_sb3.study.jobs import AblationSettings, build_grid
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMITTED = ROOT / "reports" / "network_aware" / "runs"
-RELEASE_REWARD, RELEASE_COMPLETION = 133.5, 68.5  # the authors' released trainer's reference run
+RELEASE_REWARD, RELEASE_COMPLETION = RELEASE_MAPPO["episode_reward_mean"], RELEASE_MAPPO["completion_rate"]
 SEEDS = [0, 1, 2, 3, 4]
 
 
@@ -42,5 +43,5 @@ def test_mappo_at_the_paper_budget_reaches_the_release_and_reproduces_the_commit
         assert (folder / "train" / "eval.csv").read_bytes() == (COMMITTED / f"mappo_s{seed}" / "train" / "eval.csv").read_bytes()
     # the release's mean reward within sampling error (one-sided 5%, its 5 x 10 episodes' std of 58.0), its
     # completion reached
-    assert np.mean(rewards) >= RELEASE_REWARD - 1.645 * 58.0 / np.sqrt(len(rewards)), np.mean(rewards)
+    assert np.mean(rewards) >= RELEASE_REWARD - 1.645 * RELEASE_MAPPO["episode_reward_std"] / np.sqrt(len(rewards)), np.mean(rewards)
     assert np.mean(completion) >= RELEASE_COMPLETION, np.mean(completion)

@@ -80,8 +80,8 @@ PAPER_TABLE3: dict[str, tuple[float, ...]] = {
     "cppo": (69.7, 125, 40, 2.7, 30.3, 59.2, 59, 41, 0),
     "mappo": (68.0, 135, 42, 2.9, 31.8, 55.7, 56, 44, 0),
 }
-RELEASE_MAPPO = {"completion_rate": 68.5, "episode_reward_mean": 133.5, "episode_reward_std": 58.0}
-"""The release's own MAPPO reference run on network_aware (5 seeds x 10 episodes)."""
+RELEASE_MAPPO = {"completion_rate": 68.5, "episode_reward_mean": 133.5, "episode_reward_std": 58.0, "seeds": 5, "episodes": 10}
+"""The release's own MAPPO reference run on network_aware (its seeds x episodes each): the one home of these figures."""
 
 METRICS = {"episode_reward": "episode reward", "completion_rate": "completion %"}
 _REPS_TEXT = "two-stage stratified bootstrap ({reps} replications"
@@ -238,8 +238,8 @@ def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | 
            "changes the training only, and every row is evaluated under the scenario's default reward. "
            if any(CONFIG_MARK in m for m in rows) else "")
         + (f"The release's own MAPPO reference run gave {RELEASE_MAPPO['completion_rate']:.1f}% completion and "
-           f"{RELEASE_MAPPO['episode_reward_mean']:.1f} ± {RELEASE_MAPPO['episode_reward_std']:.1f} reward (5 seeds × 10 "
-           "episodes)." if scenario == "network_aware" else ""),
+           f"{RELEASE_MAPPO['episode_reward_mean']:.1f} ± {RELEASE_MAPPO['episode_reward_std']:.1f} reward "
+           f"({RELEASE_MAPPO['seeds']} seeds × {RELEASE_MAPPO['episodes']} episodes)." if scenario == "network_aware" else ""),
     ]
     if "mappo" in rows and scenario == "network_aware":
         k = rows["mappo"]

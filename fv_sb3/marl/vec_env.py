@@ -23,7 +23,7 @@ observation is served by ``env_method("action_masks")`` for MaskablePPO.
 Seeds. Training episode ``k`` of copy ``j`` in a run with seed ``s`` resets on
 :func:`train_episode_seed` ``(s, j, k) = 1_000_000_000 * (s + 1) + 1_000_000 * j + k``: every copy
 and every episode gets its own seed, all >= 1e9. Held-out evaluation of learned methods uses seeds
-``EVAL_SEED_BASE + i = 10_000 + i`` and the heuristics' protocol ``42 + i``, both below 1e9, so
+``EVAL_SEED_BASE + i`` and the heuristics' protocol ``HEURISTIC_SEED_BASE + i`` (:mod:`fv_sb3.env.layout`), both below 1e9, so
 evaluation never replays a training episode.
 
 Two backends give the same slots, observations, rewards, dones, time-limit flags, terminal

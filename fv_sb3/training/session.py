@@ -19,8 +19,9 @@ total and ``result['env_steps']`` are the steps done, :func:`planned_env_steps`)
 Seeds. Training episodes of a run with seed ``s`` use env seeds ``1e9 * (s + 1) + 1e6 * copy + k``
 (:func:`fv_sb3.env.layout.train_episode_seed`); torch and the SB3 sampler are seeded with ``s``.
 Held-out evaluation uses env seeds ``eval_seed_base + i`` (default :data:`~fv_sb3.env.layout.EVAL_SEED_BASE` + i), the heuristics'
-protocol ``42 + i``: both below 1e9, so never a training episode. ``eval_seed_base`` must be below
-1e9 - ``eval_episodes`` (checked).
+protocol :data:`~fv_sb3.env.layout.HEURISTIC_SEED_BASE` + i: both below
+:data:`~fv_sb3.env.layout.TRAIN_SEED_START`, so never a training episode. ``eval_seed_base`` must be below
+``TRAIN_SEED_START - eval_episodes`` (checked).
 
 Run folder (``run_dir``, :mod:`fv_sb3.training.run_folder`): ``config.yml`` (this config and the resolved
 hyperparameters), ``command.txt`` (one line per session), ``versions.json``, ``progress.csv`` and

@@ -8,7 +8,7 @@
 - :mod:`~fv_sb3.tuning.settings`: what a trial does (:class:`TuneSettings`), the objectives, the
   default study name.
 - :mod:`~fv_sb3.tuning.objective`: :class:`Objective`: train seeds with the sampled reward, score under
-  the default reward on held-out env seeds ``20_000 + i``.
+  the default reward on held-out env seeds ``TUNING_SEED_BASE + i`` (:mod:`fv_sb3.env.layout`).
 - :mod:`~fv_sb3.tuning.storage`: the ``--storage`` URL checked before any work, the RDB storage, study
   creation that survives several processes creating one database at once.
 - :mod:`~fv_sb3.tuning.study`: samplers, pruners, worker processes, :func:`run_study`.

@@ -2,9 +2,9 @@
 
 :class:`Objective` trains each trial on ``seeds_per_trial`` runs (run seeds ``1000 + k``) with the
 sampled reward and hyperparameters and scores each policy under the scenario's **default** reward
-(the objective must not move with the weights being tuned) on env seeds ``20_000 + i``
-(:data:`~fv_sb3.env.layout.TUNING_SEED_BASE`): disjoint from training seeds (>= 1e9) and from the
-final evaluation seeds ``10_000 + i`` (:data:`~fv_sb3.env.layout.EVAL_SEED_BASE`) of the ablation
+(the objective must not move with the weights being tuned) on env seeds
+:data:`~fv_sb3.env.layout.TUNING_SEED_BASE` + i: disjoint from training seeds (>= 1e9) and from the
+final evaluation seeds :data:`~fv_sb3.env.layout.EVAL_SEED_BASE` + i of the ablation
 and of the tuned-vs-default comparison.
 
 Intermediate values (``n_evaluations`` per seed) go to ``trial.report`` at step

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from fv_sb3.env.layout import TUNING_SEED_BASE
+from fv_sb3.inputs import option
+
 __all__ = [
     "MULTI_OBJECTIVE", "OBJECTIVES", "STUDY_VERSION", "TRIAL_SEED_BASE", "TuneSettings", "default_study_name",
 ]
 
 TRIAL_SEED_BASE = 1_000
-"""Run seed of a trial's k-th training run: 1000 + k (the final comparison retrains with seeds 0..4)."""
+"""Run seed of a trial's k-th training run: ``TRIAL_SEED_BASE + k`` (the final comparison retrains with seeds 0..4)."""
 
 OBJECTIVES: dict[str, tuple[str, str]] = {
     "reward": ("episode_reward_mean", "maximize"),
@@ -36,28 +39,28 @@ def default_study_name(method: str, scenario: str, objective: str, multi_objecti
 
 @dataclass
 class TuneSettings:
-    """What one trial does (the objective's part of ``hpo/tune_reward.py``'s arguments)."""
+    """What one trial does (the objective's part of ``hpo/tune_reward.py``'s arguments). The fields with a check
+    are declared with :func:`fv_sb3.inputs.option`; the script checks them from their declarations."""
 
     method: str = "mappo"
     """training method: mappo | ippo | cppo | mappo_masked | mappo_lstm"""
     scenario: str = "network_aware"
     """env preset (fv_sb3.env.list_presets()); its default reward scores the trials"""
-    env_steps: int = 30_000
-    """simulator steps per training run (the full budget is 200000)"""
-    seeds_per_trial: int = 2
-    """training runs per trial (run seeds 1000 + k); the trial's value is their mean (at least 2 recommended)"""
-    n_evaluations: int = 4
-    """evaluations per training run (the last is its final value); the earlier ones are reported to the pruner"""
-    eval_episodes: int = 10
-    """episodes per evaluation (env seeds 20000 + i, sampled actions, default reward)"""
-    objective: str = "reward"
-    """reward (team episode reward) | completion | on_time | battery (usage, minimised); see OBJECTIVES"""
+    env_steps: int = option(30_000, "simulator steps per training run (the full budget is 200000)", check="int>=1")
+    seeds_per_trial: int = option(2, f"training runs per trial (run seeds {TRIAL_SEED_BASE} + k); the trial's value is "
+                                  "their mean (at least 2 recommended)", check="int>=1")
+    n_evaluations: int = option(4, "evaluations per training run (the last is its final value); the earlier ones are "
+                                "reported to the pruner", check="int>=1")
+    eval_episodes: int = option(10, f"episodes per evaluation (env seeds {TUNING_SEED_BASE} + i, sampled actions, default "
+                                "reward)", check="int>=1")
+    objective: str = option("reward", "reward (team episode reward) | completion | on_time | battery (usage, minimised); "
+                            "see OBJECTIVES", choices=tuple(OBJECTIVES))
     multi_objective: bool = False
     """optimise completion (max) against battery usage (min) and report the Pareto front (no pruning)"""
     out: str = "runs/hpo/study"
     """output folder; trial runs go to out/trials/trial_<n>/seed_<k>"""
-    n_envs: int | None = None
-    """env copies per run (None: the method's YAML, 8)"""
+    n_envs: int | None = option(None, "env copies per run (None: the method's YAML, 8)", check="int>=1",
+                                none="the method's YAML")
     tune_reward: bool = True
     """sample the reward weights (else: the default reward is also the training reward)"""
     tune_ppo: bool = True
