@@ -454,7 +454,8 @@ def unknown_option_error(name: str) -> ConfigError:
     close = difflib.get_close_matches(name, FIELDS, n=3)
     hint = f" Did you mean {', '.join(close)}?" if close else ""
     script = sys.argv[0] if sys.argv and sys.argv[0].endswith(".py") else "experiments/evaluate.py"
-    return ConfigError(f"unknown option {name!r}.{hint} Options are listed by `python {script} --help`.")
+    listing = "--help-env" if script.endswith("train.py") else "--help"
+    return ConfigError(f"unknown option {name!r}.{hint} Options are listed by `python {script} {listing}`.")
 
 
 def build_config(base: EnvConfig, overrides: Mapping[str, Any]) -> EnvConfig:
