@@ -95,11 +95,18 @@ def _whole(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
 CHECKS: dict[str, tuple[Any, str]] = {
     "int": (_whole, "an integer"),
     "int>=0": (lambda v: _whole(v) and v >= 0, "an integer >= 0"),
     "int>=1": (lambda v: _whole(v) and v >= 1, "an integer >= 1"),
-    "number>0": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0, "a number > 0"),
+    "number>0": (lambda v: _number(v) and v > 0, "a number > 0"),
+    "number>=0": (lambda v: _number(v) and v >= 0, "a number >= 0"),
+    "prob": (lambda v: _number(v) and 0 <= v <= 1, "a number in [0, 1]"),
+    "ints>0": (lambda v: isinstance(v, (list, tuple)) and all(_whole(x) and x > 0 for x in v), "a list of positive integers"),
     "bool": (lambda v: isinstance(v, bool), "True or False"),
     "str": (lambda v: isinstance(v, str), "a string"),
     "mapping": (lambda v: isinstance(v, Mapping), "a mapping"),
@@ -115,7 +122,8 @@ def option(default: Any, help: str, check: str | None = None, choices: Sequence[
 
     :param check: a key of :data:`CHECKS` (``"int>=1"`` ...)
     :param choices: the values allowed (checked before ``check``)
-    :param allowed: the words of a message for what is allowed (default: the check's or the choices')
+    :param allowed: the words of a message for what is allowed, whole (default: the check's or the choices',
+        then ``or None (<none>)`` when None is allowed)
     :param none: None is allowed too, meaning this (e.g. ``"YAML default"``; ``""``: said without meaning)
     :param group: the ``--help`` section of its flag
     """
@@ -128,8 +136,10 @@ def option(default: Any, help: str, check: str | None = None, choices: Sequence[
 
 def allowed_words(meta: Mapping[str, Any]) -> str:
     """What a declared option (an :func:`option`'s metadata) allows, in the words of its messages."""
+    if meta.get("allowed"):
+        return str(meta["allowed"])
     choices, check = meta.get("choices"), meta.get("check")
-    words = meta.get("allowed") or (", ".join(map(str, choices)) if choices is not None else CHECKS[check][1] if check else "")
+    words = ", ".join(map(str, choices)) if choices is not None else CHECKS[check][1] if check else ""
     if meta.get("none") is not None:
         words += f" or None ({meta['none']})" if meta["none"] else " or None"
     return words

@@ -144,7 +144,7 @@ class TrainConfig:
                        check="int>=0", group=RUN)
     run_dir: str | None = option(None, "run folder (config, command, versions, TensorBoard, checkpoints, final model); "
                                  "None: runs/<method>_<scenario>_s<seed>_<time>", check="str",
-                                 allowed="a folder path (str)", none="", group=RUN)
+                                 allowed="a folder path (str) or None", none="", group=RUN)
     n_envs: int | None = option(None, "env copies, each giving N drone slots (None: the YAML's, 8)", check="int>=1",
                                 none="YAML default", group=RUN)
     env_overrides: dict[str, Any] = option({}, 'env options overriding the preset, e.g. {"n_drones": 8}', check="mapping",

@@ -12,11 +12,11 @@ from __future__ import annotations
 import dataclasses
 import difflib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from fv_sb3.inputs import not_allowed, read_yaml
+from fv_sb3.inputs import allowed_words, is_allowed, not_allowed, option, read_yaml
 
 HYPERPARAMS_DIR = Path(__file__).parent
 """Folder of the methods' YAMLs (``<method>.yml``)."""
@@ -26,52 +26,35 @@ REWARD_MODES = ("team", "own")
 
 @dataclass
 class Hyperparams:
-    """Hyperparameters of one method (the keys of ``fv_sb3/marl/hyperparams/<method>.yml``)."""
+    """Hyperparameters of one method (the keys of ``fv_sb3/marl/hyperparams/<method>.yml``), each declared once
+    (:func:`fv_sb3.inputs.option`: default, check, help)."""
 
-    n_envs: int = 8
-    """env copies; each gives N drone slots to SB3"""
-    n_steps: int = 128
-    """simulator steps per env copy per rollout"""
-    batch_size: int = 256
-    """minibatch size in agent-steps (slots)"""
-    n_epochs: int = 4
-    """passes over each rollout"""
-    gamma: float = 0.99
-    """discount factor"""
-    gae_lambda: float = 0.95
-    """GAE lambda"""
-    clip_range: float = 0.2
-    """PPO clip range"""
-    ent_coef: float = 0.02
-    """entropy coefficient"""
-    vf_coef: float = 0.5
-    """value-loss coefficient"""
-    max_grad_norm: float = 0.5
-    """gradient clipping norm"""
-    actor_lr: float = 3e-4
-    """actor learning rate (SB3's learning_rate)"""
-    critic_lr: float = 5e-4
-    """critic learning rate (applied as a scale critic_lr / actor_lr on the critic's parameter group)"""
-    lr_schedule: str = "constant"
-    """constant or linear (to 0 at the end); both rates follow it"""
-    normalize_advantage: bool = True
-    """normalise advantages per minibatch (SB3 default)"""
-    normalize_value: bool = False
-    """the critic learns normalised returns (the MAPPO paper's value normalisation)"""
-    actor_net: list[int] = field(default_factory=lambda: [128, 128])
-    """hidden sizes of the actor MLP (ReLU)"""
-    critic_net: list[int] = field(default_factory=lambda: [256, 256])
-    """hidden sizes of the critic MLP (ReLU)"""
-    ortho_init: bool = True
-    """SB3's orthogonal initialisation"""
-    target_kl: float | None = None
-    """early-stop an update when the approximate KL exceeds 1.5 x this (None: never)"""
-    lstm_hidden_size: int = 64
-    """mappo_lstm only: hidden size of the actor's and the critic's LSTM"""
-    env_steps: int = 200_000
-    """default training budget in simulator steps (TrainConfig.env_steps overrides)"""
-    reward_mode: str = "team"
-    """team (shared reward, eq. 3) or own (each drone's reward); TrainConfig.reward_mode overrides"""
+    n_envs: int = option(8, "env copies; each gives N drone slots to SB3", check="int>=1")
+    n_steps: int = option(128, "simulator steps per env copy per rollout", check="int>=1")
+    batch_size: int = option(256, "minibatch size in agent-steps (slots)", check="int>=1")
+    n_epochs: int = option(4, "passes over each rollout", check="int>=1")
+    gamma: float = option(0.99, "discount factor", check="prob")
+    gae_lambda: float = option(0.95, "GAE lambda", check="prob")
+    clip_range: float = option(0.2, "PPO clip range", check="number>0")
+    ent_coef: float = option(0.02, "entropy coefficient", check="number>=0")
+    vf_coef: float = option(0.5, "value-loss coefficient", check="number>=0")
+    max_grad_norm: float = option(0.5, "gradient clipping norm", check="number>0")
+    actor_lr: float = option(3e-4, "actor learning rate (SB3's learning_rate)", check="number>0")
+    critic_lr: float = option(5e-4, "critic learning rate (applied as a scale critic_lr / actor_lr on the critic's parameter group)",
+                             check="number>0")
+    lr_schedule: str = option("constant", "constant or linear (to 0 at the end); both rates follow it", choices=LR_SCHEDULES)
+    normalize_advantage: bool = option(True, "normalise advantages per minibatch (SB3 default)", check="bool", allowed="true or false")
+    normalize_value: bool = option(False, "the critic learns normalised returns (the MAPPO paper's value normalisation)",
+                                  check="bool", allowed="true or false")
+    actor_net: list[int] = option([128, 128], 'hidden sizes of the actor MLP (ReLU)', check="ints>0")
+    critic_net: list[int] = option([256, 256], 'hidden sizes of the critic MLP (ReLU)', check="ints>0")
+    ortho_init: bool = option(True, "SB3's orthogonal initialisation", check="bool", allowed="true or false")
+    target_kl: float | None = option(None, "early-stop an update when the approximate KL exceeds 1.5 x this (None: never)",
+                                    check="number>0", none="never stop early", allowed="a number > 0 or null (never stop early)")
+    lstm_hidden_size: int = option(64, "mappo_lstm only: hidden size of the actor's and the critic's LSTM", check="int>=1")
+    env_steps: int = option(200_000, "default training budget in simulator steps (TrainConfig.env_steps overrides)", check="int>=1")
+    reward_mode: str = option("team", "team (shared reward, eq. 3) or own (each drone's reward); TrainConfig.reward_mode overrides",
+                             choices=REWARD_MODES)
 
 
 HYPERPARAM_KEYS = tuple(f.name for f in dataclasses.fields(Hyperparams))
@@ -117,37 +100,11 @@ def load_env_overrides(file: str | Path | None) -> dict[str, Any]:
 
 
 def validate_hyperparams(hp: Hyperparams, where: str) -> None:
+    """Check every hyperparameter as declared; the message names it, its value, what is allowed and ``where``."""
     w = f" (in {where} or the hyperparams overrides)"
-    for k in ("n_envs", "n_steps", "batch_size", "n_epochs", "env_steps", "lstm_hidden_size"):
-        v = getattr(hp, k)
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-            raise ValueError(not_allowed(k, v, "an integer >= 1", w))
-    for k in ("actor_lr", "critic_lr", "clip_range", "max_grad_norm"):
-        v = getattr(hp, k)
-        if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0:
-            raise ValueError(not_allowed(k, v, "a number > 0", w))
-    for k in ("gamma", "gae_lambda"):
-        v = getattr(hp, k)
-        if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0 <= v <= 1:
-            raise ValueError(not_allowed(k, v, "a number in [0, 1]", w))
-    for k in ("ent_coef", "vf_coef"):
-        v = getattr(hp, k)
-        if not isinstance(v, (int, float)) or isinstance(v, bool) or v < 0:
-            raise ValueError(not_allowed(k, v, "a number >= 0", w))
-    if hp.lr_schedule not in LR_SCHEDULES:
-        raise ValueError(not_allowed("lr_schedule", hp.lr_schedule, ", ".join(LR_SCHEDULES), w))
-    if hp.reward_mode not in REWARD_MODES:
-        raise ValueError(not_allowed("reward_mode", hp.reward_mode, ", ".join(REWARD_MODES), w))
-    for k in ("normalize_advantage", "normalize_value", "ortho_init"):
-        if not isinstance(getattr(hp, k), bool):
-            raise ValueError(not_allowed(k, getattr(hp, k), "true or false", w))
-    if hp.target_kl is not None and (not isinstance(hp.target_kl, (int, float)) or isinstance(hp.target_kl, bool)
-                                     or not hp.target_kl > 0):
-        raise ValueError(not_allowed("target_kl", hp.target_kl, "a number > 0 or null (never stop early)", w))
-    for k in ("actor_net", "critic_net"):
-        v = getattr(hp, k)
-        if not isinstance(v, (list, tuple)) or not all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in v):
-            raise ValueError(not_allowed(k, v, "a list of positive integers", w))
+    for f in dataclasses.fields(hp):
+        if not is_allowed(getattr(hp, f.name), f.metadata):
+            raise ValueError(not_allowed(f.name, getattr(hp, f.name), allowed_words(f.metadata), w))
 
 
 __all__ = [
