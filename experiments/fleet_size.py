@@ -14,7 +14,7 @@ import argparse
 import sys
 
 from fv_sb3.analysis.fleet_size import FleetReportError, build_fleet_report, fleet_studies
-from fv_sb3.cli import ShortUsageParser, output_dir_problem
+from fv_sb3.cli import ShortUsageParser, bad_option, output_dir_problem
 from fv_sb3.env import list_presets
 from fv_sb3.lifecycle import ignore_interrupts
 
@@ -36,9 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     a = parser.parse_args(argv)
     presets = list_presets()
     if a.scenario not in presets:
-        parser.error(f"--scenario {a.scenario!r} is not allowed; allowed: {', '.join(presets)}")
+        parser.error(bad_option("scenario", a.scenario, ", ".join(presets)))
     if a.bootstrap_reps < 1:
-        parser.error(f"--bootstrap-reps {a.bootstrap_reps!r} is not allowed; allowed: an integer >= 1")
+        parser.error(bad_option("bootstrap-reps", a.bootstrap_reps, "an integer >= 1"))
     if not fleet_studies(a.src, a.scenario):
         parser.error(f"--from {a.src!r} holds no fleet-size study of {a.scenario} (n<N>/{a.scenario}/runs/*/result.json); "
                      "allowed: the --out of experiments/ablation.py --fleet-sizes")

@@ -14,7 +14,7 @@ import argparse
 import sys
 
 from fv_sb3.analysis.tradeoff import TradeoffError, build_tradeoff_report
-from fv_sb3.cli import ShortUsageParser, output_dir_problem
+from fv_sb3.cli import ShortUsageParser, bad_option, output_dir_problem
 from fv_sb3.env import list_presets
 from fv_sb3.env.presets import mixture_members
 from fv_sb3.lifecycle import ignore_interrupts
@@ -41,9 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         parser.error(f"--scenario: {exc}")
     if mixture is None and a.scenario not in presets:
-        parser.error(f"--scenario {a.scenario!r} is not allowed; allowed: {', '.join(presets)}, or a mixture mix:NAME,...")
+        parser.error(bad_option("scenario", a.scenario, f"{', '.join(presets)}, or a mixture mix:NAME,..."))
     if a.bootstrap_reps < 1:
-        parser.error(f"--bootstrap-reps {a.bootstrap_reps!r} is not allowed; allowed: an integer >= 1")
+        parser.error(bad_option("bootstrap-reps", a.bootstrap_reps, "an integer >= 1"))
     root = study_dir(a.src, a.scenario)
     if not root.is_dir():
         parser.error(f"--from {a.src!r} holds no study of {a.scenario} ({root} is not a folder); "
