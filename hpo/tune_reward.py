@@ -105,7 +105,7 @@ class Args(TuneSettings):
     timeout: float | None = None
     """stop starting new trials after this many seconds (per worker)"""
     seed: int = 0
-    """sampler seed (worker i uses seed + 1000 i)"""
+    """sampler seed: each trial's draws are seeded from it and the trial number (fv_sb3.tuning.study.trial_seed)"""
     no_tensorboard: bool = False
     """do not write TensorBoard events of the trial runs"""
     launcher: str = "local"

@@ -70,8 +70,8 @@ class AblationSettings:
                                    check="int>=1", none="the method's YAML")
     episodes: int = option(10, "held-out evaluation episodes per trained seed (env seeds eval_seed_base + i), also per "
                            "generalization cell", check="int>=1")
-    heuristic_episodes: int = option(30, "episodes per heuristic (env seeds heuristic_seed + i; reference protocol: 30)",
-                                     check="int>=1")
+    heuristic_episodes: int = option(30, "episodes per heuristic (env seeds heuristic_seed + i; the default is the reference "
+                                     "protocol's)", check="int>=1")
     eval_seed_base: int = option(EVAL_SEED_BASE, "held-out episode i of a learned method runs on env seed eval_seed_base + i",
                                  check="int>=0")
     heuristic_seed: int = option(HEURISTIC_SEED_BASE, "heuristic episode i runs on env seed heuristic_seed + i (reference "
