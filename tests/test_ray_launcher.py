@@ -217,7 +217,7 @@ def test_a_sqlite_study_is_refused_on_nodes_of_several_addresses(url, ips, refus
     problem = cluster_storage_problem(url, ips)
     assert (problem is not None) == refused
     if refused:
-        assert problem.startswith(f"--storage={url!r}") and "10.0.0.1, 10.0.0.2" in problem
+        assert problem.startswith(f"--storage {url!r}") and "10.0.0.1, 10.0.0.2" in problem
         assert "postgresql://" in problem and "one machine only" in problem
 
 
