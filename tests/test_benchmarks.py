@@ -94,7 +94,7 @@ def test_math_mode_reports_both_modes_and_their_ratio_with_the_cpu():
     assert ratio["value"] == pytest.approx(portable["value"] / fast["value"], rel=1e-2) and ratio["cpu"]
 
 
-def test_tensorboard_cost_times_runs_with_and_without_tensorboard_and_reports_their_ratio():
+def test_tensorboard_cost_times_runs_with_and_without_tensorboard_and_its_own_cpu_share():
     out = subprocess.run([sys.executable, "benchmarks/tensorboard_cost.py", "--env-steps", "1024", "--pairs", "1"],
                          cwd=ROOT, capture_output=True, text=True, timeout=300, check=True).stdout
     rows = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
@@ -102,3 +102,8 @@ def test_tensorboard_cost_times_runs_with_and_without_tensorboard_and_reports_th
     assert [r["tensorboard"] for r in runs] == [True, False]
     [ratio] = [r for r in rows if r["name"] == "tensorboard_on_vs_off_ratio"]
     assert ratio["value"] == pytest.approx(runs[0]["value"] / runs[1]["value"], rel=1e-2, abs=2e-3)
+    # TensorBoard's own CPU time is counted in the run that writes it, and only there
+    assert runs[0]["tensorboard_cpu_s"] > 0 and runs[1]["tensorboard_cpu_s"] == 0
+    [share] = [r for r in rows if r["name"] == "tensorboard_cpu_share"]
+    assert share["value"] == pytest.approx(runs[0]["tensorboard_cpu_s"] / runs[0]["cpu_s"], rel=2e-2, abs=2e-3)
+    assert 0 < share["value"] < 1

@@ -105,6 +105,18 @@ def test_the_reward_band_is_mean_minus_and_plus_std_and_not_in_progress_csv(runs
     assert "minus_std" not in header and "final_eval" not in header and "eval/completion_rate" in header
 
 
+@pytest.mark.parametrize("run", ["demo", "extended"])
+def test_a_runs_scalars_are_indexed_by_env_steps_like_eval_csv(runs, run_board, run):
+    import csv
+
+    with (runs / "runs" / run / "eval.csv").open() as f:
+        steps = [int(r["env_steps"]) for r in csv.DictReader(f)]
+    held_out = [s for _, s, _ in run_board.get(f"data/plugin/scalars/scalars?run={run}&tag=eval/completion_rate")]
+    assert held_out == steps and steps[-1] == 1024
+    trained = [s for _, s, _ in run_board.get(f"data/plugin/scalars/scalars?run={run}&tag=train/value_loss")]
+    assert trained == sorted(set(trained)) and trained[-1] == 1024  # each step once, the resumed run included
+
+
 def test_each_run_is_one_hparams_session_with_its_settings_and_final_kpis(runs, run_board):
     sessions = _by_run(run_board.session_groups())
     assert set(sessions) == {"demo", "extended"}  # the extended run did not start a second session

@@ -132,13 +132,13 @@ def start_run_session(writer: Any, cfg: Any, hp: Any) -> None:
     writer.flush()
 
 
-def end_run_session(writer: Any, final_eval: Mapping[str, Any] | None, timesteps: int) -> None:
-    """Write the final held-out KPIs (``final_eval/*``) and the session end of a finished run at ``timesteps``."""
+def end_run_session(writer: Any, final_eval: Mapping[str, Any] | None, env_steps: int) -> None:
+    """Write the final held-out KPIs (``final_eval/*``) and the session end of a finished run at ``env_steps``."""
     now = time.time()
     for k in RUN_METRICS:
         if final_eval and isinstance(final_eval.get(k), (int, float)):
-            writer.add_scalar(f"final_eval/{k}", float(final_eval[k]), timesteps, walltime=now)
-    writer.file_writer.add_summary(session_end_summary("success", now), timesteps, now)
+            writer.add_scalar(f"final_eval/{k}", float(final_eval[k]), env_steps, walltime=now)
+    writer.file_writer.add_summary(session_end_summary("success", now), env_steps, now)
     writer.flush()
 
 

@@ -10,8 +10,9 @@ filter finds it in every category:
 - training KPIs (``kpi/*``, the episodes that ended during the last rollout, and ``rollout/*``);
 - PPO's losses and diagnostics (``train/*``, ``time/fps``).
 
-Every scalar of a run folder is indexed by SB3 timesteps (env steps x drones), as SB3 logs them;
-``eval.csv`` and the grid board count env steps. The chart titles say so.
+Every scalar of a run's TensorBoard events is indexed by env steps (simulator steps summed over the env
+copies), as ``eval.csv`` and the grid's board are; SB3's own timesteps (env steps x drones) stay in
+``progress.csv``'s ``time/total_timesteps``. The chart titles say so.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from typing import Any
 
 from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
 
-X_AXIS = "x: SB3 timesteps = env steps x drones"
+X_AXIS = "x: env steps"
 
 EVAL_BAND = ("episode_reward_mean_minus_std", "episode_reward_mean_plus_std")
 """``eval/`` scalars (TensorBoard only) bounding the held-out team episode reward's margin chart."""

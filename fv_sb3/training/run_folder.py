@@ -10,7 +10,7 @@
   the checkpoint and drops the later ones (they belong to the part of the run that was lost).
 - ``eval.csv``: the held-out evaluations, one row each (:func:`append_csv_row`, atomic).
 - TensorBoard events (in the folder itself): a resumed session's writer purges the steps after the
-  checkpoint (``SummaryWriter(purge_step=...)``), so TensorBoard shows each step once.
+  checkpoint (``SummaryWriter(purge_step=...)``), so TensorBoard shows each step once; its steps are env steps.
 
 :func:`prepare_run_dir` checks the folder can be made and written before any work starts.
 """
@@ -288,12 +288,18 @@ class ProgressCSV(KVWriter):
 
 
 class PurgingTensorBoardFormat(TensorBoardOutputFormat):
-    """SB3's TensorBoard output whose writer hides the events at or after ``purge_step`` written by an
-    earlier session (``SummaryWriter(purge_step=...)``): a resumed run's curves have each step once."""
+    """SB3's TensorBoard output indexed by env steps, as ``eval.csv`` and the grid's board are: SB3 logs at its
+    timesteps, ``agents_per_step`` of them per env step (the drones of a parameter-shared policy; 1 for a
+    centralized one). Its writer hides the events at or after ``purge_step`` (env steps) written by an earlier
+    session (``SummaryWriter(purge_step=...)``): a resumed run's curves have each step once."""
 
-    def __init__(self, folder: str, purge_step: int | None = None) -> None:
+    def __init__(self, folder: str, purge_step: int | None = None, agents_per_step: int = 1) -> None:
         self.writer = SummaryWriter(log_dir=folder, purge_step=purge_step)
+        self.agents_per_step = max(1, int(agents_per_step))
         self._is_closed = False
+
+    def write(self, key_values: dict[str, Any], key_excluded: dict[str, tuple[str, ...]], step: int = 0) -> None:
+        super().write(key_values, key_excluded, step // self.agents_per_step)
 
 
 class RunLogger(Logger):
@@ -332,16 +338,18 @@ class RunLogger(Logger):
 
 
 def make_logger(run_dir: Path, tensorboard: bool, stdout: bool, resume: Mapping[str, Any] | None = None,
-                timesteps: int = 0) -> RunLogger:
+                timesteps: int = 0, agents_per_step: int = 1) -> RunLogger:
     """The run's logger: ``progress.csv`` (:class:`ProgressCSV`), TensorBoard events, stdout tables.
 
     :param resume: the checkpoint's logger state (:meth:`RunLogger.get_state`): the CSV keeps its rows,
         the pending values are restored, TensorBoard purges the steps after ``timesteps``
+    :param agents_per_step: SB3 timesteps per env step; TensorBoard's events are indexed by env steps
     """
     formats: list[KVWriter] = [ProgressCSV(run_dir / PROGRESS, resume["csv_keys"], resume["csv_rows"])
                                if resume else ProgressCSV(run_dir / PROGRESS)]
     if tensorboard:
-        formats.append(PurgingTensorBoardFormat(str(run_dir), purge_step=timesteps + 1 if resume else None))
+        formats.append(PurgingTensorBoardFormat(str(run_dir), purge_step=timesteps // agents_per_step + 1 if resume else None,
+                                                agents_per_step=agents_per_step))
     if stdout:
         formats.append(make_output_format("stdout", str(run_dir)))
     logger = RunLogger(folder=str(run_dir), output_formats=formats)

@@ -491,7 +491,7 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
         model = build_model(cfg, hp, env) if start is None else load_model(start[0], env=env, device=cfg.device, fast=cfg.fast)
         logger = run_logger = make_logger(run_dir, cfg.tensorboard, bool(cfg.verbose),
                                           resume=state["logger"] if state else None,
-                                          timesteps=state["timesteps"] if state else 0)
+                                          timesteps=state["timesteps"] if state else 0, agents_per_step=n_agents)
         model.set_logger(run_logger)
         if cfg.tensorboard and state is None:
             _log_hparams(model, cfg, hp, hparams)
@@ -628,7 +628,7 @@ def _session_result(cfg: TrainConfig, run_dir: Path, model: Any, status: str, n_
         save_checkpoint(run_dir / FINAL_MODEL, model, {**final_state, "result": result})
         fault_point("final_model_saved")
         if board is not None:
-            end_run_session(board, result.get("final_eval"), int(model.num_timesteps))
+            end_run_session(board, result.get("final_eval"), int(model.num_timesteps) // n_agents)
     else:
         result["env_steps"] = int(model.num_timesteps // n_agents)
     write_result(run_dir, result)
