@@ -7,6 +7,7 @@ Episode ``i`` runs on env seed ``seed + i``; KPIs come from the env's infos only
     python experiments/evaluate.py --policy runs/mappo/model.zip --deterministic
     python experiments/evaluate.py --policy onboard --set edge_busy_prob=0.3 --env.n_drones 8
     PYTHONPATH=. python experiments/evaluate.py --policy my_policies:EdgeFirst,mmde
+    python experiments/evaluate.py --policy planner,oracle,mmde --planner-horizon 40 --planner-weight 0.5
 
 A policy of your own is ``package.module:Name``: a class or factory importable from ``PYTHONPATH``,
 called with no arguments, building an object with ``obs_layout``, ``reset(env, seed=None)`` and
@@ -17,6 +18,10 @@ A saved model is evaluated on the env it was trained on (its scenario and env op
 size; not its reward coefficients: KPIs use the default reward) unless ``--scenario`` / ``--set`` /
 ``--env.*`` say otherwise; a MAPPO or IPPO actor runs on any fleet size (a line says so), a model
 reading the CTDE observation (CPPO, masked, LSTM) only on its own (else exit 2 before any episode).
+
+``planner`` and ``oracle`` are the planning references (:mod:`fv_sb3.evaluation.planner`): they plan on copies of
+the env with ``--planner-horizon`` steps of MMDE rollouts and the ``--planner-objective`` (``kpi``: completion points
+minus ``--planner-weight`` x battery points; ``reward``: the Table II reward); a line reports their cost per decision.
 
 ``--json`` writes the KPI dict of :func:`fv_sb3.evaluation.protocol.evaluate` for one policy, or a mapping
 ``{policy name: KPI dict}`` when several are evaluated (``all`` or a comma-separated list).
@@ -44,6 +49,7 @@ from fv_sb3.env import list_presets, make_config
 from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
 from fv_sb3.env.layout import ACTIONS, HEURISTIC_SEED_BASE
 from fv_sb3.evaluation.heuristics import HEURISTICS, make_policy
+from fv_sb3.evaluation.planner import PLANNERS, PlannerSettings, make_planner
 from fv_sb3.evaluation.policy_spec import is_policy_spec, load_policy_spec
 from fv_sb3.evaluation.protocol import evaluate
 from fv_sb3.io import atomic_write_json
@@ -68,6 +74,14 @@ class Args:
     """saved models: act with the most likely action instead of sampling"""
     progress: bool = False
     """show a progress bar over episodes"""
+    planner_horizon: int = PlannerSettings.horizon
+    """planner, oracle: steps each rollout plays"""
+    planner_objective: str = PlannerSettings.objective
+    """planner, oracle: what a rollout scores, kpi (completion points - weight x battery points) or reward (Table II)"""
+    planner_weight: float = PlannerSettings.weight
+    """planner, oracle with --planner-objective kpi: battery points one completion point is worth"""
+    planner_samples: int = PlannerSettings.samples
+    """planner: draws of the future per decision"""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -90,7 +104,7 @@ def resolve_policies(spec: str) -> list[str]:
     for item in (s.strip() for s in spec.split(",")):
         if item == "all":
             names.extend(HEURISTICS)
-        elif item in HEURISTICS:
+        elif item in HEURISTICS or item in PLANNERS:
             names.append(item)
         elif item.endswith(".zip"):
             if not Path(item).is_file():
@@ -107,7 +121,7 @@ def resolve_policies(spec: str) -> list[str]:
             names.append(item)
         else:
             raise ValueError(
-                f"--policy {item!r} is not a known policy; allowed: {', '.join(HEURISTICS)}, all, "
+                f"--policy {item!r} is not a known policy; allowed: {', '.join(HEURISTICS + PLANNERS)}, all, "
                 "a saved model PATH.zip, an exported actor PATH.onnx, or a policy of your own package.module:Name "
                 "(comma-separate several)"
             )
@@ -126,9 +140,17 @@ def load_policy(name: str, args: Args, models: dict[str, Any] | None = None) -> 
         return OnnxPolicy(name, deterministic=args.deterministic)
     if is_policy_spec(name) and not name.endswith(".zip"):
         return load_policy_spec(name).build()
+    if name in PLANNERS:
+        return make_planner(name, planner_settings(args))
     if not name.endswith(".zip"):
         return make_policy(name, seed=args.seed)
     return policy_from_model(name, deterministic=args.deterministic)
+
+
+def planner_settings(args: Args) -> PlannerSettings:
+    """The planning references' settings from the ``--planner-*`` options."""
+    return PlannerSettings(horizon=args.planner_horizon, objective=args.planner_objective, weight=args.planner_weight,
+                           samples=args.planner_samples)
 
 
 def load_models(policies: list[str], args: Args) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -204,6 +226,9 @@ def main(argv: list[str] | None = None) -> int:
         policies = resolve_policies(args.policy)
     except ValueError as exc:
         parser.error(str(exc))
+    problem = planner_settings(args).problem()
+    if problem:
+        parser.error(f"--planner-{problem}")
     try:
         overrides = env_overrides_from_args(ns)
         make_config(args.scenario, **overrides)
@@ -235,6 +260,10 @@ def main(argv: list[str] | None = None) -> int:
         )
         results[name]["policy"] = name
         results[name]["wall_time_s"] = round(time.perf_counter() - start, 3)
+        if name in PLANNERS:
+            plan = results[name]["planning"] = policy.record()
+            print(f"{name}: {plan['decisions']} decisions, {plan['ms_per_decision']:.2f} ms and "
+                  f"{plan['rollouts_per_decision']:.2f} rollouts of {plan['horizon']} steps per decision")
     scenarios = sorted({r.get("scenario", args.scenario) for r in results.values()})
     print_table(results, ", ".join(scenarios), args.episodes, args.seed)
     if args.json:

@@ -12,6 +12,7 @@ DISPLAY = {
     "mmde_bw": "Multi-Metric (BW)", "mmde_urgent": "Multi-Metric (Urgent)", "ippo": "Single-Agent PPO",
     "cppo": "Centralized PPO", "mappo": "MARL (FieldVision, MAPPO)",
     "mappo_masked": "MAPPO + action mask (ours)", "mappo_lstm": "MAPPO + LSTM (ours)",
+    "planner": "Planner (rollout of MMDE, planning)", "oracle": "Oracle (knows the future, planning)",
 }
 
 def display_name(method: str) -> str:

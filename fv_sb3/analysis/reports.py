@@ -107,7 +107,8 @@ def aggregate_learned(seeds: Mapping[int, Mapping[str, Any]]) -> dict[str, Any]:
 
 
 def method_rows(res: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
-    """Method -> KPI dict, in table order (Table III's rows, then the variants, then anything else)."""
+    """Method -> KPI dict, in table order (Table III's rows, then the variants, then anything else, then the
+    planning references)."""
     rows: dict[str, dict[str, Any]] = {}
     extras = [m for m in list(res["heuristic"]) + list(res["train"]) if m not in TABLE3_ORDER + VARIANTS]
     for m in (*TABLE3_ORDER, *VARIANTS, *extras):
@@ -117,12 +118,15 @@ def method_rows(res: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
             rows[m] = k
         elif m in res["train"] and res["train"][m]:
             rows[m] = aggregate_learned(res["train"][m])
+    for m, data in res.get("planning", {}).items():
+        rows[m] = {**data["kpis"], "seeds": 0}
     return rows
 
 
-def method_scores(res: Mapping[str, Any], metric: str) -> dict[str, list[np.ndarray]]:
+def method_scores(res: Mapping[str, Any], metric: str, planning: bool = False) -> dict[str, list[np.ndarray]]:
     """Method -> strata of per-episode ``metric`` (one array per training seed; one for a heuristic), in
-    table order (Table III's rows, the variants, then anything else, e.g. a user's policy)."""
+    table order (Table III's rows, the variants, then anything else, e.g. a user's policy; with ``planning``,
+    then the planning references, one stratum each)."""
     out: dict[str, list[np.ndarray]] = {}
     extras = [m for m in list(res["heuristic"]) + list(res["train"]) if m not in TABLE3_ORDER + VARIANTS]
     for m in (*TABLE3_ORDER, *VARIANTS, *extras):
@@ -131,6 +135,8 @@ def method_scores(res: Mapping[str, Any], metric: str) -> dict[str, list[np.ndar
         elif m in res["train"] and res["train"][m]:
             seeds = res["train"][m]
             out[m] = [np.array([float(e[metric]) for e in seeds[s]["per_episode"]]) for s in sorted(seeds)]
+    for m, data in res.get("planning", {}).items() if planning else ():
+        out[m] = [np.array([float(e[metric]) for e in data["per_episode"]])]
     return out
 
 
@@ -253,7 +259,28 @@ def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | 
                   f"{k['completion_rate']:.1f}% completion ({'at least' if ok_c else 'below'} the release)"
                   + (f"; best heuristic by reward: {display_name(best_h)} at {heur[best_h]:.1f}"
                      f" ({'below' if heur[best_h] < k['episode_reward_mean'] else 'NOT below'} MAPPO)." if best_h else ".")]
+    if res.get("planning"):
+        lines += ["", _PLANNING_NOTE + _planning_cost(res["planning"])]
     return "\n".join(lines) + "\n", csv_rows
+
+
+_PLANNING_NOTE = (
+    "Planning rows (`planner`, `oracle`; docs/results.md#planning-references) are references, neither learned nor "
+    "heuristic: they plan on copies of the simulator at every step (multi-agent rollout of MMDE; the oracle's copies "
+    "know the episode's future links and edge refusals), on the heuristics' episodes. ")
+
+
+def _planning_cost(planning: Mapping[str, Any]) -> str:
+    """Each planning row's settings and cost per decision, as its result records them."""
+    parts = []
+    for m, data in planning.items():
+        p = data.get("planning") or {}
+        if p:
+            parts.append(f"`{m}`: horizon {p['horizon']}, objective {p['objective']}"
+                         + (f" (weight {p['weight']:g})" if p["objective"] == "kpi" else "")
+                         + f", {p['ms_per_decision']:.1f} ms and {p['rollouts_per_decision']:.2f} rollouts per decision "
+                         f"({p['decisions']} decisions; {data.get('wall_s', 0.0):.0f} s in all)")
+    return ("Settings and cost: " + "; ".join(parts) + ".") if parts else ""
 
 
 def _mark_failed(methods: list[str], md_rows: list[list[str]], csv_rows: list[dict[str, Any]], failed: Sequence[Job],
@@ -262,7 +289,7 @@ def _mark_failed(methods: list[str], md_rows: list[list[str]], csv_rows: list[di
     seeds, or a row of its own; the CSV's ``failed`` column."""
     failed_seeds: dict[str, list[str]] = {}
     for j in failed:
-        if j.scenario == scenario and j.kind in ("train", "heuristic") and not j.eval_scenario:
+        if j.scenario == scenario and j.kind in ("train", "heuristic", "planning") and not j.eval_scenario:
             failed_seeds.setdefault(j.method, []).append("" if j.seed is None else f"s{j.seed}")
     for m, seeds in failed_seeds.items():
         what = "FAILED" + (f" ({', '.join(s for s in seeds if s)})" if any(seeds) else "")

@@ -38,6 +38,7 @@ from fv_sb3.cli import (
 from fv_sb3.env import ConfigError, list_presets, make_config, mixture_members
 from fv_sb3.env.config import SERVER_SCALINGS
 from fv_sb3.evaluation.heuristics import HEURISTICS
+from fv_sb3.evaluation.planner import PLANNERS
 from fv_sb3.evaluation.policy_spec import PolicySpecError, load_policy_spec
 from fv_sb3.io import atomic_write_text
 from fv_sb3.marl.saved_models import METHODS
@@ -66,7 +67,8 @@ class Args(AblationSettings):
     """training scenario(s), each its own study in <out>/<scenario>/ (fv_sb3.env.list_presets())"""
     methods: str = DEFAULT_METHODS
     """comma-separated methods and groups: mappo, ippo, cppo, mappo_masked, mappo_lstm, any heuristic, the groups learned
-    (mappo,ippo,cppo), variants (mappo_masked,mappo_lstm), heuristics (all nine), default (learned + heuristics), all; or a
+    (mappo,ippo,cppo), variants (mappo_masked,mappo_lstm), heuristics (all nine), default (learned + heuristics), all; the
+    planning references planner, oracle (group planning; in no other group: docs/results.md#planning-references); or a
     configuration file NAME.yml (a hyperparameter YAML with a top-level method: key), trained as its own row <method>+NAME"""
     policy: list[str] = field(default_factory=list)
     """a policy of your own, package.module:Name (a class or factory called with no arguments, with obs_layout, reset(env, seed=None)
@@ -158,13 +160,13 @@ def parse_methods(spec: str) -> tuple[list[str], dict[str, str]]:
     """Row names from ``--methods`` (groups expanded, order kept, duplicates dropped), and each configuration
     file's row ``<method>+<stem>`` -> the file."""
     groups = {"learned": list(LEARNED), "variants": list(VARIANTS), "heuristics": list(HEURISTICS),
-              "default": [*LEARNED, *HEURISTICS], "all": [*LEARNED, *VARIANTS, *HEURISTICS]}
+              "default": [*LEARNED, *HEURISTICS], "all": [*LEARNED, *VARIANTS, *HEURISTICS], "planning": list(PLANNERS)}
     out: list[str] = []
     configs: dict[str, str] = {}
     for item in (s.strip() for s in spec.split(",") if s.strip()):
         if item in groups:
             out.extend(groups[item])
-        elif item in METHODS or item in HEURISTICS:
+        elif item in METHODS or item in HEURISTICS or item in PLANNERS:
             out.append(item)
         elif item.endswith((".yml", ".yaml")):
             try:
@@ -176,7 +178,7 @@ def parse_methods(spec: str) -> tuple[list[str], dict[str, str]]:
             configs[row] = item
             out.append(row)
         else:
-            raise _bad("methods", item, ", ".join([*METHODS, *HEURISTICS, *groups])
+            raise _bad("methods", item, ", ".join([*METHODS, *HEURISTICS, *PLANNERS, *groups])
                        + ", or a configuration file NAME.yml with a top-level method: (comma-separated)")
     if not out:
         raise _bad("methods", spec, "at least one method")
@@ -225,7 +227,7 @@ def load_policies(specs: list[str]) -> dict[str, str]:
             name = load_policy_spec(spec).name
         except PolicySpecError as exc:
             raise OptionError(str(exc)) from None
-        if name in HEURISTICS or name in METHODS or name in out:
+        if name in HEURISTICS or name in METHODS or name in PLANNERS or name in out:
             raise OptionError(f"--policy {spec!r}: its name {name!r} is already a row of the table "
                               f"({'--policy ' + out[name] if name in out else 'a built-in method'}); give the class "
                               "another name attribute")

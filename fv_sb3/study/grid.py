@@ -38,6 +38,7 @@ from typing import Any
 import yaml
 
 from fv_sb3.deploy.model_policy import policy_from_model
+from fv_sb3.evaluation.planner import PlannerSettings, make_planner
 from fv_sb3.evaluation.policy_spec import load_policy_spec
 from fv_sb3.evaluation.protocol import evaluate
 from fv_sb3.io import atomic_write_json
@@ -119,6 +120,9 @@ def job_settings(job: Job, st: AblationSettings) -> dict[str, Any]:
         return _plain({**base, "eval_scenario": job.eval_scenario, "policy": job.policy,
                        "env_overrides": dict(st.env_overrides),
                        "episodes": st.heuristic_episodes, "heuristic_seed": st.heuristic_seed})
+    if job.kind == "planning":
+        return _plain({**base, "env_overrides": dict(st.env_overrides), "episodes": st.heuristic_episodes,
+                       "heuristic_seed": st.heuristic_seed, "planner": dataclasses.asdict(PlannerSettings())})
     training = training_settings(job.method, job.scenario, st)
     if st.portable_math:  # absent in the fast mode, so that results of either age compare alike
         training["math_mode"] = "portable"
@@ -408,6 +412,14 @@ def _heuristic_job(job: Job, st: AblationSettings) -> dict[str, Any]:
     return result_record(job, st, kpis, {"wall_s": time.perf_counter() - t0})
 
 
+def _planning_job(job: Job, st: AblationSettings) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    policy = make_planner(job.method)
+    kpis = evaluate(policy, scenario=job.scenario, episodes=st.heuristic_episodes, seed=st.heuristic_seed,
+                    env_overrides=st.env_overrides)
+    return result_record(job, st, kpis, {"wall_s": time.perf_counter() - t0, "planning": policy.record()})
+
+
 def _transfer_job(job: Job, st: AblationSettings) -> dict[str, Any]:
     t0 = time.perf_counter()
     model = load_model(Path(str(job.depends_on)) / "train" / FINAL_MODEL)
@@ -417,7 +429,7 @@ def _transfer_job(job: Job, st: AblationSettings) -> dict[str, Any]:
 
 
 _RUNNERS: dict[str, Callable[[Job, AblationSettings], dict[str, Any]]] = {
-    "train": _train_job, "heuristic": _heuristic_job, "transfer": _transfer_job,
+    "train": _train_job, "heuristic": _heuristic_job, "transfer": _transfer_job, "planning": _planning_job,
 }
 
 
@@ -583,16 +595,16 @@ def _call_job(call: Callable[[Job, AblationSettings], Any], settings: AblationSe
     return call(job, settings)
 
 
-EVAL_EPISODE_COST = {"heuristic": 25.0, "transfer": 180.0, "train": 180.0}
+EVAL_EPISODE_COST = {"heuristic": 25.0, "transfer": 180.0, "train": 180.0, "planning": 10_000.0}
 """What one evaluation episode of a job kind costs, in training env steps (a heuristic's numpy policy, a
-trained model's torch policy); measured from the default grid's job times, a weight for the progress bar"""
+trained model's torch policy, a planning reference's rollouts); measured from the default grid's job times, a weight for the progress bar"""
 
 
 def job_cost(job: Job, st: AblationSettings) -> float:
     """The work of ``job`` in training env steps: its training budget and evaluation episodes (the progress bar's
     weight; a job whose settings cannot be resolved counts as an evaluation)."""
-    if job.kind == "heuristic":
-        return st.heuristic_episodes * EVAL_EPISODE_COST["heuristic"]
+    if job.kind in ("heuristic", "planning"):
+        return st.heuristic_episodes * EVAL_EPISODE_COST[job.kind]
     episodes = st.episodes * EVAL_EPISODE_COST[job.kind]
     if job.kind != "train":
         return episodes

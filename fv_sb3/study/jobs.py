@@ -8,6 +8,9 @@ scheduler could run the jobs as they are (``python -c "from fv_sb3.study.grid im
 - ``heuristic``: evaluate a heuristic of :data:`fv_sb3.evaluation.heuristics.HEURISTICS`, or a policy of the
   user's own (``package.module:Name``, :mod:`fv_sb3.evaluation.policy_spec`), episode ``i`` on env seed
   ``heuristic_seed + i``;
+- ``planning``: evaluate a planning reference of :data:`fv_sb3.evaluation.planner.PLANNERS` (``planner``,
+  ``oracle``) at its default settings, as a heuristic is (episode ``i`` on env seed ``heuristic_seed + i``);
+  its rows are a group of their own, neither heuristic nor learned;
 - ``transfer``: evaluate a finished ``train`` job's final model on another scenario (the generalization
   table); it depends on that train job and is submitted when the train job's result exists.
 
@@ -18,6 +21,7 @@ Folders, under ``<out>/<scenario>/`` (``scenario`` = the training scenario, i.e.
     runs/<method>_s<seed>/result.json    held-out KPIs + per-episode values, the job's settings and the
                                          code version it ran with (written last, atomically)
     runs/<heuristic>/result.json
+    runs/<planning reference>/result.json
     generalization/<method>_s<seed>__<eval scenario>/result.json
 
 A **configuration row** ``<method>+<name>`` trains ``method`` with the hyperparameters and env overrides
@@ -35,6 +39,7 @@ from typing import Any
 from fv_sb3.env.layout import EVAL_SEED_BASE, HEURISTIC_SEED_BASE
 from fv_sb3.env.presets import study_name
 from fv_sb3.evaluation.heuristics import HEURISTICS
+from fv_sb3.evaluation.planner import PLANNERS
 from fv_sb3.inputs import read_yaml
 from fv_sb3.marl.saved_models import METHODS
 
@@ -48,7 +53,7 @@ LEARNED = ("mappo", "ippo", "cppo")
 """The learned methods of Table III (MARL / FieldVision, Single-Agent PPO, Centralized PPO)."""
 VARIANTS = ("mappo_masked", "mappo_lstm")
 """This project's sb3-contrib additions (MaskablePPO, RecurrentPPO with the CTDE policies)."""
-JOB_KINDS = ("train", "heuristic", "transfer")
+JOB_KINDS = ("train", "heuristic", "transfer", "planning")
 TRANSFER_HEURISTICS = ("mmde",)
 """Heuristics also evaluated on the generalization presets (a reference row of the generalization table)."""
 RESULT = "result.json"
@@ -181,8 +186,8 @@ def build_grid(
 ) -> list[Job]:
     """Every job of the ablation, heuristics first (cheap), then train jobs seed-major, then transfers.
 
-    :param methods: learned methods (``fv_sb3.training.session.METHODS``), configuration rows (``mappo+NAME``) and
-        heuristics (``HEURISTICS``), mixed
+    :param methods: learned methods (``fv_sb3.training.session.METHODS``), configuration rows (``mappo+NAME``),
+        heuristics (``HEURISTICS``) and planning references (``PLANNERS``), mixed
     :param transfer_scenarios: training scenario -> scenarios its trained models are also evaluated on
     :param policies: the user's policies, table name -> ``package.module:Name`` (heuristic-kind jobs)
     """
@@ -194,6 +199,9 @@ def build_grid(
                 jobs.append(Job("heuristic", m, sc, str(study_dir(out, sc) / "runs" / m)))
         for name, spec in (policies or {}).items():
             jobs.append(Job("heuristic", name, sc, str(study_dir(out, sc) / "runs" / name), policy=spec))
+        for m in methods:
+            if m in PLANNERS:
+                jobs.append(Job("planning", m, sc, str(study_dir(out, sc) / "runs" / m)))
         for s in seeds:
             for m in methods:
                 if base_method(m) in METHODS:

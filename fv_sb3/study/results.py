@@ -81,10 +81,10 @@ def load_results(out: str | Path, scenario: str, jobs: Sequence[Job] | None = No
     A result file that cannot be read is named in a warning and left out.
 
     :param jobs: read only these jobs' folders (the grid asked for); None: every result under ``out/scenario``
-    :return: ``{"heuristic": {method: result}, "train": {method: {seed: result}},
+    :return: ``{"heuristic": {method: result}, "planning": {method: result}, "train": {method: {seed: result}},
         "transfer": {method: {eval_scenario: {seed: result}}}, "transfer_heuristic": {method: {eval_scenario: result}}}``
     """
-    res: dict[str, Any] = {"heuristic": {}, "train": {}, "transfer": {}, "transfer_heuristic": {}}
+    res: dict[str, Any] = {"heuristic": {}, "planning": {}, "train": {}, "transfer": {}, "transfer_heuristic": {}}
     for folder in _result_folders(Path(out), scenario, jobs):
         try:
             data = read_result(folder)
@@ -99,6 +99,8 @@ def load_results(out: str | Path, scenario: str, jobs: Sequence[Job] | None = No
             res["transfer_heuristic"].setdefault(m, {})[job["eval_scenario"]] = data
         elif kind == "heuristic":
             res["heuristic"][m] = data
+        elif kind == "planning":
+            res["planning"][m] = data
         elif kind == "train":
             res["train"].setdefault(m, {})[int(job["seed"])] = data
         elif kind == "transfer":
