@@ -15,6 +15,11 @@ often, on no more battery. :func:`build_tradeoff_report` reads an ablation study
   KPIs; then the learned Pareto front;
 - ``tradeoff.png``: completion against battery usage, every row with its two intervals as error bars,
   the learned Pareto front as a line;
+- with planning results (the ``planner`` / ``oracle`` rows of the grid, and the points of the study's planning
+  front, :mod:`fv_sb3.study.front`): their rows (kind ``planning`` and ``front``; a front point's row is named
+  ``<method>_w<weight>``) in the CSV and the tables, the fronts as lines in the figure, and per heuristic the
+  gap between it, the best learned row and each planning front: the most completion each reaches on at most
+  the heuristic's battery (:func:`reach_at`) and the nearest point's shortfall;
 - ``tradeoff_curves.png``: each learned row's held-out completion and battery usage during training
   (``train/eval.csv`` of each seed, mean over seeds) against env steps, so that a budget past the
   paper's shows whether the row still moves.
@@ -39,11 +44,12 @@ from fv_sb3.analysis.reports import method_scores, write_csv
 from fv_sb3.analysis.stats import stratified_bootstrap_ci
 from fv_sb3.env.layout import EVAL_SEED_BASE
 from fv_sb3.io import atomic_write_png, atomic_write_text
+from fv_sb3.study.front import load_front
 from fv_sb3.study.jobs import AblationSettings, study_dir
 from fv_sb3.study.results import load_results
 
 __all__ = ["KPIS", "TradeoffError", "build_tradeoff_report", "curves_figure", "dominance", "learned_front",
-           "training_curves", "tradeoff_figure", "tradeoff_rows", "tradeoff_table"]
+           "planning_gaps", "reach_at", "training_curves", "tradeoff_figure", "tradeoff_rows", "tradeoff_table"]
 
 KPIS: dict[str, str] = {"completion_rate": "Completion %", "on_time_rate": "On-time %", "battery_usage": "Battery usage %"}
 """The KPIs of the trade-off (0-100 scale) and their titles."""
@@ -64,11 +70,17 @@ def tradeoff_rows(src: str | Path, scenario: str, reps: int = 2000) -> list[dict
         raise TradeoffError(f"{study_dir(src, scenario)}: a trade-off needs heuristic and learned results "
                             f"(found {len(res['heuristic'])} heuristic, {len(res['train'])} learned rows); "
                             f"run experiments/ablation.py --scenario {scenario} --out {src} first")
-    scores = {kpi: method_scores(res, kpi) for kpi in KPIS}  # method -> one array of episodes per seed
+    scores = {kpi: method_scores(res, kpi, planning=True) for kpi in KPIS}  # method -> one array of episodes per seed
+    for m, points in load_front(src, scenario).items():
+        for p in points:
+            for kpi in KPIS:
+                scores[kpi][f"{m}_w{p['weight']:g}"] = [np.array([float(e[kpi]) for e in p["per_episode"]])]
     rows: list[dict[str, Any]] = []
     for m, strata in scores["completion_rate"].items():
         learned = m in res["train"]
-        row: dict[str, Any] = {"method": m, "kind": "learned" if learned else "heuristic",
+        kind = "learned" if learned else "planning" if m in res["planning"] else "heuristic" if m in res["heuristic"] \
+            else "front"
+        row: dict[str, Any] = {"method": m, "kind": kind,
                                "seeds": len(strata) if learned else 0, "episodes": sum(s.size for s in strata)}
         for kpi in KPIS:
             lo, hi = stratified_bootstrap_ci(scores[kpi][m], statistic=np.mean, reps=reps, seed=0)
@@ -118,6 +130,71 @@ def dominance(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
                     "by_means": [r["method"] for r in by_means if r["method"] not in separated],
                     "nearest": nearest["method"], "shortfall": shortfall(nearest, h)})
     return out
+
+
+def front_rows(rows: Sequence[Mapping[str, Any]], method: str) -> list[Mapping[str, Any]]:
+    """The points of ``method``'s planning front (rows ``<method>_w<weight>``), by battery."""
+    pts = [r for r in rows if r["kind"] == "front" and r["method"].rsplit("_w", 1)[0] == method]
+    return sorted(pts, key=lambda r: r["battery_usage"])
+
+
+def reach_at(points: Sequence[Mapping[str, Any]], battery: float) -> Mapping[str, Any] | None:
+    """The point of ``points`` with the most completion on at most ``battery`` (battery usage %); None if none."""
+    ok = [r for r in points if r["battery_usage"] <= battery]
+    return max(ok, key=lambda r: r["completion_rate"]) if ok else None
+
+
+def planning_gaps(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """For each heuristic: the most completion the learned rows and each planning front reach on at most its
+    battery (the row reaching it, None when no point uses so little), and each front's nearest point with its
+    :func:`shortfall` (<= 0: that point dominates the heuristic by the means)."""
+    learned = [r for r in rows if r["kind"] == "learned"]
+    fronts = {m: front_rows(rows, m) for m in dict.fromkeys(r["method"].rsplit("_w", 1)[0] for r in rows
+                                                             if r["kind"] == "front")}
+    out = []
+    for h in (r for r in rows if r["kind"] == "heuristic"):
+        gap: dict[str, Any] = {"heuristic": h, "learned": reach_at(learned, h["battery_usage"])}
+        for m, pts in fronts.items():
+            gap[m] = reach_at(pts, h["battery_usage"])
+            gap[f"{m}_nearest"] = min(pts, key=lambda r: shortfall(r, h)) if pts else None
+        out.append(gap)
+    return out
+
+
+def _gap_lines(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    gaps = planning_gaps(rows)
+    fronts = [k for k in (gaps[0] if gaps else {}) if k not in ("heuristic", "learned") and not k.endswith("_nearest")]
+    planning = [r for r in rows if r["kind"] in ("planning", "front")]
+    if not planning:
+        return []
+    lines = ["", "## What planning reaches", "",
+             "Planning rows plan on copies of the simulator (docs/results.md#planning-references): `planner` draws the "
+             "future afresh, `oracle` knows the episode's future links and edge refusals; `<method>_w<W>` is a point "
+             "of its front, the objective completion points minus W x battery points. For each heuristic: the most "
+             "completion % reached on at most its battery by the learned rows and by each front (the row in "
+             "brackets; — when none uses so little battery), and each front's nearest point with its shortfall "
+             "(points; <= 0: it dominates the heuristic by the means).", ""]
+    pts = [r for r in rows if r["kind"] == "front"]
+    if pts:
+        lines += ["| Front point | Completion % | On-time % | Battery usage % | n |", "|---|---:|---:|---:|---:|"]
+        lines += [f"| `{r['method']}` | " + " | ".join(_ci(r, k) for k in KPIS) + f" | {r['episodes']} |" for r in pts]
+        lines.append("")
+    if not gaps:
+        return lines
+    head = ["Heuristic", "completion / battery %", "learned rows", *[f"{m} front" for m in fronts],
+            *[f"{m} nearest, shortfall" for m in fronts]]
+    lines += ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
+
+    def at(r: Mapping[str, Any] | None) -> str:
+        return f"{r['completion_rate']:.1f} (`{r['method']}`)" if r else "—"
+
+    for g in gaps:
+        h = g["heuristic"]
+        near = [f"`{g[m + '_nearest']['method']}`, {shortfall(g[m + '_nearest'], h):.1f}" if g[m + "_nearest"] else "—"
+                for m in fronts]
+        lines.append(f"| {display_name(h['method'])} `{h['method']}` | {h['completion_rate']:.1f} / {h['battery_usage']:.1f} | "
+                     + " | ".join([at(g["learned"]), *(at(g[m]) for m in fronts), *near]) + " |")
+    return lines
 
 
 def _ci(r: Mapping[str, Any], kpi: str) -> str:
@@ -172,6 +249,8 @@ def tradeoff_table(rows: Sequence[Mapping[str, Any]], scenario: str,
              "|---|---:|---:|---:|---:|---|"]
     for r in rows:
         n = f"{r['seeds']}x{r['episodes'] // max(r['seeds'], 1)}" if r["kind"] == "learned" else str(r["episodes"])
+        if r["kind"] == "front":
+            continue  # the fronts' points have their own section
         lines.append(f"| {display_name(r['method'])} `{r['method']}` | " + " | ".join(_ci(r, k) for k in KPIS)
                      + f" | {n} | {'yes' if r['pareto'] else ''} |")
     lines += ["", "## Each heuristic against the learned rows", "",
@@ -185,6 +264,7 @@ def tradeoff_table(rows: Sequence[Mapping[str, Any]], scenario: str,
     lines += ["", "The learned Pareto front (completion against battery, by the means), from least battery: "
               + ", ".join(f"`{m}`" for m in learned_front(rows)) + "."]
     lines += _curve_lines(curves or {})
+    lines += _gap_lines(rows)
     return "\n".join(lines) + "\n"
 
 
@@ -212,7 +292,8 @@ def curves_figure(curves: Mapping[str, Mapping[str, Any]], scenario: str, path: 
 
 
 def tradeoff_figure(rows: Sequence[Mapping[str, Any]], scenario: str, path: str | Path) -> None:
-    """``path`` (PNG): completion against battery usage, every row with both intervals, the learned front."""
+    """``path`` (PNG): completion against battery usage, every row with both intervals, the learned front and the
+    planning fronts."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -220,14 +301,19 @@ def tradeoff_figure(rows: Sequence[Mapping[str, Any]], scenario: str, path: str 
 
     fig, ax = plt.subplots(figsize=(10, 7))
     markers = "osD^v<>pPX*h"
-    for i, r in enumerate(rows):
-        learned = r["kind"] == "learned"
+    for m, style in (("planner", "-"), ("oracle", "--")):
+        pts = front_rows(rows, m)
+        if pts:
+            ax.plot([r["battery_usage"] for r in pts], [r["completion_rate"] for r in pts], color="0.35", lw=1.4,
+                    ls=style, marker="*", ms=7, label=f"{m} front (weight sweep)")
+    for i, r in enumerate(r for r in rows if r["kind"] != "front"):
+        learned = r["kind"] in ("learned", "planning")
         x, y = r["battery_usage"], r["completion_rate"]
         xerr = [[x - r["battery_usage_low"]], [r["battery_usage_high"] - x]]
         yerr = [[y - r["completion_rate_low"]], [r["completion_rate_high"] - y]]
         ax.errorbar(x, y, xerr=xerr, yerr=yerr, fmt=markers[i % len(markers)], ms=8 if learned else 6, capsize=3,
                     color=f"C{i % 10}", mfc=f"C{i % 10}" if learned else "white", lw=1.2,
-                    label=("" if learned else "heuristic: ") + display_name(r["method"]))
+                    label={"heuristic": "heuristic: ", "planning": "planning: "}.get(r["kind"], "") + display_name(r["method"]))
     front = {r["method"]: r for r in rows}
     pts = [front[m] for m in learned_front(rows)]
     ax.plot([r["battery_usage"] for r in pts], [r["completion_rate"] for r in pts], color="black", lw=1, ls=":",
