@@ -52,7 +52,7 @@ _SEED_TAG = 0x504C414E  # mixed into the planner's generator seed, so it never e
 class PlannerSettings:
     """The settings of a planning reference (recorded in every result it makes)."""
 
-    horizon: int = 40
+    horizon: int = 20
     """steps each rollout plays (the decision's step included)"""
     objective: str = "kpi"
     """what a rollout scores: kpi (completion points minus weight x battery points) or reward (Table II)"""
