@@ -5,6 +5,9 @@ planner (within stated tolerances), their place in the grid and the reports, and
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +23,7 @@ from fv_sb3.evaluation.protocol import evaluate
 from fv_sb3.study.front import load_front, run_front
 from fv_sb3.study.jobs import build_grid
 
+ROOT = Path(__file__).resolve().parents[1]
 FAST = PlannerSettings(horizon=12)
 
 
@@ -175,3 +179,13 @@ def test_the_front_script_refuses_bad_options(argv, message, capsys):
 def test_run_front_refuses_an_unknown_method(tmp_path):
     with pytest.raises(ValueError, match="unknown planning reference"):
         run_front(tmp_path, "network_aware", ["mmde"], [0.0], episodes=1, log=None)
+
+
+def test_the_benchmark_prints_json_lines_naming_the_cpu():
+    proc = subprocess.run([sys.executable, "benchmarks/planner.py", "--scenarios", "network_aware", "--episodes", "1",
+                           "--horizon", "2", "--copies", "2"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    lines = [json.loads(x) for x in proc.stdout.splitlines()]
+    assert {(x["name"], x["method"]) for x in lines} >= {("env_copy_us", "clone"), ("env_copy_us", "deepcopy"),
+                                                          ("planning_cost", "planner"), ("planning_cost", "oracle")}
+    assert all(x["cpu"] and x["cpu"] != "unknown" for x in lines)

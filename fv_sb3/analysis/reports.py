@@ -42,6 +42,7 @@ from fv_sb3.env.layout import (
     EVAL_SEED_BASE,
     HEURISTIC_SEED_BASE,
 )
+from fv_sb3.evaluation.planner import PLANNERS
 from fv_sb3.evaluation.protocol import summarize
 from fv_sb3.io import atomic_write_text
 from fv_sb3.study.jobs import CONFIG_MARK, LEARNED, VARIANTS, Job, study_dir
@@ -106,6 +107,12 @@ def aggregate_learned(seeds: Mapping[int, Mapping[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _planning(res: Mapping[str, Any]) -> list[tuple[str, Mapping[str, Any]]]:
+    """The planning references' results, in table order (:data:`fv_sb3.evaluation.planner.PLANNERS`)."""
+    planning = res.get("planning", {})
+    return [(m, planning[m]) for m in sorted(planning, key=lambda m: (PLANNERS.index(m) if m in PLANNERS else len(PLANNERS), m))]
+
+
 def method_rows(res: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
     """Method -> KPI dict, in table order (Table III's rows, then the variants, then anything else, then the
     planning references)."""
@@ -118,7 +125,7 @@ def method_rows(res: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
             rows[m] = k
         elif m in res["train"] and res["train"][m]:
             rows[m] = aggregate_learned(res["train"][m])
-    for m, data in res.get("planning", {}).items():
+    for m, data in _planning(res):
         rows[m] = {**data["kpis"], "seeds": 0}
     return rows
 
@@ -135,7 +142,7 @@ def method_scores(res: Mapping[str, Any], metric: str, planning: bool = False) -
         elif m in res["train"] and res["train"][m]:
             seeds = res["train"][m]
             out[m] = [np.array([float(e[metric]) for e in seeds[s]["per_episode"]]) for s in sorted(seeds)]
-    for m, data in res.get("planning", {}).items() if planning else ():
+    for m, data in _planning(res) if planning else ():
         out[m] = [np.array([float(e[metric]) for e in data["per_episode"]])]
     return out
 
@@ -273,7 +280,7 @@ _PLANNING_NOTE = (
 def _planning_cost(planning: Mapping[str, Any]) -> str:
     """Each planning row's settings and cost per decision, as its result records them."""
     parts = []
-    for m, data in planning.items():
+    for m, data in _planning({"planning": planning}):
         p = data.get("planning") or {}
         if p:
             parts.append(f"`{m}`: horizon {p['horizon']}, objective {p['objective']}"

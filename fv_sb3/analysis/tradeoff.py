@@ -43,6 +43,7 @@ from fv_sb3.analysis.names import display_name
 from fv_sb3.analysis.reports import method_scores, write_csv
 from fv_sb3.analysis.stats import stratified_bootstrap_ci
 from fv_sb3.env.layout import EVAL_SEED_BASE
+from fv_sb3.evaluation.planner import PlannerSettings
 from fv_sb3.io import atomic_write_png, atomic_write_text
 from fv_sb3.study.front import load_front
 from fv_sb3.study.jobs import AblationSettings, study_dir
@@ -133,8 +134,10 @@ def dominance(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
 
 
 def front_rows(rows: Sequence[Mapping[str, Any]], method: str) -> list[Mapping[str, Any]]:
-    """The points of ``method``'s planning front (rows ``<method>_w<weight>``), by battery."""
-    pts = [r for r in rows if r["kind"] == "front" and r["method"].rsplit("_w", 1)[0] == method]
+    """The points of ``method``'s planning front (rows ``<method>_w<weight>``, and its Table III row ``<method>``,
+    the point of the default weight), by battery."""
+    pts = [r for r in rows if (r["kind"] == "front" and r["method"].rsplit("_w", 1)[0] == method)
+           or (r["kind"] == "planning" and r["method"] == method)]
     return sorted(pts, key=lambda r: r["battery_usage"])
 
 
@@ -150,7 +153,7 @@ def planning_gaps(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     :func:`shortfall` (<= 0: that point dominates the heuristic by the means)."""
     learned = [r for r in rows if r["kind"] == "learned"]
     fronts = {m: front_rows(rows, m) for m in dict.fromkeys(r["method"].rsplit("_w", 1)[0] for r in rows
-                                                             if r["kind"] == "front")}
+                                                             if r["kind"] in ("front", "planning"))}
     out = []
     for h in (r for r in rows if r["kind"] == "heuristic"):
         gap: dict[str, Any] = {"heuristic": h, "learned": reach_at(learned, h["battery_usage"])}
@@ -170,7 +173,8 @@ def _gap_lines(rows: Sequence[Mapping[str, Any]]) -> list[str]:
     lines = ["", "## What planning reaches", "",
              "Planning rows plan on copies of the simulator (docs/results.md#planning-references): `planner` draws the "
              "future afresh, `oracle` knows the episode's future links and edge refusals; `<method>_w<W>` is a point "
-             "of its front, the objective completion points minus W x battery points. For each heuristic: the most "
+             "of its front, the objective completion points minus W x battery points (the row `<method>` is its point at "
+             f"the default weight {PlannerSettings.weight:g}). For each heuristic: the most "
              "completion % reached on at most its battery by the learned rows and by each front (the row in "
              "brackets; — when none uses so little battery), and each front's nearest point with its shortfall "
              "(points; <= 0: it dominates the heuristic by the means).", ""]

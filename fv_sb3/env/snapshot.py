@@ -16,10 +16,11 @@ from __future__ import annotations
 
 import copy
 from collections import deque
+
 import numpy as np
 
 from fv_sb3.env.dynamics import Node
-from fv_sb3.env.fieldvision import _TRACE_BLOCK, FieldVisionEnv, link_block
+from fv_sb3.env.fieldvision import FieldVisionEnv, link_block
 from fv_sb3.env.network import SinusoidNetwork
 from fv_sb3.env.tasks import Chunk, Task
 
@@ -109,8 +110,9 @@ def resample_future(env: FieldVisionEnv, rng: np.random.Generator, steps: int) -
     becomes the env's generator for any later draw. The current step's link state, seen in the last
     observation, is kept. The chunk schedule drawn at reset is kept."""
     t, n, cfg = env.t, env.n_drones, env.config
-    blocks = -(-(t + 1 + max(1, int(steps))) // _TRACE_BLOCK)  # up to a block's end: later blocks follow on
-    trace = env._network.sample(rng, n, t + 1, blocks * _TRACE_BLOCK)
+    size = len(env._step_conn) // len(env._traces)  # the env draws its link states in blocks of this many steps
+    blocks = -(-(t + 1 + max(1, int(steps))) // size)  # up to a block's end: later blocks follow on
+    trace = env._network.sample(rng, n, t + 1, blocks * size)
     env._step_links = env._step_links[: t + 1] + link_block(trace, cfg.link_overheads).tolist()
     env._step_conn = env._step_conn[: t + 1] + trace.connected.tolist()
     env._traces = (env._traces + [trace] * blocks)[:blocks]  # the env counts its blocks drawn by this list

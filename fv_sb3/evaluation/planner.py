@@ -37,7 +37,7 @@ import numpy as np
 
 from fv_sb3.env.fieldvision import FieldVisionEnv
 from fv_sb3.env.snapshot import clone, resample_future
-from fv_sb3.evaluation.heuristics import MMDEPolicy, make_policy
+from fv_sb3.evaluation.heuristics import HEURISTICS, MMDEPolicy, make_policy
 
 __all__ = ["OBJECTIVES", "PLANNERS", "PlannerPolicy", "PlannerSettings", "make_planner"]
 
@@ -65,8 +65,6 @@ class PlannerSettings:
 
     def problem(self) -> str | None:
         """What is wrong with these settings, or None."""
-        from fv_sb3.evaluation.heuristics import HEURISTICS
-
         if not isinstance(self.horizon, int) or self.horizon < 1:
             return f"horizon {self.horizon!r} is not allowed; allowed: an integer >= 1"
         if self.objective not in OBJECTIVES:
