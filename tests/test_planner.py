@@ -14,6 +14,7 @@ import pytest
 from tuning_fakes import load_script
 
 from fv_sb3.analysis.names import display_name
+from fv_sb3.analysis.tradeoff import KPIS, dominance, planning_gaps, reach_at, shortfall, tradeoff_table
 from fv_sb3.commands.ablation import parse_methods
 from fv_sb3.env import parallel_env
 from fv_sb3.env.snapshot import clone, resample_future, restore
@@ -189,3 +190,38 @@ def test_the_benchmark_prints_json_lines_naming_the_cpu():
     assert {(x["name"], x["method"]) for x in lines} >= {("env_copy_us", "clone"), ("env_copy_us", "deepcopy"),
                                                           ("planning_cost", "planner"), ("planning_cost", "oracle")}
     assert all(x["cpu"] and x["cpu"] != "unknown" for x in lines)
+
+
+def _row(method: str, kind: str, completion: float, battery: float) -> dict:
+    row = {"method": method, "kind": kind, "seeds": 0, "episodes": 30}
+    for k, v in zip(KPIS, (completion, completion, battery)):
+        row.update({k: v, f"{k}_low": v - 1, f"{k}_high": v + 1})
+    return row
+
+
+def test_planning_gaps_give_what_each_front_reaches_on_a_heuristics_battery():
+    rows = [_row("mmde", "heuristic", 50, 70), _row("mappo", "learned", 45, 65), _row("planner", "planning", 58, 84),
+            _row("planner_w1", "front", 55, 60), _row("planner_w2", "front", 20, 30)]
+    (gap,) = planning_gaps(rows)
+    assert gap["learned"]["method"] == "mappo" and gap["planner"]["method"] == "planner_w1"
+    assert gap["planner_nearest"]["method"] == "planner_w1" and shortfall(gap["planner_nearest"], rows[0]) < 0
+    assert reach_at(rows[3:], 10) is None
+    text = tradeoff_table([{**r, "pareto": False} for r in rows], "network_aware")
+    assert "## What planning reaches" in text and "| `planner_w2` |" in text and "55.0 (`planner_w1`)" in text
+    assert [d["heuristic"] for d in dominance(rows)] == ["mmde"]  # planning rows are never heuristics nor learned
+
+
+def test_the_grid_adds_planning_rows_to_table3(tmp_path, capsys):
+    """docs/results.md#planning-references' grid command at a tiny budget (one episode)."""
+    ablation = load_script("experiments/ablation.py")
+    argv = ["--scenario", "network_aware", "--out", str(tmp_path), "--methods", "mmde,planner,oracle", "--heuristic-episodes",
+            "1", "--jobs", "0", "--no-figures", "--compare-to", "none", "--no-progress", "--generalization", "none"]
+    assert ablation.main(argv) == 0
+    assert ablation.main(["--scenario", "network_aware", "--out", str(tmp_path), "--report-only", "--no-figures",
+                          "--heuristic-episodes", "1", "--compare-to", "none"]) == 0
+    table = (tmp_path / "network_aware" / "table3.md").read_text()
+    names = [line.split("`")[1] for line in table.splitlines() if line.startswith("| ") and "`" in line]
+    assert names == ["mmde", "planner", "oracle"] and "Planning rows (`planner`, `oracle`" in table
+    record = json.loads((tmp_path / "network_aware" / "runs" / "planner" / "result.json").read_text())
+    assert record["job"]["kind"] == "planning" and record["settings"]["planner"]["horizon"] == PlannerSettings.horizon
+    assert record["planning"]["decisions"] > 0 and "stats.md" not in capsys.readouterr().err
