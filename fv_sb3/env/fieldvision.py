@@ -29,6 +29,7 @@ from fv_sb3.env.layout import (
 )
 from fv_sb3.env.mixture import MixtureEnv
 from fv_sb3.env.network import NetworkModel, NetworkTrace, make_network, survey_lanes, survey_positions
+from fv_sb3.env.obs_options import OBS_OPTIONS, extra_dim, extra_features
 from fv_sb3.env.presets import make_config, mixture_members
 from fv_sb3.env.render import FrameRenderer, FrameState, ansi_frame
 from fv_sb3.env.tasks import schedule
@@ -246,7 +247,11 @@ class FieldVisionEnv(StepPhases, ParallelEnv):
         self.agents: list[str] = []
         n = self.n_drones = cfg.n_drones
         self.state_dim = state_dim(n)
-        obs_dim = LOCAL_OBS_DIM if obs_layout == "local" else ctde_obs_dim(n)
+        self._n_extra = extra_dim(cfg)  # observation options (fv_sb3.env.obs_options), local layout only
+        if self._n_extra and obs_layout != "local":
+            on = [k for k in OBS_OPTIONS if getattr(cfg, k)]
+            raise ValueError(f"{', '.join(on)}: the observation options need obs_layout='local', got {obs_layout!r}")
+        obs_dim = LOCAL_OBS_DIM + self._n_extra if obs_layout == "local" else ctde_obs_dim(n)
         self._obs_space = spaces.Box(0.0, np.inf, shape=(obs_dim,), dtype=np.float32)
         self._act_space = spaces.Discrete(N_ACTIONS)
         self.observation_spaces = {a: self._obs_space for a in self.possible_agents}
@@ -582,6 +587,8 @@ class FieldVisionEnv(StepPhases, ParallelEnv):
         state = np.array(flat, dtype=np.float32)  # private: the observations below may be views of it
         if self.obs_layout == "local":
             rows = state[: LOCAL_OBS_DIM * n].reshape(n, LOCAL_OBS_DIM)
+            if self._n_extra:
+                rows = np.hstack((rows, extra_features(self)))
         else:
             rows = np.empty((n, self._obs_space.shape[0]), dtype=np.float32)
             rows[:, :LOCAL_OBS_DIM] = state[: LOCAL_OBS_DIM * n].reshape(n, LOCAL_OBS_DIM)
