@@ -58,6 +58,7 @@ from fv_sb3.dashboards import RUN_LAYOUT, end_run_session, start_run_session, te
 from fv_sb3.deploy.model_policy import policy_from_model
 from fv_sb3.env import list_presets, make_config
 from fv_sb3.env.layout import EVAL_SEED_BASE, TRAIN_SEED_START
+from fv_sb3.env.obs_options import OBS_OPTIONS
 from fv_sb3.evaluation.protocol import evaluate
 from fv_sb3.inputs import check_declared, not_allowed, option, read_yaml
 from fv_sb3.io import atomic_write_bytes, atomic_write_text
@@ -207,6 +208,10 @@ def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
     # the YAML's env_overrides (tuned reward weights) apply to training; explicit ones win
     env_overrides = {**load_env_overrides(cfg.hyperparams_file), **dict(cfg.env_overrides)}
     cfg = dataclasses.replace(cfg, env_overrides=env_overrides, hyperparams=dict(cfg.hyperparams))
+    on = [k for k in OBS_OPTIONS if env_overrides.get(k)]
+    if on:  # every built-in learner reads the CTDE layout, which has no room for them
+        raise ValueError(f"{', '.join(on)}: the observation options need the local observation layout, and {cfg.method} "
+                         "reads the CTDE layout; allowed: off (docs/simulator.md#observation-options)")
     if cfg.env_steps is None:
         cfg.env_steps = hp.env_steps
     if cfg.n_envs is None:
@@ -472,7 +477,7 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
         model = build_model(cfg, hp, env) if start is None else load_model(start[0], env=env, device=cfg.device, fast=cfg.fast)
         logger = run_logger = make_logger(run_dir, cfg.tensorboard, bool(cfg.verbose),
                                           resume=state["logger"] if state else None,
-                                          timesteps=state["timesteps"] if state else 0)
+                                          timesteps=state["timesteps"] if state else 0, agents_per_step=n_agents)
         model.set_logger(run_logger)
         if cfg.tensorboard and state is None:
             _log_hparams(model, cfg, hp, hparams)
@@ -609,7 +614,7 @@ def _session_result(cfg: TrainConfig, run_dir: Path, model: Any, status: str, n_
         save_checkpoint(run_dir / FINAL_MODEL, model, {**final_state, "result": result})
         fault_point("final_model_saved")
         if board is not None:
-            end_run_session(board, result.get("final_eval"), int(model.num_timesteps))
+            end_run_session(board, result.get("final_eval"), int(model.num_timesteps) // n_agents)
     else:
         result["env_steps"] = int(model.num_timesteps // n_agents)
     write_result(run_dir, result)
