@@ -41,8 +41,9 @@ from fv_sb3.cli import (
 from fv_sb3.deploy.model_policy import evaluation_env, policy_from_model
 from fv_sb3.deploy.onnx_policy import OnnxPolicy, check_actor_file
 from fv_sb3.env import list_presets, make_config
-from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
+from fv_sb3.env.config import ConfigError, add_env_args
 from fv_sb3.env.layout import ACTIONS, HEURISTIC_SEED_BASE
+from fv_sb3.env.scenario_file import is_scenario_file, scenario_from_args
 from fv_sb3.evaluation.heuristics import HEURISTICS, make_policy
 from fv_sb3.evaluation.policy_spec import is_policy_spec, load_policy_spec
 from fv_sb3.evaluation.protocol import evaluate
@@ -57,7 +58,7 @@ class Args:
     """heuristic name, `all` (every heuristic), a saved model `PATH.zip`, a policy of your own `package.module:Name`, or a
     comma-separated list of these"""
     scenario: str = "network_aware"
-    """env preset to evaluate on"""
+    """env preset to evaluate on, or a scenario file NAME.yml (a preset plus overrides, docs/extend.md)"""
     episodes: int = 30
     """number of evaluation episodes (reference protocol: 30)"""
     seed: int = HEURISTIC_SEED_BASE
@@ -193,8 +194,9 @@ def main(argv: list[str] | None = None) -> int:
     args = dataclass_from_namespace(Args, ns)
     # Validate everything before any work starts.
     presets = list_presets()
-    if args.scenario not in presets:
-        parser.error(f"--scenario {args.scenario!r} is not a known preset; allowed: {', '.join(presets)}")
+    if args.scenario not in presets and not is_scenario_file(args.scenario):
+        parser.error(f"--scenario {args.scenario!r} is not a known preset; allowed: {', '.join(presets)}, "
+                     "or a scenario file NAME.yml")
     if args.episodes < 1:
         parser.error(f"--episodes {args.episodes} must be >= 1")
     problem = output_file_problem(args.json) if args.json else None
@@ -205,8 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         parser.error(str(exc))
     try:
-        overrides = env_overrides_from_args(ns)
-        make_config(args.scenario, **overrides)
+        sc = scenario_from_args(ns)  # a preset or a scenario file, then --env-config, --set, --env.*
+        args.scenario, overrides = sc.preset, dict(sc.overrides)
         # a saved model is evaluated on the env it was trained on, unless the command line says otherwise
         models, model_envs = load_models(policies, args)
         envs: dict[str, tuple[str, dict[str, Any]]] = {}

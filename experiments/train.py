@@ -40,7 +40,8 @@ from fv_sb3.cli import (
     explicit_dests,
     settings_from,
 )
-from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
+from fv_sb3.env.config import ConfigError, add_env_args
+from fv_sb3.env.scenario_file import scenario_from_args
 from fv_sb3.lifecycle import ignore_interrupts
 from fv_sb3.runtime import configure_process
 from fv_sb3.training.checkpoints import CheckpointWarning
@@ -144,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
         except yaml.YAMLError:
             parser.error(f"--hp {item!r}: the value is not a YAML scalar or list, e.g. --hp actor_net=[64,64]")
     try:
-        cfg = settings_from(TrainConfig, args, env_overrides=env_overrides_from_args(ns), hyperparams=hp_over,
+        sc = scenario_from_args(ns)  # a preset or a scenario file, then --env-config, --set, --env.*
+        cfg = settings_from(TrainConfig, args, scenario=sc.preset, env_overrides=sc.overrides, hyperparams=hp_over,
                             progress_bar=not args.no_progress_bar)
         cfg, _ = resolve(cfg)
         if not args.overwrite:

@@ -482,16 +482,19 @@ def flatten(mapping: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def load_yaml(path: str | Path) -> dict[str, Any]:
+def load_yaml(path: str | Path, what: str = "env config file", keys: tuple[str, ...] = ("scenario",)) -> dict[str, Any]:
     """Read env options from a YAML file: a mapping of ``option: value``, flat or nested by section
-    (``network: {baseline_mbps: 6.5}``), with an optional ``scenario`` key. Returns the flat options.
+    (``network: {baseline_mbps: 6.5}``), with optional top-level string ``keys`` (``scenario``). Returns the
+    flat options (and those keys).
+
+    :param what: the file's kind in messages (a scenario file reads ``name`` and ``preset`` through it)
 
     Every name and every value's type and range is checked here, so a mistake is reported with the
     file and, where it has one, the line: :class:`ConfigError` for a missing or unreadable file, text
     that is not UTF-8, malformed YAML, a document that is not a mapping, an unknown or repeated
     option, or a bad value. Checks across options (``w_latency + w_energy = 1`` ...) run when the
     config is built, as for every other source of options."""
-    where = f"env config file {str(path)!r}"
+    where = f"{what} {str(path)!r}"
     text = read_text(path, where, "a YAML file of env options", ConfigError)
     loader = yaml.SafeLoader(text)
     try:
@@ -526,9 +529,10 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
         else:
             items = [(key, value)]
         for name, v in items:
-            if name == "scenario" and key == "scenario":
+            if name in keys and key == name:
                 if not isinstance(v, str):
-                    raise ConfigError(f"{at(name)}: scenario={v!r} must be a preset name (a string)")
+                    raise ConfigError(f"{at(name)}: {name}={v!r} is not allowed; allowed: a string"
+                                      + (" (a preset name)" if name in ("scenario", "preset") else ""))
                 out[name] = v
                 continue
             if not isinstance(name, str) or name not in FIELDS:
@@ -582,19 +586,24 @@ def add_env_args(parser: argparse.ArgumentParser) -> None:
     The flags are generated from :class:`EnvConfig`; read them back with :func:`config_from_args`.
     """
     g = parser.add_argument_group("simulator options (any EnvConfig field; default: the preset's value)")
-    g.add_argument("--env-config", metavar="FILE", default=None, help="YAML file of env options (flat or by section)")
-    g.add_argument(
+    add_override_args(g)
+    for name, f in FIELDS.items():
+        g.add_argument(
+            f"--env.{name}", dest=f"env__{name}", metavar=name.upper(), default=None,
+            help=f"[{f.metadata['section']}] {f.metadata['help']}",
+        )
+
+
+def add_override_args(parser: Any) -> None:
+    """Add ``--env-config FILE`` and ``--set KEY=VALUE`` (repeatable) to ``parser`` (or an argument group)."""
+    parser.add_argument("--env-config", metavar="FILE", default=None, help="YAML file of env options (flat or by section)")
+    parser.add_argument(
         "--set",
         metavar="KEY=VALUE",
         action="append",
         default=[],
         help="override one env option, repeatable, e.g. --set edge_busy_prob=0.3 --set n_drones=8",
     )
-    for name, f in FIELDS.items():
-        g.add_argument(
-            f"--env.{name}", dest=f"env__{name}", metavar=name.upper(), default=None,
-            help=f"[{f.metadata['section']}] {f.metadata['help']}",
-        )
 
 
 def env_overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:

@@ -6,9 +6,11 @@ mode (:data:`FAST_CLASSES`: the fast path's algorithm classes); :func:`load_mode
 first: a bad file raises :class:`ModelFileError` naming the file and what is wrong).
 
 A model saved by training carries its env settings as attributes (saved in the zip's ``data``):
-``fv_method``, ``fv_scenario``, ``fv_env_overrides`` (the env options it was trained with),
-``fv_n_drones`` and ``fv_obs_layout`` (``local`` when its actor reads a drone's 16 local features
-alone, ``ctde`` when its policy needs the CTDE observation of exactly ``fv_n_drones`` drones).
+``fv_method`` (a built-in's name, or a method of the user's own ``package.module:factory``, whose model also
+records its algorithm class ``fv_algorithm``: :mod:`fv_sb3.marl.method_spec`), ``fv_scenario``,
+``fv_env_overrides`` (the env options it was trained with), ``fv_n_drones`` and ``fv_obs_layout`` (``local``
+when its actor reads a drone's 16 local features alone, ``ctde`` when its policy needs the CTDE observation of
+exactly ``fv_n_drones`` drones).
 :func:`model_env` reads them (deriving the last two from the observation space for older models).
 """
 
@@ -24,6 +26,7 @@ from typing import Any
 from fv_sb3.env.config import FIELDS
 from fv_sb3.env.layout import n_agents_from_obs_dim
 from fv_sb3.marl import algorithms, fast, policies
+from fv_sb3.marl.method_spec import MethodSpecError, is_method_spec, load_algorithm_class
 
 METHODS = ("mappo", "ippo", "cppo", "mappo_masked", "mappo_lstm")
 DECENTRALIZED = ("mappo", "ippo")
@@ -106,7 +109,7 @@ def read_model_data(path: str | Path) -> dict[str, Any]:
 def method_of_data(data: Mapping[str, Any]) -> str:
     """The method of a saved model's ``data`` (``fv_method``, else guessed from the policy class)."""
     method = data.get("fv_method")
-    if method in METHODS:
+    if method in METHODS or is_method_spec(method):  # a built-in, or a method of the user's own (package.module:factory)
         return str(method)
     doc = str((data.get("policy_class") or {}).get("__doc__", "")) if isinstance(data.get("policy_class"), dict) else ""
     return "mappo_masked" if "MaskablePPO" in doc else "mappo_lstm" if "RecurrentPPO" in doc else "mappo"
@@ -120,7 +123,14 @@ def load_model(path: str | Path, env: Any = None, device: str = "cpu", fast: boo
     :raises ModelFileError: the file is not a loadable model (the message names it and says why)
     """
     data = read_model_data(path)
-    algo_cls = algorithm_class(method_of_data(data), fast)
+    method = method_of_data(data)
+    if method in METHODS:
+        algo_cls = algorithm_class(method, fast)
+    else:  # a method of the user's own: the algorithm class it recorded (fv_sb3.marl.method_spec)
+        try:
+            algo_cls = load_algorithm_class(str(data.get("fv_algorithm")))
+        except MethodSpecError as exc:
+            raise ModelFileError(f"model file {path} (method {method}): {exc}") from None
     try:
         return algo_cls.load(path, env=env, device=device)
     except (KeyError, RuntimeError, EOFError, zipfile.BadZipFile, AttributeError, TypeError) as exc:
@@ -145,7 +155,7 @@ class ModelEnv:
 def model_env(model: Any) -> ModelEnv:
     """The env settings a loaded model carries (see the module docstring)."""
     method = getattr(model, "fv_method", None)
-    if method not in METHODS:
+    if method not in METHODS and not is_method_spec(method):
         method = policies_method(model.policy)
     n_drones = getattr(model, "fv_n_drones", None)
     if not isinstance(n_drones, int):

@@ -8,7 +8,8 @@ from typing import TYPE_CHECKING, Any
 from stable_baselines3.common.utils import LinearSchedule
 
 from fv_sb3.marl.hyperparams import Hyperparams
-from fv_sb3.marl.saved_models import METHOD_CLASSES, algorithm_class, obs_layout_of
+from fv_sb3.marl.method_spec import algorithm_name, load_method_spec
+from fv_sb3.marl.saved_models import METHOD_CLASSES, METHODS, algorithm_class, obs_layout_of
 
 if TYPE_CHECKING:
     from fv_sb3.training.session import TrainConfig
@@ -19,7 +20,10 @@ __all__ = ["build_model"]
 def build_model(cfg: TrainConfig, hp: Hyperparams, env):
     """The SB3 algorithm for ``cfg.method`` on ``env`` with ``hp`` (the fast path's class unless
     ``cfg.fast`` is False); it carries the env settings it is trained on (``fv_*`` attributes, see
-    :mod:`fv_sb3.marl.saved_models`), saved with it."""
+    :mod:`fv_sb3.marl.saved_models`), saved with it. A method of the user's own (``package.module:factory``,
+    :mod:`fv_sb3.marl.method_spec`) is made by its factory from ``cfg.hyperparams``, its resolved YAML."""
+    if cfg.method not in METHODS:
+        return _mark(cfg, env, _custom_model(cfg, hp, env), "ctde")
     algo_cls = algorithm_class(cfg.method, cfg.fast)
     _, policy_cls, mode = METHOD_CLASSES[cfg.method]
     lr: Any = hp.actor_lr
@@ -56,9 +60,29 @@ def build_model(cfg: TrainConfig, hp: Hyperparams, env):
         device=cfg.device,
         verbose=cfg.verbose,
     )
+    return _mark(cfg, env, model, obs_layout_of(cfg.method))
+
+
+def _mark(cfg: TrainConfig, env, model, obs_layout: str):
+    """``model`` marked with the env settings it is trained on."""
     model.fv_method = cfg.method
     model.fv_scenario = cfg.scenario
     model.fv_env_overrides = dict(cfg.env_overrides)
     model.fv_n_drones = int(env.num_envs // cfg.n_envs)
-    model.fv_obs_layout = obs_layout_of(cfg.method)
+    model.fv_obs_layout = obs_layout
+    return model
+
+
+def _custom_model(cfg: TrainConfig, hp: Hyperparams, env):
+    """The model a custom method's factory makes, checked: an SB3 algorithm on ``env`` with the YAML's rollout."""
+    spec = load_method_spec(cfg.method)
+    model = spec.factory(env, dict(cfg.hyperparams), cfg.seed, device=cfg.device, verbose=cfg.verbose)
+    missing = [a for a in ("learn", "save", "load", "policy", "n_steps", "num_timesteps") if not hasattr(model, a)]
+    if missing:
+        raise ValueError(f"--method {cfg.method!r}: the factory returned a {type(model).__name__}, not an SB3 on-policy "
+                         f"algorithm (no {', '.join(missing)}); return e.g. stable_baselines3.A2C(...)")
+    if int(model.n_steps) != int(hp.n_steps) or getattr(model, "env", None) is None or model.env.num_envs != env.num_envs:
+        raise ValueError(f"--method {cfg.method!r}: the factory's model must train on the env it is given, with "
+                         f"n_steps={hp.n_steps} from the YAML (it has n_steps={model.n_steps})")
+    model.fv_algorithm = algorithm_name(model)
     return model

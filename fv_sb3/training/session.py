@@ -68,6 +68,7 @@ from fv_sb3.marl.hyperparams import (
     load_hyperparams,
     validate_hyperparams,
 )
+from fv_sb3.marl.method_spec import MethodSpecError, is_method_spec, method_hyperparams
 from fv_sb3.marl.saved_models import (
     METHODS,
     evaluation_overrides,
@@ -130,7 +131,8 @@ class TrainConfig:
     method: str = "mappo"
     """mappo | ippo (the paper's Single-Agent PPO) | cppo (Centralized PPO, upper bound) | mappo_masked | mappo_lstm"""
     scenario: str = "network_aware"
-    """env preset (fv_sb3.env.list_presets())"""
+    """env preset (fv_sb3.env.list_presets()); the scripts also take a scenario file NAME.yml (a preset plus overrides,
+    docs/extend.md), run as its preset with the file's options in env_overrides"""
     env_steps: int | None = None
     """simulator steps (all drones act once) summed over env copies (None: the YAML's, 200000); SB3 timesteps = env_steps x N drones"""
     seed: int = 0
@@ -177,15 +179,16 @@ class TrainConfig:
 def validate_config(cfg: TrainConfig) -> None:
     """Check every option before any work starts; messages name the option, the value and what is allowed."""
     _validate_options(cfg)
-    load_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams)
+    _hyperparams(cfg)
     # raises ConfigError naming scenario / option
     make_config(cfg.scenario, **{**load_env_overrides(cfg.hyperparams_file), **dict(cfg.env_overrides)})
 
 
 def _validate_options(cfg: TrainConfig) -> None:
     """The options' types and ranges (not the files they name)."""
-    if cfg.method not in METHODS:
-        raise ValueError(not_allowed("method", cfg.method, ", ".join(METHODS)))
+    if cfg.method not in METHODS and not is_method_spec(cfg.method):
+        raise ValueError(not_allowed("method", cfg.method, ", ".join(METHODS) + ", or a method of your own "
+                                     "package.module:factory (docs/extend.md)"))
     if cfg.reward_mode is not None and cfg.reward_mode not in REWARD_MODES:
         raise ValueError(not_allowed("reward_mode", cfg.reward_mode, ", ".join(REWARD_MODES) + " or None (method default)"))
     if cfg.backend not in BACKENDS:
@@ -222,10 +225,10 @@ def _validate_options(cfg: TrainConfig) -> None:
 def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
     """Validated copy of ``cfg`` with every ``None`` filled from the method's hyperparameters."""
     validate_config(cfg)
-    hp = load_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams)
+    hp, hyperparams = _hyperparams(cfg)
     # the YAML's env_overrides (tuned reward weights) apply to training; explicit ones win
     env_overrides = {**load_env_overrides(cfg.hyperparams_file), **dict(cfg.env_overrides)}
-    cfg = dataclasses.replace(cfg, env_overrides=env_overrides, hyperparams=dict(cfg.hyperparams))
+    cfg = dataclasses.replace(cfg, env_overrides=env_overrides, hyperparams=hyperparams)
     if cfg.env_steps is None:
         cfg.env_steps = hp.env_steps
     if cfg.n_envs is None:
@@ -235,6 +238,18 @@ def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
     if cfg.run_dir is None:
         cfg.run_dir = f"runs/{cfg.method}_{cfg.scenario}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
     return cfg, hp
+
+
+def _hyperparams(cfg: TrainConfig) -> tuple[Hyperparams, dict[str, Any]]:
+    """The method's hyperparameters, and what ``cfg.hyperparams`` holds once resolved: the overrides for a built-in
+    method; for a method of the user's own, every key of its YAML (what its factory is given,
+    :mod:`fv_sb3.marl.method_spec`)."""
+    if cfg.method in METHODS:
+        return load_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams), dict(cfg.hyperparams)
+    try:
+        return method_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams)
+    except MethodSpecError as exc:
+        raise ValueError(str(exc)) from None
 
 
 # ---- building the model ------------------------------------------------------------------------
