@@ -57,12 +57,14 @@ from fv_sb3.commands.ablation import (  # noqa: E402
     Args,
     Grid,
     OptionError,
+    Study,
     build_parser,
     check_record,
     parse_args,
     run_study,
     select_jobs,
     validate,
+    write_scenario,
 )
 from fv_sb3.lifecycle import ignore_interrupts  # noqa: E402
 from fv_sb3.runtime import configure_process  # noqa: E402
@@ -87,18 +89,26 @@ def main(argv: list[str] | None = None) -> int:
             Path(args.out).mkdir(parents=True, exist_ok=True)
             owner.enter_context(folder_lock(args.out, "grid folder"))
         for study in grid.studies:  # every study planned and checked before any work
-            st_args = dataclasses.replace(args, out=study.out)
-            if study.label:
-                st_args.compare_to = "none"  # the record is of the reference fleet
+            st_args = dataclasses.replace(args, out=study.out, scenario=study.scenarios)
+            if study.label or study.scenario is not None:
+                st_args.compare_to = "none"  # the record is of the presets' own env and fleet
             settings = dataclasses.replace(grid.settings, env_overrides=dict(study.env_overrides))
-            jobs = select_jobs(st_args, grid, given)
+            jobs = select_jobs(st_args, grid, given, study)
             plan = plan_grid(jobs, settings, overwrite=args.overwrite and not args.report_only)
             check_record(st_args, plan)
-            planned.append((st_args, settings, jobs, plan, study.label))
+            planned.append((st_args, settings, jobs, plan, _heading(study)))
     except (OptionError, FolderInUse) as exc:
         parser.error(str(exc))
     with owner:
         return _run_studies(args, argv, parser, grid, planned)
+
+
+def _heading(study: Study) -> str:
+    """The line a study of several starts with: its scenario of your own and fleet size ("" for a plain study)."""
+    sc = study.scenario
+    own = (f"scenario {sc.name} ({sc.preset} with " + ", ".join(f"{k}={v}" for k, v in sc.overrides.items()) + ")"
+           if sc is not None else "")
+    return ", ".join(x for x in (own, f"fleet size {study.label}" if study.label else "") if x)
 
 
 def _run_studies(args: Args, argv: list[str] | None, parser: argparse.ArgumentParser, grid: Grid,
@@ -116,9 +126,12 @@ def _run_studies(args: Args, argv: list[str] | None, parser: argparse.ArgumentPa
         where = f"Ray tasks on {cluster['nodes']} node(s), {cluster['cpus']} CPUs"
     status = 0
     try:
-        for st_args, settings, jobs, plan, label in planned:
-            if label:
-                print(f"== fleet size {label}: {st_args.out}/", flush=True)
+        for st_args, settings, jobs, plan, heading in planned:
+            if heading:
+                print(f"== {heading}: {st_args.out}/", flush=True)
+            study = next(s for s in grid.studies if s.out == st_args.out)
+            if study.scenario is not None and not args.report_only:
+                write_scenario(study)
             st = run_study(st_args, argv, grid, settings, jobs, plan, launcher, where)
             status = max(status, st)
             if st == 130:

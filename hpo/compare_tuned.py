@@ -5,18 +5,17 @@
         --out reports/hpo/mappo_network_aware_reward_v2 --seeds 5 --n-jobs 2      # the study of record
     python hpo/compare_tuned.py --study-dir runs/hpo/mappo_network_aware_reward_v3 --launcher ray   # a Ray cluster
 
-Trains the tuned settings (best.yaml: PPO hyperparameters and the tuned reward weights as training
-reward) and the defaults (fv_sb3/marl/hyperparams/<method>.yml, Table II reward) for --seeds run seeds
-0..S-1 at --env-steps, unless a run folder already holds its final model (a rerun only evaluates), or
---defaults-from names a folder with default runs to reuse (any */final_model.zip below it, e.g. the
-ablation's MAPPO runs). Every final policy is evaluated under the DEFAULT reward with the ablation's
-protocol: 10 episodes on env seeds 10000+i, sampled actions. Per run the KPI means are the unit; the
-comparison reports mean and IQM over runs with 95% percentile-bootstrap confidence intervals
-(10000 resamples), and the tuned - default difference of means with its bootstrap CI. Results in
---out (default runs/hpo/<study-dir name>/, the default folder of that study): final/ (the runs),
-comparison.json, comparison.md, and the comparison section of --out's summary.md if it has one.
-With --launcher ray each run is a Ray task of one CPU on the cluster at --ray-address (docs/cluster.md):
-the tuned YAML and a reused run's folder travel with the task, and the run folders come back to --out.
+Trains the tuned settings (best.yaml: PPO hyperparameters and the tuned reward weights as training reward) and the defaults
+(fv_sb3/marl/hyperparams/<method>.yml, Table II reward) for --seeds run seeds 0..S-1 at --env-steps, unless a run folder already holds
+its final model (a rerun only evaluates), or --defaults-from names a folder with default runs to reuse (any */final_model.zip below it,
+e.g. the ablation's MAPPO runs). --scenario takes a scenario file NAME.yml too and --env-config / --set change the env of every run
+(docs/extend.md); a run folder trained with other env options is refused. Every final policy is evaluated under the DEFAULT reward (the
+scenario's other options kept) with the ablation's protocol: 10 episodes on env seeds 10000+i, sampled actions. Per run the KPI means
+are the unit; the comparison reports mean and IQM over runs with 95% percentile-bootstrap confidence intervals (10000 resamples), and
+the tuned - default difference of means with its bootstrap CI. Results in --out (default runs/hpo/<study-dir name>/, the default folder
+of that study): final/ (the runs), comparison.json, comparison.md, and the comparison section of --out's summary.md if it has one. With
+--launcher ray each run is a Ray task of one CPU on the cluster at --ray-address (docs/cluster.md): the tuned YAML and a reused run's
+folder travel with the task, and the run folders come back to --out.
 """
 
 from __future__ import annotations
@@ -40,14 +39,16 @@ apply_math_mode()  # --portable-math or FV_PORTABLE_MATH=1 takes effect before t
 from fv_sb3.analysis import stats  # noqa: E402
 from fv_sb3.cli import ShortUsageParser, module_installed  # noqa: E402
 from fv_sb3.deploy.model_policy import policy_from_model  # noqa: E402
-from fv_sb3.env import list_presets  # noqa: E402
+from fv_sb3.env.config import ConfigError, add_override_args  # noqa: E402
 from fv_sb3.env.layout import EVAL_SEED_BASE, TUNING_SEED_BASE  # noqa: E402
+from fv_sb3.env.scenario_file import resolve_scenario  # noqa: E402
 from fv_sb3.evaluation.protocol import evaluate  # noqa: E402
 from fv_sb3.io import atomic_write_json, atomic_write_text  # noqa: E402
 from fv_sb3.launch.files import pack_folder  # noqa: E402
 from fv_sb3.lifecycle import ignore_interrupts  # noqa: E402
-from fv_sb3.marl.saved_models import METHODS, load_model  # noqa: E402
+from fv_sb3.marl.saved_models import METHODS, evaluation_overrides, load_model  # noqa: E402
 from fv_sb3.scheduler import PoolExecutor, map_tasks  # noqa: E402
+from fv_sb3.training.ownership import run_env_problem  # noqa: E402
 from fv_sb3.training.run_folder import FINAL_MODEL  # noqa: E402
 from fv_sb3.training.session import TrainConfig, train  # noqa: E402
 from fv_sb3.tuning import setup_process  # noqa: E402
@@ -75,7 +76,7 @@ def _job(args: tuple) -> dict:
         res = train(cfg, command=["hpo/compare_tuned.py", variant, f"seed={seed}"])
         model, wall = res["model"], res["wall_s"]
     ev = evaluate(policy_from_model(model, deterministic=False), scenario=scenario, episodes=episodes,
-                  seed=EVAL_SEED_BASE, env_overrides={})
+                  seed=EVAL_SEED_BASE, env_overrides=evaluation_overrides(env_overrides))
     row = {"variant": variant, "seed": seed, "run_dir": run_dir, "wall_s": wall, **{m: float(ev[m]) for m in METRICS},
            "episodes": {m: [float(e[EPISODE_KEY.get(m, m)]) for e in ev["per_episode"]] for m in METRICS}}
     atomic_write_json(Path(eval_dir) / "default_reward_eval.json", row)  # ours, also for a reused run folder
@@ -161,20 +162,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output folder (default: runs/hpo/<study-dir name>/); give the study's own folder to add the "
                         "comparison to its summary.md")
     p.add_argument("--method", default="mappo", help="training method (default: mappo)")
-    p.add_argument("--scenario", default="network_aware", help="env preset (default: network_aware)")
+    p.add_argument("--scenario", default="network_aware", help="env preset or scenario file NAME.yml (default: network_aware)")
+    add_override_args(p)
     p.add_argument("--seeds", type=int, default=5, help="run seeds 0..S-1 per variant (default: 5)")
     p.add_argument("--env-steps", type=int, default=200_000, help="training budget per run (default: 200000)")
     p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per run (default: 10)")
     p.add_argument("--n-jobs", type=int, default=1, help="worker processes with --launcher local (default: 1)")
-    p.add_argument("--portable-math", action="store_true",
-                   help="the portable math mode: the same bytes on every x86-64 CPU with AVX2, at a cost in speed "
-                        "(docs/results.md#reproducing-on-another-machine); FV_PORTABLE_MATH=1 does the same")
-    p.add_argument("--launcher", default="local",
-                   help="where the runs train: local (--n-jobs processes of this machine) or ray (one Ray task of one CPU "
-                        "per run on the cluster at --ray-address; pip install -e '.[ray]'; see docs/cluster.md)")
-    p.add_argument("--ray-address", default="auto",
-                   help="the cluster of --launcher ray: auto (Ray's lookup: RAY_ADDRESS, a cluster started on this "
-                        "machine with ray start, else a new one on this machine) or the head node's HOST:PORT")
+    p.add_argument("--portable-math", action="store_true", help="the portable math mode: the same bytes on every x86-64 CPU with AVX2, "
+                   "at a cost in speed (docs/results.md#reproducing-on-another-machine); FV_PORTABLE_MATH=1 does the same")
+    p.add_argument("--launcher", default="local", help="where the runs train: local (--n-jobs processes of this machine) or ray "
+                   "(one Ray task of one CPU per run on the cluster at --ray-address; pip install -e '.[ray]'; see docs/cluster.md)")
+    p.add_argument("--ray-address", default="auto", help="the cluster of --launcher ray: auto (Ray's lookup: RAY_ADDRESS, a "
+                   "cluster started on this machine with ray start, else a new one on this machine) or the head node's HOST:PORT")
     p.add_argument("--defaults-from", default=None,
                    help="folder with default runs to reuse, e.g. the ablation's reports/network_aware/runs")
     p.add_argument("--defaults-pattern", default="{method}_s{seed}/train",
@@ -205,8 +204,10 @@ def validate(a: argparse.Namespace, best: Path, out: Path) -> list[str]:
                       "(run hpo/tune_reward.py first)")
     if a.method not in METHODS:
         errors.append(f"--method={a.method!r} is not allowed; allowed: {', '.join(METHODS)}")
-    if a.scenario not in list_presets():
-        errors.append(f"--scenario={a.scenario!r} is not allowed; allowed: {', '.join(list_presets())}")
+    try:
+        resolve_scenario(a.scenario, a.env_config, a.set)
+    except ConfigError as exc:
+        errors.append(str(exc))
     for opt, val, low in (("seeds", a.seeds, 2), ("n-jobs", a.n_jobs, 1), ("env-steps", a.env_steps, 1),
                           ("episodes", a.episodes, 1)):
         if val < low:
@@ -241,15 +242,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         errors.append(problem)
     if errors:
         p.error("; ".join(errors))
-    setup_process()  # this process and its workers are the suite's
-
-    tuned_env = (yaml.safe_load(best.read_text()) or {}).get("env_overrides") or {}
+    sc = resolve_scenario(a.scenario, a.env_config, a.set)  # checked by validate()
+    tuned_env = {**((yaml.safe_load(best.read_text()) or {}).get("env_overrides") or {}), **sc.overrides}
     head = best.read_text().splitlines()[0]
     trial = head.split("trial ")[1].split(" ")[0] if "trial " in head else None
     jobs = []
     for s in range(a.seeds):
         tdir = str(out / "final" / "tuned" / f"seed_{s}")
-        jobs.append(("tuned", s, tdir, a.method, a.scenario, a.env_steps, str(best), tuned_env, a.episodes, tdir))
+        jobs.append(("tuned", s, tdir, a.method, sc.preset, a.env_steps, str(best), tuned_env, a.episodes, tdir))
     reused = []
     for s in range(a.seeds):
         run_dir = eval_dir = out / "final" / "default" / f"seed_{s}"
@@ -258,7 +258,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             if (cand / FINAL_MODEL).exists():
                 run_dir = cand
                 reused.append(str(cand))
-        jobs.append(("default", s, str(run_dir), a.method, a.scenario, a.env_steps, None, {}, a.episodes, str(eval_dir)))
+        jobs.append(("default", s, str(run_dir), a.method, sc.preset, a.env_steps, None, sc.overrides, a.episodes, str(eval_dir)))
+    if problems := [pr for j in jobs if (pr := run_env_problem(j[2], j[4], j[7]))]:
+        p.error(problems[0])
+    setup_process()  # this process and its workers are the suite's
     defaults_desc = (f"fv_sb3/marl/hyperparams/{a.method}.yml and the Table II reward; "
                      + (f"{len(reused)} of {a.seeds} runs reused from {a.defaults_from} (`{a.defaults_pattern}`), "
                         f"the others trained here" if a.defaults_from else "trained here"))
@@ -281,6 +284,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows = map_tasks(_job, jobs, pool, label=_label)
     res = compare(rows)
     info = {"seeds": a.seeds, "env_steps": a.env_steps, "episodes": a.episodes, "best": str(best), "trial": trial,
+            "scenario": {"name": sc.name, "preset": sc.preset, "overrides": sc.overrides, "file": sc.file},
             "defaults": defaults_desc, "wall_s": {r["variant"] + f"_{r['seed']}": r["wall_s"] for r in rows}}
     atomic_write_json(out / "comparison.json", {"info": info, "runs": rows, "stats": res})
     md = to_markdown(res, info)

@@ -9,31 +9,27 @@
     python hpo/tune_reward.py --launcher ray --n-jobs 8 --storage postgresql://user@db-host/fv --trials 200   # a Ray cluster
     optuna-dashboard sqlite:///runs/hpo/<study>/study.db           # follow a study live
 
-Each trial samples the reward coefficients and the eq. 3 weight w_L (w_E = 1 - w_L) and PPO's actor and
-critic learning rates, epochs, batch size, rollout length, entropy coefficient, GAE lambda, clip range
-and layer widths (fv_sb3.tuning.sample_reward_params / sample_ppo_params), trains --seeds-per-trial
-runs of --env-steps each, and scores them under the scenario's DEFAULT reward on held-out env seeds
-20000+i (never the sampled reward: the objective must not move with the weights being tuned).
-Intermediate evaluations (--n-evaluations per run) feed the pruner. A diverged (NaN) trial is pruned,
-a failing one recorded as failed; neither stops the study. Ctrl-C marks the running trial failed and
-keeps the finished ones; a rerun continues. A trial left running by a killed worker is marked failed
-at the next start.
+Each trial samples the reward coefficients and the eq. 3 weight w_L (w_E = 1 - w_L) and PPO's actor and critic
+learning rates, epochs, batch size, rollout length, entropy coefficient, GAE lambda, clip range and layer widths
+(fv_sb3.tuning.sample_reward_params / sample_ppo_params), trains --seeds-per-trial runs of --env-steps each, and
+scores them under the scenario's DEFAULT reward on held-out env seeds 20000+i (never the sampled reward: the objective
+must not move with the weights being tuned). Intermediate evaluations (--n-evaluations per run) feed the pruner. A
+diverged (NaN) trial is pruned, a failing one recorded as failed; neither stops the study. Ctrl-C marks the running
+trial failed and keeps the finished ones; a rerun continues. A trial left running by a killed worker is marked failed
+at the next start. --launcher ray starts the --n-jobs worker loops as Ray tasks of one CPU on the cluster at
+--ray-address (docs/cluster.md), all on the one study in --storage; each loop sends its trials' run folders back to
+--out on this machine. A SQLite file serves one machine only: it is refused when the cluster's nodes have more than
+one IP address (use a PostgreSQL URL). --trials is the study's target: trials that finished (complete, pruned, or
+failed by an error of their own) count towards it; a trial interrupted by Ctrl-C or lost with its process does not.
 
---launcher ray starts the --n-jobs worker loops as Ray tasks of one CPU on the cluster at --ray-address
-(docs/cluster.md), all on the one study in --storage; each loop sends its trials' run folders back to
---out on this machine. A SQLite file serves one machine only: it is refused when the cluster's nodes
-have more than one IP address (use a PostgreSQL URL); nodes on one address (a localhost cluster) share it.
-
---trials is the study's target: trials that finished (complete, pruned, or failed by an error of
-their own) count towards it; a trial interrupted by Ctrl-C or lost with its process does not.
-
-The default study is <method>_<scenario>_<objective>_v3 in runs/hpo/<study>/ (not under version
-control). The studies of record in reports/hpo/ are only written with an explicit --out (and their
---study-name). Outputs in --out: best.yaml (for experiments/train.py --hyperparams: PPO in a zoo
-`default:` block, the reward weights in `env_overrides:`), trials.csv, history.png, importances.png,
-pareto.png (multi-objective, with pareto/trial_<n>.yaml), summary.md, invocations.json (wall-clock
-of each run) and each trial run's folder with TensorBoard events under trials/trial_<n>/seed_<k>/tb
-(tensorboard --logdir <out>/trials).
+--scenario takes a scenario file NAME.yml too, and --env-config / --set change the env of every trial
+(docs/extend.md). The default study is <method>_<scenario>_<objective>_v3 in runs/hpo/<study>/ (not under version
+control), <scenario> the scenario file's name (or <preset>-<hash> with --set); a study of other env options is
+refused. The studies of record in reports/hpo/ are only written with an explicit --out (and their --study-name).
+Outputs in --out: best.yaml (for experiments/train.py --hyperparams: PPO in a zoo `default:` block, the reward weights
+in `env_overrides:`), trials.csv, history.png, importances.png, pareto.png (multi-objective, with
+pareto/trial_<n>.yaml), summary.md, invocations.json (wall-clock of each run) and each trial run's folder with
+TensorBoard events under trials/trial_<n>/seed_<k>/tb (tensorboard --logdir <out>/trials).
 """
 
 from __future__ import annotations
@@ -44,7 +40,7 @@ import socket
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import optuna
@@ -66,7 +62,8 @@ from fv_sb3.cli import (  # noqa: E402
     module_installed,
     settings_from,
 )
-from fv_sb3.env import list_presets  # noqa: E402
+from fv_sb3.env import ConfigError  # noqa: E402
+from fv_sb3.env.scenario_file import resolve_scenario  # noqa: E402
 from fv_sb3.lifecycle import ignore_interrupts  # noqa: E402
 from fv_sb3.marl.saved_models import METHODS  # noqa: E402
 from fv_sb3.tuning import TuneSettings  # noqa: E402
@@ -114,9 +111,13 @@ class Args(TuneSettings):
     portable_math: bool = False
     """the portable math mode: the same bytes on every x86-64 CPU with AVX2, at a cost in speed
     (docs/results.md#reproducing-on-another-machine); FV_PORTABLE_MATH=1 does the same"""
+    env_config: str | None = None
+    """YAML file of env options of every trial (flat or by section), on top of --scenario's"""
+    set: list[str] = field(default_factory=list)
+    """override one env option of every trial, repeatable, e.g. --set edge_busy_prob=0.3"""
 
 
-NOT_FLAGS = ("tune_reward", "tune_ppo", "tensorboard")
+NOT_FLAGS = ("tune_reward", "tune_ppo", "tensorboard", "env_overrides")
 """TuneSettings fields given by --tune and --no-tensorboard."""
 ALIASES = {"trials": ["--n-trials"]}
 LAUNCHERS = ("local", "ray")
@@ -126,7 +127,7 @@ QUICK = {"env_steps": 2048, "n_evaluations": 2, "eval_episodes": 3, "n_envs": 4}
 
 def build_parser() -> argparse.ArgumentParser:
     parser = ShortUsageParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dataclass_args(parser, Args, aliases=ALIASES, exclude=NOT_FLAGS)
+    add_dataclass_args(parser, Args, aliases=ALIASES, exclude=NOT_FLAGS, append=("set",))
     return parser
 
 
@@ -169,8 +170,10 @@ def validate(args: Args) -> list[str]:
         bad("objective", args.objective, ", ".join(tuning.OBJECTIVES))
     if args.method not in METHODS:
         bad("method", args.method, ", ".join(METHODS))
-    if args.scenario not in list_presets():
-        bad("scenario", args.scenario, ", ".join(list_presets()))
+    try:
+        resolve_scenario(args.scenario, args.env_config, args.set)
+    except ConfigError as exc:
+        errors.append(str(exc))
     if args.tune not in ("both", "reward", "ppo"):
         bad("tune", args.tune, "both, reward, ppo")
     if args.launcher not in LAUNCHERS:
@@ -202,10 +205,10 @@ def validate(args: Args) -> list[str]:
     return errors
 
 
-def study_and_out(args: Args) -> tuple[str, Path]:
-    """The study name (default :func:`fv_sb3.tuning.default_study_name`) and the output folder (default
-    ``runs/hpo/<study>/``, outside version control)."""
-    study_name = args.study_name or tuning.default_study_name(args.method, args.scenario, args.objective,
+def study_and_out(args: Args, name: str | None = None) -> tuple[str, Path]:
+    """The study name (default :func:`fv_sb3.tuning.default_study_name`, of the scenario's ``name``) and the output
+    folder (default ``runs/hpo/<study>/``, outside version control)."""
+    study_name = args.study_name or tuning.default_study_name(args.method, name or args.scenario, args.objective,
                                                               args.multi_objective, args.quick)
     return study_name, Path(args.out) if args.out else ROOT / "runs" / "hpo" / study_name
 
@@ -227,7 +230,9 @@ def main(argv: Sequence[str] | None = None, objective_factory: tuning.ObjectiveF
 
     # ---- derived values ----
     pruner = args.pruner or ("none" if args.multi_objective else "median")
-    study_name, out = study_and_out(args)
+    sc = resolve_scenario(args.scenario, args.env_config, args.set)  # checked by validate()
+    args.scenario, args.env_overrides = sc.preset, dict(sc.overrides)
+    study_name, out = study_and_out(args, sc.name)
 
     def make_out() -> None:
         try:
@@ -257,7 +262,7 @@ def main(argv: Sequence[str] | None = None, objective_factory: tuning.ObjectiveF
         launcher = ray_tasks.StudyWorkers()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     try:  # reaches the storage, creates the study once (and a new database's schema), checks its directions
-        tuning.create_study(storage, study_name, settings.directions)
+        tuning.check_study_env(tuning.create_study(storage, study_name, settings.directions), settings.env_overrides)
     except ValueError as exc:
         parser.error(str(exc))
     make_out()

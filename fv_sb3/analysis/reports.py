@@ -55,6 +55,7 @@ __all__ = [
     "generalization_table",
     "method_scores",
     "recorded_bootstrap_reps",
+    "row_order",
     "stats_table",
     "table3",
 ]
@@ -106,11 +107,20 @@ def aggregate_learned(seeds: Mapping[int, Mapping[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def row_order(res: Mapping[str, Any]) -> list[str]:
+    """Table III's row order: its heuristics, the user's policies (heuristic rows), its learned methods, the variants,
+    then the other learned rows (configuration rows, methods of the user's own)."""
+    built_in = (*TABLE3_ORDER, *VARIANTS)
+    heuristics = [m for m in res["heuristic"] if m not in built_in]
+    learned = [m for m in res["train"] if m not in built_in and m not in heuristics]
+    first_learned = TABLE3_ORDER.index("ippo")
+    return [*TABLE3_ORDER[:first_learned], *heuristics, *TABLE3_ORDER[first_learned:], *VARIANTS, *learned]
+
+
 def method_rows(res: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
-    """Method -> KPI dict, in table order (Table III's rows, then the variants, then anything else)."""
+    """Method -> KPI dict, in table order (:func:`row_order`)."""
     rows: dict[str, dict[str, Any]] = {}
-    extras = [m for m in list(res["heuristic"]) + list(res["train"]) if m not in TABLE3_ORDER + VARIANTS]
-    for m in (*TABLE3_ORDER, *VARIANTS, *extras):
+    for m in row_order(res):
         if m in res["heuristic"]:
             k = dict(res["heuristic"][m]["kpis"])
             k["seeds"] = 0
@@ -122,10 +132,9 @@ def method_rows(res: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
 
 def method_scores(res: Mapping[str, Any], metric: str) -> dict[str, list[np.ndarray]]:
     """Method -> strata of per-episode ``metric`` (one array per training seed; one for a heuristic), in
-    table order (Table III's rows, the variants, then anything else, e.g. a user's policy)."""
+    table order (:func:`row_order`)."""
     out: dict[str, list[np.ndarray]] = {}
-    extras = [m for m in list(res["heuristic"]) + list(res["train"]) if m not in TABLE3_ORDER + VARIANTS]
-    for m in (*TABLE3_ORDER, *VARIANTS, *extras):
+    for m in row_order(res):
         if m in res["heuristic"]:
             out[m] = [np.array([float(e[metric]) for e in res["heuristic"][m]["per_episode"]])]
         elif m in res["train"] and res["train"][m]:

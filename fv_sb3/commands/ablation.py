@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib
 import json
 import os
 import platform
@@ -37,9 +38,11 @@ from fv_sb3.cli import (
 )
 from fv_sb3.env import ConfigError, list_presets, make_config, mixture_members
 from fv_sb3.env.config import SERVER_SCALINGS
+from fv_sb3.env.scenario_file import Scenario, is_scenario_file, resolve_scenario
 from fv_sb3.evaluation.heuristics import HEURISTICS
 from fv_sb3.evaluation.policy_spec import PolicySpecError, load_policy_spec
 from fv_sb3.io import atomic_write_text
+from fv_sb3.marl.method_spec import MethodSpecError, is_method_factory, is_method_spec, load_method_spec
 from fv_sb3.marl.saved_models import METHODS
 from fv_sb3.study.grid import GridPlan, GridReport, mismatch_message, run_grid, training_settings
 from fv_sb3.study.jobs import (
@@ -52,7 +55,7 @@ from fv_sb3.study.jobs import (
     config_row,
     study_dir,
 )
-from fv_sb3.study.results import load_results, recorded_configs, recorded_jobs
+from fv_sb3.study.results import load_results, recorded_configs, recorded_jobs, recorded_methods
 
 DEFAULT_METHODS = "default"
 LAUNCHERS = ("local", "ray")
@@ -63,11 +66,19 @@ class Args(AblationSettings):
     """The command line: :class:`fv_sb3.study.jobs.AblationSettings`'s options (defined there), then this script's own."""
 
     scenario: list[str] = field(default_factory=lambda: ["network_aware"])
-    """training scenario(s), each its own study in <out>/<scenario>/ (fv_sb3.env.list_presets())"""
+    """training scenario(s), each its own study in <out>/<scenario>/ (fv_sb3.env.list_presets()); a scenario file NAME.yml (name:,
+    preset: and env options, docs/extend.md) is a study of its own in <out>/<name>/<preset>/"""
+    env_config: str | None = None
+    """YAML file of env options applied to every scenario (flat or by section); its study goes to <out>/<preset>-<hash>/<preset>/"""
+    set: list[str] = field(default_factory=list)
+    """override one env option of every scenario, repeatable, e.g. --set edge_busy_prob=0.3 (recorded in every job's settings;
+    the study goes to <out>/<preset>-<hash of the overrides>/<preset>/, or <out>/<name>-<hash>/ on a scenario file)"""
     methods: str = DEFAULT_METHODS
     """comma-separated methods and groups: mappo, ippo, cppo, mappo_masked, mappo_lstm, any heuristic, the groups learned
-    (mappo,ippo,cppo), variants (mappo_masked,mappo_lstm), heuristics (all nine), default (learned + heuristics), all; or a
-    configuration file NAME.yml (a hyperparameter YAML with a top-level method: key), trained as its own row <method>+NAME"""
+    (mappo,ippo,cppo), variants (mappo_masked,mappo_lstm), heuristics (all nine), default (learned + heuristics), all; a
+    configuration file NAME.yml (a hyperparameter YAML with a top-level method: key), trained as its own row <method>+NAME;
+    or package.module:Name of your own (docs/extend.md): a policy (called with no arguments) is a heuristic row, a factory
+    (env, hyperparams, seed) -> SB3 algorithm a learned row"""
     policy: list[str] = field(default_factory=list)
     """a policy of your own, package.module:Name (a class or factory called with no arguments, with obs_layout, reset(env, seed=None)
     and act(observations) as in fv_sb3.evaluation.heuristics), evaluated as a heuristic row named by its name attribute; repeatable"""
@@ -112,7 +123,8 @@ class Args(AblationSettings):
     N / 4); recorded in every job's settings (default: the preset's, fixed)"""
 
 
-NOT_FLAGS = ("eval_seed_base", "heuristic_seed", "eval_episodes_during_training", "n_envs", "env_overrides", "configs")
+NOT_FLAGS = ("eval_seed_base", "heuristic_seed", "eval_episodes_during_training", "n_envs", "env_overrides", "configs",
+             "custom_methods")
 """AblationSettings fields kept at the protocol's values on the command line."""
 NEGATED = ("fast",)
 """AblationSettings switches on by default, given on the command line as --no-<name> (Args.no_<name>)."""
@@ -126,7 +138,8 @@ QUICK = dict(methods="mappo,ippo,onboard,random,mmde", seeds="0,1", env_steps=20
 def build_parser() -> argparse.ArgumentParser:
     """Argparse parser derived from :class:`Args` (one definition per option); errors print a short usage."""
     parser = ShortUsageParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dataclass_args(parser, Args, exclude=NOT_FLAGS + NEGATED + ("policy",), rename={"hyperparams_file": "--hyperparams"})
+    add_dataclass_args(parser, Args, append=("set",), exclude=NOT_FLAGS + NEGATED + ("policy",),
+                       rename={"hyperparams_file": "--hyperparams", "env_config": "--env-config"})
     parser.add_argument("--policy", dest="policy", action="append", default=[], metavar="MODULE:NAME",
                         help=field_docs(Args)["policy"])
     return parser
@@ -183,6 +196,43 @@ def parse_methods(spec: str) -> tuple[list[str], dict[str, str]]:
     return list(dict.fromkeys(out)), configs
 
 
+def split_specs(spec: str) -> tuple[str, list[str]]:
+    """``--methods`` without its ``package.module:Name`` entries (comma-separated), and those entries."""
+    items = [s.strip() for s in spec.split(",") if s.strip()]
+    own = [s for s in items if is_method_spec(s)]
+    return ",".join(s for s in items if s not in own), own
+
+
+def load_own_methods(specs: list[str], taken: set[str]) -> tuple[dict[str, str], dict[str, str]]:
+    """The ``package.module:Name`` entries of ``--methods``: (learned rows: name -> factory spec, policies: name ->
+    spec), each imported and checked; ``taken``: the row names already used. Raises :class:`OptionError`."""
+    learned: dict[str, str] = {}
+    policies: dict[str, str] = {}
+    for spec in dict.fromkeys(specs):
+        try:
+            obj = load_method_spec(spec, "--methods") if is_method_factory(_target(spec)) else None
+            name = obj.name if obj is not None else load_policy_spec(spec, "--methods").name
+        except (MethodSpecError, PolicySpecError) as exc:
+            raise OptionError(str(exc)) from None
+        if name in taken or name in HEURISTICS or name in METHODS or name in learned or name in policies:
+            raise OptionError(f"--methods {spec!r}: its name {name!r} is already a row of the table; give it another "
+                              "name attribute (or another function name)")
+        (learned if obj is not None else policies)[name] = spec
+    return learned, policies
+
+
+def _target(spec: str) -> Any:
+    """The object ``package.module:Name`` names, or None when it cannot be imported (the loaders say why)."""
+    module, _, attr = spec.partition(":")
+    try:
+        obj: Any = importlib.import_module(module)
+        for part in attr.split("."):
+            obj = getattr(obj, part)
+    except Exception:  # noqa: BLE001 - the loaders report the error in one line
+        return None
+    return obj
+
+
 def parse_seeds(spec: str) -> list[int]:
     """Seeds from ``--seeds``: ``0-4``, ``0,1,7`` or a mix ``0-2,9``."""
     seeds: list[int] = []
@@ -217,12 +267,12 @@ def parse_fleet_sizes(spec: str) -> list[int]:
     return list(dict.fromkeys(sizes))
 
 
-def load_policies(specs: list[str]) -> dict[str, str]:
+def load_policies(specs: list[str], option: str = "--policy") -> dict[str, str]:
     """``--policy`` specs, each imported and checked: table name -> spec."""
     out: dict[str, str] = {}
     for spec in specs:
         try:
-            name = load_policy_spec(spec).name
+            name = load_policy_spec(spec, option).name
         except PolicySpecError as exc:
             raise OptionError(str(exc)) from None
         if name in HEURISTICS or name in METHODS or name in out:
@@ -255,11 +305,19 @@ def transfer_plan(args: Args, scenarios: list[str]) -> dict[str, list[str]]:
 
 @dataclass
 class Study:
-    """One study of the grid: its output root and the env options of every job (a fleet size's ``n_drones``)."""
+    """One study of the grid: its output root, its scenarios (presets) and the env options of every job (a scenario
+    file's or ``--set``'s overrides, a fleet size's ``n_drones``)."""
 
     out: str
     env_overrides: dict[str, Any]
     label: str = ""
+    """the fleet size of a fleet-size study (``N=8``)"""
+    scenarios: list[str] = field(default_factory=list)
+    """the presets trained, each its report folder <out>/<preset>/"""
+    scenario: Scenario | None = None
+    """the scenario of your own (a file or overrides) this study runs, None for plain presets"""
+    transfers: dict[str, list[str]] = field(default_factory=dict)
+    """training scenario -> presets its models are also evaluated on"""
 
 
 @dataclass
@@ -274,9 +332,37 @@ class Grid:
     studies: list[Study] = field(default_factory=list)
 
 
-def plan_studies(args: Args, given: set[str] | frozenset[str] = frozenset()) -> list[Study]:
-    """The studies asked for: one per ``--fleet-sizes`` entry (``<out>/n<N>``), else ``--out`` itself.
-    Each study's env options are checked against every scenario's preset. Raises :class:`OptionError`."""
+def resolve_scenarios(args: Args) -> list[Scenario]:
+    """``--scenario`` entries with ``--env-config`` and ``--set`` applied (:func:`fv_sb3.env.scenario_file.resolve_scenario`).
+    Raises :class:`OptionError`."""
+    presets = list_presets()
+    out: list[Scenario] = []
+    for sc in args.scenario:
+        if not is_scenario_file(sc):
+            try:
+                mixture = mixture_members(sc)
+            except ConfigError as exc:
+                raise OptionError(f"--scenario: {exc}") from None
+            if mixture is None and sc not in presets:
+                raise _bad("scenario", sc, ", ".join(presets) + ", a mixture mix:NAME,NAME,... / mix:reference, "
+                           "or a scenario file NAME.yml (docs/extend.md)")
+        try:
+            out.append(resolve_scenario(sc, args.env_config, args.set))
+        except ConfigError as exc:
+            raise OptionError(str(exc)) from None
+    names: dict[str, Scenario] = {}
+    for r in out:
+        if r.custom and names.setdefault(r.name, r) != r:
+            raise OptionError(f"--scenario: {names[r.name].file or names[r.name].preset!r} and {r.file or r.preset!r} are "
+                              f"both named {r.name!r} with other options; give one file another name:")
+    return out
+
+
+def plan_studies(args: Args, given: set[str] | frozenset[str] = frozenset(),
+                 scenarios: list[Scenario] | None = None) -> list[Study]:
+    """The studies asked for: one per scenario of your own (``<out>/<name>``) and one for the plain presets
+    (``--out`` itself), each split by ``--fleet-sizes`` (``.../n<N>``). Each study's env options are checked
+    against its presets. Raises :class:`OptionError`."""
     sizes = parse_fleet_sizes(args.fleet_sizes)
     base: dict[str, Any] = {}
     if args.server_scaling is not None:
@@ -285,15 +371,30 @@ def plan_studies(args: Args, given: set[str] | frozenset[str] = frozenset()) -> 
         base["server_scaling"] = args.server_scaling
     if sizes and "generalization" in given and list(args.generalization) != ["none"]:
         raise _bad("generalization", " ".join(args.generalization), "none with --fleet-sizes (fleet studies have no generalization cells)")
-    studies = ([Study(str(Path(args.out) / f"n{n}"), {"n_drones": n, **base}, f"N={n}") for n in sizes]
-               or [Study(args.out, base)])
+    groups: dict[str, tuple[Scenario | None, list[str]]] = {}
+    for r in scenarios if scenarios is not None else resolve_scenarios(args):
+        entry = groups.setdefault(r.name if r.custom else "", (r if r.custom else None, []))
+        entry[1].append(r.preset)
+    studies = []
+    for name, (own, presets) in groups.items():
+        root = Path(args.out) / name if own is not None else Path(args.out)
+        overrides = dict(own.overrides) if own is not None else {}
+        if sizes and "n_drones" in overrides:
+            raise OptionError(f"--fleet-sizes {args.fleet_sizes!r}: scenario {name!r} sets n_drones={overrides['n_drones']}; "
+                              "allowed: one of the two (--fleet-sizes sets each study's n_drones)")
+        for st in ([Study(str(root / f"n{n}"), {**overrides, "n_drones": n, **base}, f"N={n}") for n in sizes]
+                   or [Study(str(root), {**overrides, **base})]):
+            st.scenarios, st.scenario = list(dict.fromkeys(presets)), own
+            studies.append(st)
     for st in studies:
-        for sc in args.scenario:
+        for sc in st.scenarios:
             try:
                 make_config(sc, **st.env_overrides)
             except ConfigError as exc:
-                opt = "--fleet-sizes" if "n_drones" in st.env_overrides else "--server-scaling"
+                opt = "--fleet-sizes" if st.label else "--server-scaling"
                 raise OptionError(f"{opt}: scenario {sc} with {st.env_overrides}: {exc}") from None
+        if not sizes and (st.scenario is None or list(args.generalization) != ["auto"]):
+            st.transfers = transfer_plan(args, st.scenarios)  # a scenario of your own: cells only where named
     return studies
 
 
@@ -302,14 +403,7 @@ def validate(args: Args, given: set[str] | frozenset[str] = frozenset()) -> Grid
 
     :param given: the options the command line gave explicitly (a missing --compare-to folder is an error then)
     """
-    presets = list_presets()
-    for sc in args.scenario:
-        try:
-            mixture = mixture_members(sc)
-        except ConfigError as exc:
-            raise OptionError(f"--scenario: {exc}") from None
-        if mixture is None and sc not in presets:
-            raise _bad("scenario", sc, ", ".join(presets) + ", or a mixture mix:NAME,NAME,... / mix:reference")
+    scenarios = resolve_scenarios(args)
     if args.launcher not in LAUNCHERS:
         raise _bad("launcher", args.launcher, ", ".join(LAUNCHERS))
     if args.launcher == "ray" and not module_installed("ray"):
@@ -317,13 +411,50 @@ def validate(args: Args, given: set[str] | frozenset[str] = frozenset()) -> Grid
                           "with pip install -e '.[ray]'")
     if not args.ray_address.strip():
         raise _bad("ray_address", args.ray_address, "auto or the head node's HOST:PORT, e.g. 10.0.0.1:6379")
-    studies = plan_studies(args, given)
-    methods, configs = parse_methods(args.methods)
+    studies = plan_studies(args, given, scenarios)
+    rest, own = split_specs(args.methods)
+    methods, configs = parse_methods(rest) if rest or not own else ([], {})
+    custom, own_policies = load_own_methods(own, set(methods))
+    methods += list(custom)
     if args.report_only and "methods" not in given:  # the configuration rows of the record, with their files
         for study in studies:
-            for sc in args.scenario:
+            for sc in study.scenarios:
                 configs = {**recorded_configs(study.out, sc), **configs}
-    seeds = parse_seeds(args.seeds)
+                custom = {**recorded_methods(study.out, sc), **custom}
+    _check_numbers(args)
+    problem = output_dir_problem(args.out)
+    if problem:
+        raise OptionError(f"--out {args.out!r} {problem}; allowed: a folder this user can write in (it is created)")
+    if args.compare_to != "none" and (Path(args.compare_to).exists() or "compare_to" in given) \
+            and not Path(args.compare_to).is_dir():
+        raise _bad("compare_to", args.compare_to, "a folder holding <scenario>/table3.csv (e.g. reports), or none")
+    if args.hyperparams_file is not None and not Path(args.hyperparams_file).is_file():
+        raise _bad("hyperparams", args.hyperparams_file, "an existing YAML file (a default: block, optional per-scenario blocks)")
+    resolved = str(Path(args.hyperparams_file).resolve()) if args.hyperparams_file else None
+    settings = settings_from(AblationSettings, args, hyperparams_file=resolved, configs=configs, custom_methods=custom)
+    presets = list(dict.fromkeys(sc for st in studies for sc in st.scenarios))
+    for m in methods:
+        for sc in presets if base_method(m) in METHODS or m in custom else ():
+            try:
+                training_settings(m, sc, settings)
+            except (ValueError, FileNotFoundError, yaml.YAMLError) as exc:
+                what = (f"--methods {configs[m]!r}" if m in configs else f"--methods {custom[m]!r}" if m in custom
+                        else f"--hyperparams {args.hyperparams_file!r}" if args.hyperparams_file else f"the {m} hyperparameters")
+                raise OptionError(f"{what} for method {m} on {sc}: {' '.join(str(exc).split())}") from None
+    for study in studies:  # where the tables and figures go, checked before any job runs
+        for sc in study.scenarios:
+            problem = output_dir_problem(study_dir(study.out, sc))
+            if problem:
+                raise OptionError(f"--out {args.out!r}: the report folder {study_dir(study.out, sc)} {problem}; "
+                                  "allowed: a folder this user can write in (it is created)")
+    policies = {**load_policies(args.policy), **own_policies}
+    transfers = studies[0].transfers if len(studies) == 1 else {}
+    return Grid(methods, parse_seeds(args.seeds), transfers, policies, settings, studies)
+
+
+def _check_numbers(args: Args) -> None:
+    """The numeric options' ranges. Raises :class:`OptionError`."""
+    parse_seeds(args.seeds)
     cpus = os.cpu_count() or 1
     if not isinstance(args.jobs, int) or not 0 <= args.jobs <= max(cpus, 1) * 4:
         raise _bad("jobs", args.jobs, f"an integer 0..{max(cpus, 1) * 4} (this machine has {cpus} cores; 0 = in-process)")
@@ -335,37 +466,26 @@ def validate(args: Args, given: set[str] | frozenset[str] = frozenset()) -> Grid
     for k in ("eval_freq", "checkpoint_freq"):
         if getattr(args, k) < 0:
             raise _bad(k, getattr(args, k), "an integer >= 0 (0 disables)")
-    problem = output_dir_problem(args.out)
-    if problem:
-        raise OptionError(f"--out {args.out!r} {problem}; allowed: a folder this user can write in (it is created)")
-    if args.compare_to != "none" and (Path(args.compare_to).exists() or "compare_to" in given) \
-            and not Path(args.compare_to).is_dir():
-        raise _bad("compare_to", args.compare_to, "a folder holding <scenario>/table3.csv (e.g. reports), or none")
-    if args.hyperparams_file is not None and not Path(args.hyperparams_file).is_file():
-        raise _bad("hyperparams", args.hyperparams_file, "an existing YAML file (a default: block, optional per-scenario blocks)")
-    resolved = str(Path(args.hyperparams_file).resolve()) if args.hyperparams_file else None
-    settings = settings_from(AblationSettings, args, hyperparams_file=resolved, configs=configs)
-    for m in methods:
-        for sc in args.scenario if base_method(m) in METHODS else ():
-            try:
-                training_settings(m, sc, settings)
-            except (ValueError, FileNotFoundError, yaml.YAMLError) as exc:
-                what = (f"--methods {configs[m]!r}" if m in configs else f"--hyperparams {args.hyperparams_file!r}"
-                        if args.hyperparams_file else f"the {m} hyperparameters")
-                raise OptionError(f"{what} for method {m} on {sc}: {' '.join(str(exc).split())}") from None
-    for study in studies:  # where the tables and figures go, checked before any job runs
-        for sc in args.scenario:
-            problem = output_dir_problem(study_dir(study.out, sc))
-            if problem:
-                raise OptionError(f"--out {args.out!r}: the report folder {study_dir(study.out, sc)} {problem}; "
-                                  "allowed: a folder this user can write in (it is created)")
-    policies = load_policies(args.policy)
-    transfers = {} if args.fleet_sizes.strip() else transfer_plan(args, args.scenario)
-    return Grid(methods, seeds, transfers, policies, settings, studies)
 
 
-def select_jobs(args: Args, grid: Grid, given: set[str]) -> list[Job]:
-    """The jobs of the grid asked for; with --report-only, methods and seeds not given are the recorded ones."""
+SCENARIO_RECORD = "scenario.yml"
+"""The scenario of your own a study runs (name, preset, overrides, file), at the study folder's root."""
+
+
+def write_scenario(study: Study) -> None:
+    """Record the scenario of your own ``study`` runs in ``<study.out>/scenario.yml`` (its jobs' settings record
+    its overrides too: a rerun with other overrides is refused)."""
+    sc = study.scenario
+    if sc is not None:
+        record = {"name": sc.name, "preset": sc.preset, "overrides": dict(sc.overrides), "file": sc.file,
+                  "env_overrides": dict(study.env_overrides)}
+        Path(study.out).mkdir(parents=True, exist_ok=True)
+        atomic_write_text(Path(study.out) / SCENARIO_RECORD, yaml.safe_dump(record, sort_keys=False))
+
+
+def select_jobs(args: Args, grid: Grid, given: set[str], study: Study | None = None) -> list[Job]:
+    """The jobs of the grid asked for (of ``study``: its generalization cells); with --report-only, methods and seeds
+    not given are the recorded ones."""
     out = Path(args.out)
     methods, seeds, policies = grid.methods, grid.seeds, grid.policies
     if args.report_only:
@@ -379,7 +499,8 @@ def select_jobs(args: Args, grid: Grid, given: set[str]) -> list[Job]:
                 policies = {j["method"]: j["policy"] for j in rec if j.get("policy")}
         if "seeds" not in given:
             seeds = sorted({int(j["seed"]) for j in rec if j.get("seed") is not None})
-    return build_grid(out, args.scenario, methods, seeds, grid.transfers, policies)
+    transfers = study.transfers if study is not None else grid.transfers
+    return build_grid(out, args.scenario, methods, seeds, transfers, policies, custom=list(grid.settings.custom_methods))
 
 
 def check_record(args: Args, plan: GridPlan) -> None:

@@ -44,6 +44,7 @@ from fv_sb3.io import atomic_write_json
 from fv_sb3.lifecycle import fault_point, light_spawn_main, pool_worker_start
 from fv_sb3.machine import MathModeError, machine_info, math_mode
 from fv_sb3.marl.hyperparams import HYPERPARAMS_DIR
+from fv_sb3.marl.method_spec import is_method_spec, load_method_spec
 from fv_sb3.marl.saved_models import load_model
 from fv_sb3.scheduler import Executor, PoolExecutor, SerialExecutor, run_tasks
 from fv_sb3.study.jobs import (
@@ -56,6 +57,7 @@ from fv_sb3.study.jobs import (
     Job,
     base_method,
     hyperparams_file_of,
+    train_method,
 )
 from fv_sb3.study.progress import WorkBar
 from fv_sb3.study.results import CorruptResult, is_finished, read_result
@@ -95,19 +97,22 @@ def training_settings(method: str, scenario: str, st: AblationSettings) -> dict[
     :raises InputError: (a ValueError) the hyperparameter file is missing or unreadable
     """
     file = hyperparams_file_of(method, st)
-    key = (method, scenario, st.env_steps, st.n_envs, file, st.fast, st.eval_seed_base,
+    trains = train_method(method, st)
+    key = (method, trains, scenario, st.env_steps, st.n_envs, file, st.fast, st.eval_seed_base,
            st.eval_episodes_during_training, json.dumps(st.env_overrides, sort_keys=True, default=str))
     if key not in _TRAINING_CACHE:
         cfg, hp = resolve(TrainConfig(
-            method=base_method(method), scenario=scenario, env_steps=st.env_steps, n_envs=st.n_envs,
+            method=trains, scenario=scenario, env_steps=st.env_steps, n_envs=st.n_envs,
             hyperparams_file=file, fast=st.fast, eval_seed_base=st.eval_seed_base,
             eval_episodes=st.eval_episodes_during_training, run_dir="-", env_overrides=dict(st.env_overrides),
         ))
-        source = Path(file) if file else HYPERPARAMS_DIR / f"{method}.yml"
+        custom = trains != base_method(method)  # a method of the user's own: its YAML's keys are its hyperparameters
+        source = Path(file) if file else load_method_spec(trains).hyperparams_file if custom else HYPERPARAMS_DIR / f"{method}.yml"
         _TRAINING_CACHE[key] = _plain({
             "env_overrides": dict(cfg.env_overrides), "env_steps": cfg.env_steps, "n_envs": cfg.n_envs,
-            "hyperparams": dataclasses.asdict(hp), "fast": bool(cfg.fast),
+            "hyperparams": dict(cfg.hyperparams) if custom else dataclasses.asdict(hp), "fast": bool(cfg.fast),
             "hyperparams_file": file, "hyperparams_sha256": _sha256(source),
+            **({"method_spec": trains} if custom else {}),
         })
     return dict(_TRAINING_CACHE[key])
 
@@ -133,6 +138,8 @@ def _settings_from_run_dir(run_dir: Path) -> dict[str, Any] | None:
     try:
         saved = yaml.safe_load((run_dir / "config.yml").read_text())
         t, hp = saved["train"], saved["hyperparams"]
+        if is_method_spec(t["method"]):  # a method of the user's own records its YAML's keys in train.hyperparams
+            hp = t["hyperparams"]
         return _plain({
             "method": t["method"], "scenario": t["scenario"], "seed": t["seed"],
             "env_overrides": t.get("env_overrides") or {}, "env_steps": t["env_steps"], "n_envs": t["n_envs"],
@@ -280,7 +287,7 @@ def plan_grid(jobs: Sequence[Job], settings: AblationSettings, overwrite: bool =
             if partial is None:  # a run folder without a readable config: nothing to resume from
                 plan.fresh.add(job.key)
             else:
-                if partial["method"] == base_method(job.method):  # the run records the method a row trains
+                if partial["method"] == train_method(job.method, settings):  # the run records the method a row trains
                     partial["method"] = job.method
                 diffs = settings_diff(partial, asked, partial=True)
         if diffs:
@@ -379,7 +386,7 @@ def _train_job(job: Job, st: AblationSettings) -> dict[str, Any]:
         else:
             how = "trained"
             cfg = TrainConfig(
-                method=base_method(job.method), scenario=job.scenario, env_steps=st.env_steps, seed=int(job.seed or 0),
+                method=train_method(job.method, st), scenario=job.scenario, env_steps=st.env_steps, seed=int(job.seed or 0),
                 run_dir=str(run_dir), n_envs=st.n_envs, hyperparams_file=hyperparams_file_of(job.method, st),
                 eval_freq=st.eval_freq, eval_episodes=st.eval_episodes_during_training,
                 eval_seed_base=st.eval_seed_base, final_eval=False, checkpoint_freq=st.checkpoint_freq,

@@ -40,7 +40,7 @@ from fv_sb3.marl.saved_models import METHODS
 
 __all__ = [
     "AblationSettings", "CONFIG_MARK", "Job", "JOB_KINDS", "LEARNED", "VARIANTS", "base_method",
-    "build_grid", "config_row", "hyperparams_file_of",
+    "build_grid", "config_row", "hyperparams_file_of", "train_method",
 ]
 
 
@@ -91,6 +91,8 @@ class AblationSettings:
     ``n_drones`` and ``server_scaling``); recorded in each job's settings"""
     configs: dict[str, str] = field(default_factory=dict)
     """row name of a configuration (``<method>+<name>``) -> its YAML, which replaces the method's own for that row"""
+    custom_methods: dict[str, str] = field(default_factory=dict)
+    """row name of a learned method of the user's own -> its ``package.module:factory`` (:mod:`fv_sb3.marl.method_spec`)"""
     portable_math: bool = False
     """the portable math mode (fv_sb3.machine): the same bytes on every x86-64 CPU with AVX2, at a cost in speed
     (docs/results.md#reproducing-on-another-machine); FV_PORTABLE_MATH=1 does the same; recorded in the settings
@@ -148,6 +150,12 @@ def config_row(path: str | Path) -> str:
     return f"{method}{CONFIG_MARK}{Path(path).stem}"
 
 
+def train_method(method: str, st: AblationSettings) -> str:
+    """What a learned row trains (``TrainConfig.method``): the method of a built-in or configuration row, the
+    ``package.module:factory`` of a method of the user's own."""
+    return st.custom_methods.get(method) or base_method(method)
+
+
 def hyperparams_file_of(method: str, st: AblationSettings) -> str | None:
     """The YAML that replaces ``method``'s own: its configuration file for a configuration row, else
     ``st.hyperparams_file`` (None: ``fv_sb3/marl/hyperparams/<method>.yml``).
@@ -178,6 +186,7 @@ def build_grid(
     seeds: Sequence[int],
     transfer_scenarios: Mapping[str, Sequence[str]] | None = None,
     policies: Mapping[str, str] | None = None,
+    custom: Sequence[str] = (),
 ) -> list[Job]:
     """Every job of the ablation, heuristics first (cheap), then train jobs seed-major, then transfers.
 
@@ -185,8 +194,13 @@ def build_grid(
         heuristics (``HEURISTICS``), mixed
     :param transfer_scenarios: training scenario -> scenarios its trained models are also evaluated on
     :param policies: the user's policies, table name -> ``package.module:Name`` (heuristic-kind jobs)
+    :param custom: the rows of ``methods`` that are learned methods of the user's own (train jobs)
     """
     out = Path(out)
+
+    def learned(m: str) -> bool:
+        return base_method(m) in METHODS or m in custom
+
     jobs: list[Job] = []
     for sc in scenarios:
         for m in methods:
@@ -196,7 +210,7 @@ def build_grid(
             jobs.append(Job("heuristic", name, sc, str(study_dir(out, sc) / "runs" / name), policy=spec))
         for s in seeds:
             for m in methods:
-                if base_method(m) in METHODS:
+                if learned(m):
                     jobs.append(Job("train", m, sc, str(train_folder(out, sc, m, s)), seed=s))
         for ev in (transfer_scenarios or {}).get(sc, ()):
             for m in methods:
@@ -205,7 +219,7 @@ def build_grid(
                     jobs.append(Job("heuristic", m, sc, str(folder), eval_scenario=ev))
         for s in seeds:
             for m in methods:
-                if base_method(m) not in METHODS:
+                if not learned(m):
                     continue
                 for ev in (transfer_scenarios or {}).get(sc, ()):
                     folder = study_dir(out, sc) / "generalization" / f"{m}_s{s}__{ev}"

@@ -15,7 +15,7 @@ from typing import Any
 from fv_sb3.study.jobs import CONFIG_MARK, JOB_KINDS, RESULT, Job, study_dir
 
 __all__ = [
-    "CorruptResult", "is_finished", "load_results", "read_result", "recorded_configs",
+    "CorruptResult", "is_finished", "load_results", "read_result", "recorded_configs", "recorded_methods",
 ]
 
 logger = logging.getLogger(__name__)
@@ -119,6 +119,21 @@ def recorded_configs(out: str | Path, scenario: str) -> dict[str, str]:
         file = (data.get("settings") or {}).get("hyperparams_file")
         if file:
             found.setdefault(str(data["job"]["method"]), str(file))
+    return found
+
+
+def recorded_methods(out: str | Path, scenario: str) -> dict[str, str]:
+    """Row of a learned method of the user's own -> the ``package.module:factory`` its recorded results were
+    trained with (what ``--report-only`` reuses)."""
+    found: dict[str, str] = {}
+    for folder in _result_folders(Path(out), scenario, None):
+        try:
+            data = read_result(folder)
+        except CorruptResult:
+            continue
+        spec = ((data or {}).get("settings") or {}).get("method_spec")
+        if spec:
+            found.setdefault(str(data["job"]["method"]), str(spec))  # type: ignore[index]
     return found
 
 

@@ -8,14 +8,19 @@ The lock of the process that owns the folder while it trains is :func:`fv_sb3.tr
 
 from __future__ import annotations
 
+import json
 import shutil
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
+
+import yaml
 
 from fv_sb3.training.callbacks import BEST_MODEL, BEST_MODEL_JSON
 from fv_sb3.training.checkpoints import CHECKPOINTS
 from fv_sb3.training.run_folder import COMMAND, CONFIG, EVAL_CSV, FINAL_MODEL, PROGRESS, RESULT, VERSIONS, prepare_run_dir
 
-__all__ = ["RUN_FILES", "check_new_run", "clear_run_dir", "run_files"]
+__all__ = ["RUN_FILES", "check_new_run", "clear_run_dir", "run_env_problem", "run_files"]
 
 RUN_FILES = (CONFIG, COMMAND, VERSIONS, PROGRESS, EVAL_CSV, RESULT, FINAL_MODEL, BEST_MODEL, BEST_MODEL_JSON, CHECKPOINTS)
 """What makes a folder hold a run (with TensorBoard's ``events.out.tfevents.*``): a new run is refused there."""
@@ -54,3 +59,20 @@ def check_new_run(run_dir: str | Path) -> Path:
         raise ValueError(f"run_dir={str(path)!r} already holds a run ({shown}): continue it with --resume "
                          "(resume()), clear it with --overwrite (overwrite=True), or choose another run_dir")
     return path
+
+
+def run_env_problem(run_dir: str | Path, scenario: str, env_overrides: Mapping[str, Any]) -> str | None:
+    """Why the run in ``run_dir`` cannot stand for a run on ``scenario`` with ``env_overrides`` (its ``config.yml``
+    records another preset or other env options), in one line; None when it can, or when ``run_dir`` holds no run."""
+    path = Path(run_dir) / CONFIG
+    try:
+        train = (yaml.safe_load(path.read_text(encoding="utf-8")) or {})["train"]
+        recorded = (train["scenario"], dict(train.get("env_overrides") or {}))
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        return None
+    asked = (scenario, dict(env_overrides))
+    if json.dumps(recorded, sort_keys=True, default=str) == json.dumps(asked, sort_keys=True, default=str):
+        return None
+    return (f"{run_dir} holds a run of scenario {recorded[0]} with env options {recorded[1]} (recorded), not {asked[0]} with "
+            f"{asked[1]} (asked): use another --out, the same --scenario / --env-config / --set, or delete that run")
+

@@ -38,6 +38,7 @@ from fv_sb3.tuning.space import (
 from fv_sb3.tuning.storage import (
     STORAGE_ALLOWED,
     StorageError,
+    check_study_env,
     create_study,
     default_storage,
     make_storage,
@@ -62,7 +63,7 @@ from fv_sb3.tuning.study import (
 __all__ = [
     "DEFAULT_PARAMS", "MULTI_OBJECTIVE", "OBJECTIVES", "PRUNERS", "REWARD_SPACE", "SAMPLERS", "STORAGE_ALLOWED",
     "STUDY_VERSION", "TRIAL_SEED_BASE", "DefaultRewardEvalCallback", "Objective", "ObjectiveFactory", "StopAtTotal",
-    "StorageError", "StudySpec", "TuneSettings", "count_finished", "create_study", "default_storage",
+    "StorageError", "StudySpec", "TuneSettings", "check_study_env", "count_finished", "create_study", "default_storage",
     "default_study_name", "default_trial_params", "defaults_trials", "fail_lost_trials", "make_pruner", "make_sampler", "make_storage",
     "record_invocation", "run_study", "sample_ppo_params", "sample_reward_params", "setup_process", "shown_url",
     "storage_problem", "trial_yaml", "worker_main", "write_outputs",

@@ -29,6 +29,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from fv_sb3.env import make_config
 from fv_sb3.env.layout import TUNING_SEED_BASE
 from fv_sb3.marl.hyperparams import load_hyperparams
+from fv_sb3.marl.saved_models import evaluation_overrides
 from fv_sb3.training.locks import folder_lock
 from fv_sb3.training.session import TrainConfig, evaluate_model, train
 from fv_sb3.tuning.settings import TRIAL_SEED_BASE, TuneSettings
@@ -70,12 +71,13 @@ class Objective:
     :param settings: what a trial does
     :param train_fn: :func:`fv_sb3.training.session.train` (replaceable in tests)
     :param evaluate_fn: :func:`fv_sb3.training.session.evaluate_model` (replaceable in tests); always called with
-        ``env_overrides={}`` and ``seed=TUNING_SEED_BASE``
+        ``seed=TUNING_SEED_BASE`` and the scenario's own env options, never a reward coefficient (``env_overrides={}`` on a
+        preset)
     """
 
     def __init__(self, settings: TuneSettings, train_fn: Callable | None = None, evaluate_fn: Callable | None = None):
         self.s = settings
-        self.n_agents = make_config(settings.scenario).n_drones
+        self.n_agents = make_config(settings.scenario, **settings.env_overrides).n_drones
         self.n_envs = settings.n_envs or load_hyperparams(settings.method, settings.scenario).n_envs
         self.train_fn = train_fn or train
         self.evaluate_fn = evaluate_fn or evaluate_model
@@ -85,7 +87,8 @@ class Objective:
         return [float(res[k]) for k in self.s.metric_keys]
 
     def _evaluate(self, model) -> dict[str, Any]:
-        return self.evaluate_fn(model, self.s.scenario, self.s.eval_episodes, seed=TUNING_SEED_BASE, env_overrides={})
+        return self.evaluate_fn(model, self.s.scenario, self.s.eval_episodes, seed=TUNING_SEED_BASE,
+                                env_overrides=evaluation_overrides(self.s.env_overrides))
 
     def __call__(self, trial: optuna.Trial) -> float | tuple[float, ...]:
         folder = Path(self.s.out) / "trials" / f"trial_{trial.number:04d}"
@@ -131,7 +134,8 @@ class Objective:
 
             cfg = TrainConfig(
                 method=self.s.method, scenario=self.s.scenario, env_steps=self.s.env_steps, seed=TRIAL_SEED_BASE + k,
-                run_dir=str(run_dir), n_envs=self.s.n_envs, env_overrides=dict(reward), hyperparams=dict(ppo),
+                run_dir=str(run_dir), n_envs=self.s.n_envs, env_overrides={**self.s.env_overrides, **reward},
+                hyperparams=dict(ppo),
                 eval_freq=0, final_eval=False, checkpoint_freq=0, progress_bar=False, tensorboard=self.s.tensorboard,
                 torch_threads=1,
             )

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 __all__ = [
     "MULTI_OBJECTIVE", "OBJECTIVES", "STUDY_VERSION", "TRIAL_SEED_BASE", "TuneSettings", "default_study_name",
@@ -41,7 +42,10 @@ class TuneSettings:
     method: str = "mappo"
     """training method: mappo | ippo | cppo | mappo_masked | mappo_lstm"""
     scenario: str = "network_aware"
-    """env preset (fv_sb3.env.list_presets()); its default reward scores the trials"""
+    """env preset (fv_sb3.env.list_presets()), or a scenario file NAME.yml (docs/extend.md); its default reward scores the trials"""
+    env_overrides: dict[str, Any] = field(default_factory=dict)
+    """env options of every trial on top of the preset (a scenario file's, --env-config's, --set's); recorded in the study,
+    whose default name then carries the scenario's name (a study of other overrides is refused)"""
     env_steps: int = 30_000
     """simulator steps per training run (the full budget is 200000)"""
     seeds_per_trial: int = 2

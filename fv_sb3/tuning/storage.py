@@ -11,10 +11,11 @@ with a 60 s lock timeout and a heartbeat, so that a trial whose process died is 
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,8 @@ import sqlalchemy.exc
 from sqlalchemy.engine import make_url
 
 __all__ = [
-    "CLUSTER_STORAGE_ALLOWED", "STORAGE_ALLOWED", "cluster_storage_problem", "StorageError", "create_study",
+    "CLUSTER_STORAGE_ALLOWED", "STORAGE_ALLOWED", "STUDY_ENV", "check_study_env", "cluster_storage_problem", "StorageError",
+    "create_study",
     "default_storage", "make_storage", "normalize_url", "shown_url", "storage_problem",
 ]
 
@@ -190,3 +192,24 @@ def create_study(storage_url: str, study_name: str, directions: Sequence[str], s
             f"not {list(directions)}: use another --study-name or the same --objective / --multi-objective"
         )
     return study
+
+
+STUDY_ENV = "env_overrides"
+"""The study's user attribute holding the env options of its trials (a scenario of your own's overrides)."""
+
+
+def check_study_env(study: optuna.Study, env_overrides: Mapping[str, Any]) -> None:
+    """Record the env options of a new study's trials, or refuse a study made with others (a study without the
+    record was made on a preset's own env).
+
+    :raise ValueError: naming the study, both sets of options and what to do
+    """
+    recorded = study.user_attrs.get(STUDY_ENV)
+    if recorded is None and not study.get_trials(deepcopy=False):
+        study.set_user_attr(STUDY_ENV, dict(env_overrides))
+        return
+    recorded = dict(recorded or {})
+    if json.dumps(recorded, sort_keys=True, default=str) != json.dumps(dict(env_overrides), sort_keys=True, default=str):
+        raise ValueError(f"study {study.study_name!r} holds trials of the env options {recorded} (recorded), not "
+                         f"{dict(env_overrides)} (asked): use another --study-name, or the same --scenario / --env-config / --set")
+
