@@ -5,6 +5,8 @@
     python experiments/ablation.py --scenario paper_network_aware
     python experiments/ablation.py --quick --out /tmp/abl         # smoke test, well under a minute
     python experiments/ablation.py --policy my_policies:EdgeFirst # a policy of your own as a row of Table III
+    PYTHONPATH=. python experiments/ablation.py --scenario examples/busy_edge.yml --methods default,examples.methods:a2c
+                                                                  # a scenario and a learned method of your own (docs/extend.md)
     python experiments/ablation.py --report-only --out reports    # rebuild the record's tables and figures, no training
     python experiments/ablation.py --out reports                  # (re)write the committed record itself
     python experiments/ablation.py --launcher ray --ray-address 10.0.0.1:6379   # on a Ray cluster (docs/cluster.md)

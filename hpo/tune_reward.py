@@ -231,7 +231,6 @@ def main(argv: Sequence[str] | None = None, objective_factory: tuning.ObjectiveF
     # ---- derived values ----
     pruner = args.pruner or ("none" if args.multi_objective else "median")
     sc = resolve_scenario(args.scenario, args.env_config, args.set)  # checked by validate()
-    args.scenario, args.env_overrides = sc.preset, dict(sc.overrides)
     study_name, out = study_and_out(args, sc.name)
 
     def make_out() -> None:
@@ -243,8 +242,8 @@ def main(argv: Sequence[str] | None = None, objective_factory: tuning.ObjectiveF
     if args.storage is None:  # the study's SQLite file goes into --out
         make_out()
     storage = args.storage or tuning.default_storage(out)
-    settings = settings_from(TuneSettings, args, out=str(out), tune_reward=args.tune in ("both", "reward"),
-                             tune_ppo=args.tune in ("both", "ppo"), tensorboard=not args.no_tensorboard)
+    settings = settings_from(TuneSettings, args, out=str(out), scenario=sc.preset, env_overrides=dict(sc.overrides),
+                             tune_reward=args.tune != "ppo", tune_ppo=args.tune != "reward", tensorboard=not args.no_tensorboard)
     spec = tuning.StudySpec(storage=storage, study_name=study_name, settings=settings, sampler=args.sampler,
                             pruner=pruner, n_startup_trials=args.n_startup_trials, seed=args.seed,
                             n_trials_total=args.trials, timeout=args.timeout,

@@ -22,16 +22,19 @@ PAGE = ROOT / "docs" / "extend.md"
 TINY: dict[str, dict[str, str | None]] = {
     "experiments/ablation.py": {"--seeds": "0", "--env-steps": "64", "--episodes": "1", "--heuristic-episodes": "2",
                                 "--eval-freq": "0", "--checkpoint-freq": "0", "--bootstrap-reps": "20",
-                                "--generalization": "none", "--jobs": "0", "--no-figures": None, "--no-progress": None},
+                                "--generalization": "none", "--jobs": "0", "--no-figures": None, "--no-progress": None,
+                                "--hyperparams": "tiny_ppo.yml"},
     "experiments/train.py": {"--env-steps": "64", "--n-envs": "2", "--eval-freq": "32", "--eval-episodes": "1",
-                             "--checkpoint-freq": "32", "--no-progress-bar": None},
+                             "--checkpoint-freq": "32", "--hp": "n_steps=32", "--no-progress-bar": None},
     "--resume": {"--env-steps": "128", "--no-progress-bar": None},
     "experiments/evaluate.py": {"--episodes": "2"},
     "hpo/tune_reward.py": {"--trials": "1", "--env-steps": "64", "--n-evaluations": "1", "--eval-episodes": "1",
                            "--seeds-per-trial": "1", "--n-envs": "2", "--no-tensorboard": None},
     "hpo/compare_tuned.py": {"--env-steps": "64", "--episodes": "1"},
 }
-"""Per script, the options that shrink a documented command to seconds (a value replaces the page's, a flag is added)."""
+"""Per script, the options that shrink a documented command to seconds (a value replaces the page's, a flag is added);
+``tiny_ppo.yml``: the built-in methods' rollouts made short (a method of your own reads its own YAML)."""
+TINY_PPO = "default:\n  n_envs: 2\n  n_steps: 32\n  batch_size: 64\n  actor_net: [32]\n  critic_net: [32]\n"
 
 
 def page_commands() -> list[str]:
@@ -82,6 +85,7 @@ def commands_with(*words: str) -> list[str]:
 def clone(tmp_path, monkeypatch):
     """A folder standing for a clone's root: the examples at hand, ``runs/`` written there."""
     (tmp_path / "examples").symlink_to(ROOT / "examples")
+    (tmp_path / "tiny_ppo.yml").write_text(TINY_PPO)
     monkeypatch.chdir(tmp_path)
     monkeypatch.syspath_prepend(str(ROOT))
     return tmp_path
@@ -96,8 +100,10 @@ def test_every_command_of_the_page_is_run_by_a_test_here():
 
 
 def test_the_scenario_file_reads_as_the_page_shows():
+    shown = PAGE.read_text().split("```yaml\n", 1)[1].split("```", 1)[0]
+    assert yaml.safe_load(shown) == yaml.safe_load((ROOT / "examples" / "busy_edge.yml").read_text())
     sc = load_scenario_file(ROOT / "examples" / "busy_edge.yml")
-    assert (sc.name, sc.preset, sc.overrides) == ("busy_edge", "network_aware", {"n_drones": 6, "edge_busy_prob": 0.3})
+    assert (sc.name, sc.preset, sc.overrides) == ("busy_edge", "network_aware", {"n_drones": 3, "edge_busy_prob": 0.3})
     by_set = resolve_scenario("network_aware", sets=["edge_busy_prob=0.3"])
     assert by_set.name == f"network_aware-{overrides_hash({'edge_busy_prob': 0.3})}" == "network_aware-e07ca497"
     assert "network_aware-e07ca497" in PAGE.read_text()
@@ -112,9 +118,9 @@ def test_all_three_in_one_grid_then_a_file_of_other_options_is_refused(clone, ca
         rows = [r["method"] for r in csv.DictReader(f)]
     assert rows == ["mmde", "battery_aware", "mappo", "a2c"]  # the heuristic in the heuristics group, a2c learned
     recorded = yaml.safe_load((root / "scenario.yml").read_text())
-    assert recorded["overrides"] == {"n_drones": 6, "edge_busy_prob": 0.3} and recorded["name"] == "busy_edge"
+    assert recorded["overrides"] == {"n_drones": 3, "edge_busy_prob": 0.3} and recorded["name"] == "busy_edge"
     a2c = json.loads((root / "network_aware" / "runs" / "a2c_s0" / "result.json").read_text())
-    assert a2c["settings"]["env_overrides"] == {"n_drones": 6, "edge_busy_prob": 0.3}
+    assert a2c["settings"]["env_overrides"] == {"n_drones": 3, "edge_busy_prob": 0.3}
     assert a2c["settings"]["method_spec"] == "examples.methods:a2c" and a2c["settings"]["hyperparams"]["n_steps"] == 16
     heuristic = json.loads((root / "network_aware" / "runs" / "battery_aware" / "result.json").read_text())
     assert heuristic["kpis"]["episodes"] == 2 and heuristic["kpis"]["seed"] == 42  # the heuristics' protocol
@@ -172,7 +178,7 @@ def test_training_on_a_scenario_file_records_its_options(clone):
     (command,) = commands_with("train.py", "--scenario examples/busy_edge.yml")
     assert run(command) == 0
     cfg = yaml.safe_load((clone / "runs" / "extend" / "mappo_busy_edge" / "config.yml").read_text())["train"]
-    assert cfg["scenario"] == "network_aware" and cfg["env_overrides"] == {"n_drones": 6, "edge_busy_prob": 0.3}
+    assert cfg["scenario"] == "network_aware" and cfg["env_overrides"] == {"n_drones": 3, "edge_busy_prob": 0.3}
 
 
 def test_tuning_and_the_comparison_on_a_scenario_file_then_other_options_are_refused(clone, capsys):
@@ -183,9 +189,9 @@ def test_tuning_and_the_comparison_on_a_scenario_file_then_other_options_are_ref
     assert (out / "best.yaml").is_file() and "edge_busy_prob" in (out / "summary.md").read_text()
     assert run(compare) == 0
     info = json.loads((out / "comparison.json").read_text())["info"]
-    assert info["scenario"]["name"] == "busy_edge" and info["scenario"]["overrides"]["n_drones"] == 6
+    assert info["scenario"]["name"] == "busy_edge" and info["scenario"]["overrides"]["n_drones"] == 3
     cfg = yaml.safe_load((out / "final" / "default" / "seed_0" / "config.yml").read_text())["train"]
-    assert cfg["env_overrides"] == {"n_drones": 6, "edge_busy_prob": 0.3}
+    assert cfg["env_overrides"] == {"n_drones": 3, "edge_busy_prob": 0.3}
     for command, message in ((compare, "holds a run of scenario network_aware with env options"),
                              (tune + " --study-name mappo_busy_edge_reward_v3_quick", "holds trials of the env options")):
         capsys.readouterr()
@@ -231,7 +237,7 @@ def test_a_bad_scenario_file_stops_every_script_before_any_work(script, text, me
     (["--methods", "mmde,examples.heuristics:BatteryAware,examples.heuristics:BatteryAware"], None),
     (["--set", "edge_busy_prob=2"], "--set: invalid option edge_busy_prob=2.0: allowed a probability in [0, 1]"),
     (["--set", "edge_busy_prb=2"], "unknown option 'edge_busy_prb'"),
-    (["--scenario", "examples/busy_edge.yml", "--fleet-sizes", "4,8"], "scenario 'busy_edge' sets n_drones=6"),
+    (["--scenario", "examples/busy_edge.yml", "--fleet-sizes", "4,8"], "scenario 'busy_edge' sets n_drones=3"),
 ])
 def test_bad_methods_and_overrides_are_refused_by_the_grid(argv, message, clone, capsys):
     main = _main("experiments/ablation.py")

@@ -23,6 +23,7 @@ is allowed.
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
 import re
@@ -124,7 +125,7 @@ def resolve_scenario(scenario: str, env_config: str | None = None, sets: Sequenc
             raise ConfigError(f"--scenario: {exc} (or a scenario file NAME.yml)") from None
     where = f"--env-config {env_config!r} / --set" if env_config else "--set"
     try:
-        given = env_overrides_from_args(_Namespace(env_config, list(sets)))
+        given = env_overrides_from_args(argparse.Namespace(env_config=env_config, set=list(sets)))
     except ConfigError as exc:
         raise ConfigError(str(exc) if str(exc).startswith(("env config file", "invalid --set")) else f"{where}: {exc}") from None
     given.update(extra or {})
@@ -140,9 +141,3 @@ def scenario_from_args(ns: Any) -> Scenario:
     where the script has them, the ``--env.OPTION`` flags."""
     flags = {k[5:]: v for k, v in vars(ns).items() if k.startswith("env__") and v is not None}
     return resolve_scenario(ns.scenario, getattr(ns, "env_config", None), getattr(ns, "set", None) or [], flags)
-
-
-@dataclass
-class _Namespace:
-    env_config: str | None
-    set: list[str]

@@ -154,9 +154,8 @@ class ModelEnv:
 
 def model_env(model: Any) -> ModelEnv:
     """The env settings a loaded model carries (see the module docstring)."""
-    method = getattr(model, "fv_method", None)
-    if method not in METHODS and not is_method_spec(method):
-        method = policies_method(model.policy)
+    found = getattr(model, "fv_method", None)
+    method = str(found) if found in METHODS or is_method_spec(found) else policies_method(model.policy)
     n_drones = getattr(model, "fv_n_drones", None)
     if not isinstance(n_drones, int):
         n_drones = n_agents_from_obs_dim(int(model.observation_space.shape[0]))

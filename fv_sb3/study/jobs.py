@@ -75,7 +75,8 @@ class AblationSettings:
     heuristic_seed: int = HEURISTIC_SEED_BASE
     """heuristic episode i runs on env seed heuristic_seed + i (reference protocol)"""
     hyperparams_file: str | None = None
-    """a YAML replacing fv_sb3/marl/hyperparams/<method>.yml for every learned method (e.g. hpo/tune_reward.py's best.yaml)"""
+    """a YAML replacing fv_sb3/marl/hyperparams/<method>.yml for every built-in learned method (e.g. hpo/tune_reward.py's best.yaml;
+    a method of your own reads its own)"""
     eval_freq: int = 20_000
     """simulator steps between held-out evaluations during training (the learning curves of Fig. 4)"""
     eval_episodes_during_training: int = 10
@@ -157,11 +158,13 @@ def train_method(method: str, st: AblationSettings) -> str:
 
 
 def hyperparams_file_of(method: str, st: AblationSettings) -> str | None:
-    """The YAML that replaces ``method``'s own: its configuration file for a configuration row, else
-    ``st.hyperparams_file`` (None: ``fv_sb3/marl/hyperparams/<method>.yml``).
+    """The YAML that replaces ``method``'s own: its configuration file for a configuration row, None for a method of
+    the user's own, else ``st.hyperparams_file`` (None: ``fv_sb3/marl/hyperparams/<method>.yml``).
 
     :raises ValueError: a configuration row whose file is not in ``st.configs``
     """
+    if method in st.custom_methods:  # a method of the user's own reads its own YAML (fv_sb3.marl.method_spec)
+        return None
     if CONFIG_MARK not in method:
         return st.hyperparams_file
     if method not in st.configs:

@@ -129,7 +129,8 @@ class TrainConfig:
     """One training run. ``None`` fields take the method's YAML value."""
 
     method: str = "mappo"
-    """mappo | ippo (the paper's Single-Agent PPO) | cppo (Centralized PPO, upper bound) | mappo_masked | mappo_lstm"""
+    """mappo | ippo (the paper's Single-Agent PPO) | cppo (Centralized PPO, upper bound) | mappo_masked | mappo_lstm, or a
+    method of your own package.module:factory (docs/extend.md)"""
     scenario: str = "network_aware"
     """env preset (fv_sb3.env.list_presets()); the scripts also take a scenario file NAME.yml (a preset plus overrides,
     docs/extend.md), run as its preset with the file's options in env_overrides"""
