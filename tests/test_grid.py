@@ -67,7 +67,7 @@ def test_results_record_their_settings_and_the_users_policy_is_a_row(grid_out):
     mine = json.loads((root / "runs" / "edge_when_connected" / "result.json").read_text())
     assert mine["settings"]["policy"] == POLICY and mine["settings"]["episodes"] == 5
     table = _rows(root / "table3.csv")
-    assert list(table) == ["onboard", "mappo", "edge_when_connected"]
+    assert list(table) == ["onboard", "edge_when_connected", "mappo"]  # a policy of your own: a heuristic row
     assert float(table["edge_when_connected"]["decision_actions.edge"]) > 0
     with (root / "stats.csv").open() as f:
         assert {r["method"] for r in csv.DictReader(f)} == {"onboard", "mappo", "edge_when_connected"}
@@ -99,7 +99,7 @@ def test_report_only_reports_only_the_seeds_asked_for(grid_out, tmp_path):
     p = _run("--report-only", "--quick", "--seeds", "0", "--out", str(out), "--compare-to", str(grid_out), *OPTS)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
     table = _rows(out / "network_aware" / "table3.csv")
-    assert list(table) == ["onboard", "mappo", "edge_when_connected"]  # the recorded methods and policy
+    assert list(table) == ["onboard", "edge_when_connected", "mappo"]  # the recorded methods and policy
     assert (table["mappo"]["seeds"], table["mappo"]["episodes"]) == ("1", "3")
     gen = [r for r in _rows(out / "network_aware" / "generalization.csv", "eval_scenario").values()]
     assert all(r["seeds"] == "1" for r in gen if r["method"] == "mappo")
