@@ -264,3 +264,13 @@ def test_a_bad_method_spec_stops_training_before_any_work(method, message, clone
     err = capsys.readouterr().err
     assert exc.value.code == 2 and message in err, err
     assert not (clone / "o" / "config.yml").exists()
+
+
+def test_the_pages_error_message_is_the_one_printed(tmp_path, monkeypatch, capsys):
+    shown = PAGE.read_text().split("```text\n", 1)[1].split("\n```", 1)[0]
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "my_scenario.yml").write_text("name: my_scenario\npreset: network_aware\nrepairs:\n  edge_busy_prob: 3\n")
+    with pytest.raises(SystemExit):
+        _main("experiments/ablation.py")(["--scenario", "my_scenario.yml", "--out", "o"])
+    line = capsys.readouterr().err.splitlines()[1]  # in-process the program is pytest's, not ablation.py
+    assert line.split(": error: ", 1)[1] == shown.split(": error: ", 1)[1] and shown.startswith("ablation.py: error: ")
