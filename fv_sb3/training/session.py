@@ -237,7 +237,8 @@ def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
     if cfg.reward_mode is None:
         cfg.reward_mode = hp.reward_mode
     if cfg.run_dir is None:
-        cfg.run_dir = f"runs/{cfg.method}_{cfg.scenario}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+        name = cfg.method.rsplit(":", 1)[-1]  # a method of your own by its factory's name
+        cfg.run_dir = f"runs/{name}_{cfg.scenario}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
     return cfg, hp
 
 
