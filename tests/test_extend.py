@@ -4,6 +4,7 @@ each leaves behind, and the refusals of bad files, bad specs and folders of othe
 from __future__ import annotations
 
 import csv
+import dataclasses
 import importlib.util
 import json
 import shlex
@@ -16,6 +17,8 @@ import yaml
 
 from fv_sb3.env.scenario_file import load_scenario_file, overrides_hash, resolve_scenario
 from fv_sb3.marl.saved_models import load_model
+from fv_sb3.study.grid import plan_grid, run_grid, run_job
+from fv_sb3.study.jobs import AblationSettings, build_grid
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "extend.md"
@@ -274,3 +277,19 @@ def test_the_pages_error_message_is_the_one_printed(tmp_path, monkeypatch, capsy
         _main("experiments/ablation.py")(["--scenario", "my_scenario.yml", "--out", "o"])
     line = capsys.readouterr().err.splitlines()[1]  # in-process the program is pytest's, not ablation.py
     assert line.split(": error: ", 1)[1] == shown.split(": error: ", 1)[1] and shown.startswith("ablation.py: error: ")
+
+
+def test_an_unfinished_job_of_a_method_of_your_own_continues_only_with_its_env_options(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT))
+    st = AblationSettings(env_steps=32, episodes=1, eval_freq=0, checkpoint_freq=0, n_envs=2,
+                          custom_methods={"a2c": "examples.methods:a2c"}, env_overrides={"edge_busy_prob": 0.3})
+    jobs = build_grid(tmp_path, ["network_aware"], ["a2c"], [0], custom=["a2c"])
+    assert [j.kind for j in jobs] == ["train"]
+    assert run_job(jobs[0], st)["status"] == "finished"
+    (Path(jobs[0].folder) / "result.json").unlink()  # stopped after training, before its result
+    plan = plan_grid(jobs, st)
+    assert not plan.mismatched and [j.key for j in plan.todo] == [jobs[0].key]
+    other = plan_grid(jobs, dataclasses.replace(st, env_overrides={"edge_busy_prob": 0.5}))
+    assert other.mismatched[jobs[0].key] == [("env_overrides.edge_busy_prob", 0.3, 0.5)]
+    rep = run_grid(jobs, st, n_jobs=0, progress=False, plan=plan)
+    assert rep.finished == [jobs[0].key] and (Path(jobs[0].folder) / "result.json").is_file()
