@@ -147,11 +147,9 @@ def test_set_makes_a_study_named_by_its_overrides(clone):
     assert not (clone / "runs" / "extend" / "network_aware").exists()
 
 
-@pytest.mark.parametrize("command", commands_with("examples.heuristics") + commands_with("--scenario examples/busy_edge.yml",
-                                                                                    "evaluate.py"))
+@pytest.mark.parametrize("command", [c for c in commands_with("examples.heuristics") if "--scenario" not in c]
+                         + commands_with("--scenario examples/busy_edge.yml", "evaluate.py"))
 def test_heuristic_and_scenario_evaluations_run(command, clone):
-    if "ablation.py" in command and "--scenario" in command:
-        pytest.skip("the grid of all three: its own test")
     assert run(command) == 0
 
 
@@ -215,12 +213,13 @@ BAD_FILES = [
 ]
 
 
-@pytest.mark.parametrize(("text", "message"), BAD_FILES)
-@pytest.mark.parametrize("script", ["experiments/ablation.py", "experiments/train.py", "experiments/evaluate.py",
-                                    "hpo/tune_reward.py", "hpo/compare_tuned.py"])
+SCRIPTS = ["experiments/ablation.py", "experiments/train.py", "experiments/evaluate.py", "hpo/tune_reward.py",
+           "hpo/compare_tuned.py"]
+
+
+@pytest.mark.parametrize(("script", "text", "message"),
+                         [(SCRIPTS[0], t, m) for t, m in BAD_FILES] + [(s, *BAD_FILES[5]) for s in SCRIPTS[1:]])
 def test_a_bad_scenario_file_stops_every_script_before_any_work(script, text, message, tmp_path, monkeypatch, capsys):
-    if script != "experiments/ablation.py" and text != BAD_FILES[5][0]:
-        pytest.skip("each file on the grid; one on the other scripts")
     monkeypatch.chdir(tmp_path)
     (tmp_path / "s.yml").write_text(text)
     (tmp_path / "best.yaml").write_text("method: mappo\ndefault: {}\n")
