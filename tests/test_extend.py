@@ -102,7 +102,7 @@ def test_every_command_of_the_page_is_run_by_a_test_here():
         assert tiny_argv(c)[0] in TINY
 
 
-def test_the_scenario_file_reads_as_the_page_shows():
+def test_the_scenario_file_reads_as_the_page_shows(tmp_path):
     shown = PAGE.read_text().split("```yaml\n", 1)[1].split("```", 1)[0]
     assert yaml.safe_load(shown) == yaml.safe_load((ROOT / "examples" / "busy_edge.yml").read_text())
     sc = load_scenario_file(ROOT / "examples" / "busy_edge.yml")
@@ -111,6 +111,9 @@ def test_the_scenario_file_reads_as_the_page_shows():
     assert by_set.name == f"network_aware-{overrides_hash({'edge_busy_prob': 0.3})}" == "network_aware-e07ca497"
     assert "network_aware-e07ca497" in PAGE.read_text()
     assert resolve_scenario("network_aware", sets=["edge_busy_prob=.30"]) == by_set  # coerced: one name per env
+    assert not resolve_scenario("network_aware").custom
+    (tmp_path / "same.yml").write_text("name: baseline\npreset: network_aware\n")  # no option changed: still a study of its own
+    assert resolve_scenario(str(tmp_path / "same.yml")).custom and load_scenario_file(tmp_path / "same.yml").overrides == {}
 
 
 def test_all_three_in_one_grid_then_a_file_of_other_options_is_refused(clone, capsys):

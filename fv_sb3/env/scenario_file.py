@@ -52,14 +52,14 @@ class Scenario:
     overrides: dict[str, Any] = field(default_factory=dict)
     """env options changed from the preset, coerced to their types"""
     name: str = ""
-    """the study folder's name: the preset's own without overrides, the file's ``name``, or ``<preset>-<hash>``"""
+    """the study folder's name: the file's ``name``, ``<preset>-<hash>`` for overrides alone, else the preset's own"""
     file: str | None = None
     """the scenario file it was read from, if any"""
 
     @property
     def custom(self) -> bool:
-        """True when the env differs from the preset's (overrides given)."""
-        return bool(self.overrides)
+        """True for a scenario of your own: read from a file, or with overrides (its study has a folder of its own)."""
+        return bool(self.overrides) or self.file is not None
 
 
 def is_scenario_file(text: str) -> bool:
