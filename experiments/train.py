@@ -43,6 +43,8 @@ from fv_sb3.cli import (
 from fv_sb3.env.config import ConfigError, add_env_args
 from fv_sb3.env.scenario_file import scenario_from_args
 from fv_sb3.lifecycle import ignore_interrupts
+from fv_sb3.marl.method_spec import method_target
+from fv_sb3.marl.saved_models import METHODS
 from fv_sb3.runtime import configure_process
 from fv_sb3.training.checkpoints import CheckpointWarning
 from fv_sb3.training.locks import FolderInUse
@@ -135,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--extend goes with --resume (it trains a finished run further)")
 
     # ---- every option validated before any work starts ----
+    if args.method not in METHODS:  # an installed method's name (entry point fv_sb3.methods) stands for its factory
+        args.method = method_target(args.method)
     hp_over: dict = {}
     for item in args.hp:
         if "=" not in item:

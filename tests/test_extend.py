@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import importlib.metadata
 import importlib.util
 import json
 import shlex
@@ -16,6 +17,7 @@ import torch as th
 import yaml
 
 from fv_sb3.env.scenario_file import load_scenario_file, overrides_hash, resolve_scenario
+from fv_sb3.marl.method_spec import ENTRY_POINTS
 from fv_sb3.marl.saved_models import load_model
 from fv_sb3.study.grid import plan_grid, run_grid, run_job
 from fv_sb3.study.jobs import AblationSettings, build_grid
@@ -295,3 +297,21 @@ def test_an_unfinished_job_of_a_method_of_your_own_continues_only_with_its_env_o
     assert other.mismatched[jobs[0].key] == [("env_overrides.edge_busy_prob", 0.3, 0.5)]
     rep = run_grid(jobs, st, n_jobs=0, progress=False, plan=plan)
     assert rep.finished == [jobs[0].key] and (Path(jobs[0].folder) / "result.json").is_file()
+
+
+def test_an_installed_method_is_named_by_its_entry_point(clone, monkeypatch, capsys):
+    original = importlib.metadata.entry_points
+
+    def entry_points(**kw):
+        if kw.get("group") == ENTRY_POINTS:
+            return [importlib.metadata.EntryPoint("a2c_installed", "examples.methods:a2c", ENTRY_POINTS)]
+        return original(**kw)
+
+    monkeypatch.setattr(importlib.metadata, "entry_points", entry_points)
+    argv = ["--method", "a2c_installed", "--env-steps", "32", "--n-envs", "2", "--eval-freq", "0", "--run-dir", "r",
+            "--no-progress-bar"]
+    assert _main("experiments/train.py")(argv) == 0
+    assert yaml.safe_load((clone / "r" / "config.yml").read_text())["train"]["method"] == "examples.methods:a2c"
+    with pytest.raises(SystemExit):  # planned and checked: the row a2c; an empty folder has nothing to report
+        _main("experiments/ablation.py")(["--methods", "mmde,a2c_installed", "--report-only", "--out", "o"])
+    assert "holds no results" in capsys.readouterr().err

@@ -42,7 +42,13 @@ from fv_sb3.env.scenario_file import Scenario, is_scenario_file, resolve_scenari
 from fv_sb3.evaluation.heuristics import HEURISTICS
 from fv_sb3.evaluation.policy_spec import PolicySpecError, load_policy_spec
 from fv_sb3.io import atomic_write_text
-from fv_sb3.marl.method_spec import MethodSpecError, is_method_factory, is_method_spec, load_method_spec
+from fv_sb3.marl.method_spec import (
+    MethodSpecError,
+    is_method_factory,
+    is_method_spec,
+    load_method_spec,
+    registered_methods,
+)
 from fv_sb3.marl.saved_models import METHODS
 from fv_sb3.study.grid import GridPlan, GridReport, mismatch_message, run_grid, training_settings
 from fv_sb3.study.jobs import (
@@ -197,10 +203,12 @@ def parse_methods(spec: str) -> tuple[list[str], dict[str, str]]:
 
 
 def split_specs(spec: str) -> tuple[str, list[str]]:
-    """``--methods`` without its ``package.module:Name`` entries (comma-separated), and those entries."""
+    """``--methods`` without its ``package.module:Name`` entries and installed methods' names (comma-separated), and those
+    entries (a name as its ``package.module:factory``)."""
     items = [s.strip() for s in spec.split(",") if s.strip()]
-    own = [s for s in items if is_method_spec(s)]
-    return ",".join(s for s in items if s not in own), own
+    installed = registered_methods()  # entry points fv_sb3.methods: name -> package.module:factory
+    own = [s for s in items if is_method_spec(s) or (s in installed and s not in METHODS and s not in HEURISTICS)]
+    return ",".join(s for s in items if s not in own), [installed.get(s, s) if not is_method_spec(s) else s for s in own]
 
 
 def load_own_methods(specs: list[str], taken: set[str]) -> tuple[dict[str, str], dict[str, str]]:

@@ -24,6 +24,10 @@ defaults when absent): ``n_envs`` (env copies), ``n_steps`` (the rollout length 
 algorithm: checkpoints and the budget count rollouts of it), ``env_steps`` (the budget) and ``reward_mode``;
 the other keys are the factory's alone.
 
+**Installed methods.** A package may register its methods in the entry-point group ``fv_sb3.methods``
+(:data:`ENTRY_POINTS`; ``a2c = "mypkg.methods:a2c"`` under ``[project.entry-points."fv_sb3.methods"]``); on the
+command lines the entry's name then stands for its spec (:func:`method_target`), which is what runs record.
+
 Errors (:class:`MethodSpecError`, a ``ValueError``) name the option and the spec and say what is wrong.
 """
 
@@ -31,6 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import importlib.metadata
 import inspect
 import re
 from collections.abc import Callable, Mapping
@@ -41,8 +46,12 @@ from typing import Any
 from fv_sb3.inputs import read_yaml
 from fv_sb3.marl.hyperparams import Hyperparams, validate_hyperparams
 
-__all__ = ["SUITE_KEYS", "MethodSpec", "MethodSpecError", "algorithm_name", "is_method_factory", "is_method_spec",
-           "load_algorithm_class", "load_method_spec", "method_hyperparams"]
+__all__ = ["ENTRY_POINTS", "SUITE_KEYS", "MethodSpec", "MethodSpecError", "algorithm_name", "is_method_factory",
+           "is_method_spec", "load_algorithm_class", "load_method_spec", "method_hyperparams", "method_target",
+           "registered_methods"]
+
+ENTRY_POINTS = "fv_sb3.methods"
+"""The entry-point group of installed methods: ``name = "package.module:factory"``."""
 
 SUITE_KEYS = ("n_envs", "n_steps", "env_steps", "reward_mode")
 """The keys of a custom method's YAML the suite reads itself (every key also goes to the factory)."""
@@ -68,6 +77,17 @@ class MethodSpec:
 def is_method_spec(text: Any) -> bool:
     """True when ``text`` has the form ``package.module:factory``."""
     return isinstance(text, str) and bool(_SPEC.match(text))
+
+
+def registered_methods() -> dict[str, str]:
+    """The installed methods (entry-point group :data:`ENTRY_POINTS`): name -> ``package.module:factory``."""
+    return {ep.name: ep.value for ep in importlib.metadata.entry_points(group=ENTRY_POINTS)}
+
+
+def method_target(method: str) -> str:
+    """The ``package.module:factory`` an installed method's name stands for; any other method as it is (a built-in's
+    name is never looked up: call this for names that are not built-in)."""
+    return method if is_method_spec(method) else registered_methods().get(method, method)
 
 
 def is_method_factory(obj: Any) -> bool:
