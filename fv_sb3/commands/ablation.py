@@ -40,6 +40,7 @@ from fv_sb3.env import ConfigError, list_presets, make_config, mixture_members
 from fv_sb3.env.config import SERVER_SCALINGS
 from fv_sb3.env.scenario_file import Scenario, is_scenario_file, resolve_scenario
 from fv_sb3.evaluation.heuristics import HEURISTICS
+from fv_sb3.evaluation.planner import PLANNERS
 from fv_sb3.evaluation.policy_spec import PolicySpecError, load_policy_spec
 from fv_sb3.io import atomic_write_text
 from fv_sb3.marl.method_spec import (
@@ -81,7 +82,8 @@ class Args(AblationSettings):
     the study goes to <out>/<preset>-<hash of the overrides>/<preset>/, or <out>/<name>-<hash>/ on a scenario file)"""
     methods: str = DEFAULT_METHODS
     """comma-separated methods and groups: mappo, ippo, cppo, mappo_masked, mappo_lstm, any heuristic, the groups learned
-    (mappo,ippo,cppo), variants (mappo_masked,mappo_lstm), heuristics (all nine), default (learned + heuristics), all; a
+    (mappo,ippo,cppo), variants (mappo_masked,mappo_lstm), heuristics (all nine), default (learned + heuristics), all; the
+    planning references planner, oracle (group planning; in no other group: docs/results.md#planning-references); a
     configuration file NAME.yml (a hyperparameter YAML with a top-level method: key), trained as its own row <method>+NAME;
     or package.module:Name of your own (docs/extend.md): a policy (called with no arguments) is a heuristic row, a factory
     (env, hyperparams, seed) -> SB3 algorithm a learned row"""
@@ -177,13 +179,13 @@ def parse_methods(spec: str) -> tuple[list[str], dict[str, str]]:
     """Row names from ``--methods`` (groups expanded, order kept, duplicates dropped), and each configuration
     file's row ``<method>+<stem>`` -> the file."""
     groups = {"learned": list(LEARNED), "variants": list(VARIANTS), "heuristics": list(HEURISTICS),
-              "default": [*LEARNED, *HEURISTICS], "all": [*LEARNED, *VARIANTS, *HEURISTICS]}
+              "default": [*LEARNED, *HEURISTICS], "all": [*LEARNED, *VARIANTS, *HEURISTICS], "planning": list(PLANNERS)}
     out: list[str] = []
     configs: dict[str, str] = {}
     for item in (s.strip() for s in spec.split(",") if s.strip()):
         if item in groups:
             out.extend(groups[item])
-        elif item in METHODS or item in HEURISTICS:
+        elif item in METHODS or item in HEURISTICS or item in PLANNERS:
             out.append(item)
         elif item.endswith((".yml", ".yaml")):
             try:
@@ -195,7 +197,7 @@ def parse_methods(spec: str) -> tuple[list[str], dict[str, str]]:
             configs[row] = item
             out.append(row)
         else:
-            raise _bad("methods", item, ", ".join([*METHODS, *HEURISTICS, *groups])
+            raise _bad("methods", item, ", ".join([*METHODS, *HEURISTICS, *PLANNERS, *groups])
                        + ", or a configuration file NAME.yml with a top-level method: (comma-separated)")
     if not out:
         raise _bad("methods", spec, "at least one method")
@@ -207,7 +209,7 @@ def split_specs(spec: str) -> tuple[str, list[str]]:
     entries (a name as its ``package.module:factory``)."""
     items = [s.strip() for s in spec.split(",") if s.strip()]
     installed = registered_methods()  # entry points fv_sb3.methods: name -> package.module:factory
-    own = [s for s in items if is_method_spec(s) or (s in installed and s not in METHODS and s not in HEURISTICS)]
+    own = [s for s in items if is_method_spec(s) or (s in installed and s not in (*METHODS, *HEURISTICS, *PLANNERS))]
     return ",".join(s for s in items if s not in own), [installed.get(s, s) if not is_method_spec(s) else s for s in own]
 
 
@@ -222,7 +224,7 @@ def load_own_methods(specs: list[str], taken: set[str]) -> tuple[dict[str, str],
             name = obj.name if obj is not None else load_policy_spec(spec, "--methods").name
         except (MethodSpecError, PolicySpecError) as exc:
             raise OptionError(str(exc)) from None
-        if name in taken or name in HEURISTICS or name in METHODS or name in learned or name in policies:
+        if name in taken or name in HEURISTICS or name in METHODS or name in PLANNERS or name in learned or name in policies:
             raise OptionError(f"--methods {spec!r}: its name {name!r} is already a row of the table; give it another "
                               "name attribute (or another function name)")
         (learned if obj is not None else policies)[name] = spec
@@ -283,7 +285,7 @@ def load_policies(specs: list[str], option: str = "--policy") -> dict[str, str]:
             name = load_policy_spec(spec, option).name
         except PolicySpecError as exc:
             raise OptionError(str(exc)) from None
-        if name in HEURISTICS or name in METHODS or name in out:
+        if name in HEURISTICS or name in METHODS or name in PLANNERS or name in out:
             raise OptionError(f"--policy {spec!r}: its name {name!r} is already a row of the table "
                               f"({'--policy ' + out[name] if name in out else 'a built-in method'}); give the class "
                               "another name attribute")
