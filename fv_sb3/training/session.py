@@ -70,6 +70,7 @@ from fv_sb3.marl.hyperparams import (
     load_hyperparams,
     validate_hyperparams,
 )
+from fv_sb3.marl.method_spec import MethodSpecError, is_method_spec, method_hyperparams
 from fv_sb3.marl.saved_models import (
     METHODS,
     evaluation_overrides,
@@ -136,8 +137,12 @@ class TrainConfig:
     ``experiments/train.py`` makes its flag from it."""
 
     method: str = option("mappo", "mappo | ippo (the paper's Single-Agent PPO) | cppo (Centralized PPO, upper bound) | "
-                         "mappo_masked | mappo_lstm", choices=METHODS, group=RUN)
-    scenario: str = option("network_aware", f"env preset: {', '.join(list_presets())}", check="str", group=RUN)
+                         "mappo_masked | mappo_lstm, or a method of your own package.module:factory (docs/extend.md)",
+                         check="str", allowed=", ".join(METHODS) + ", or a method of your own package.module:factory "
+                         "(docs/extend.md)", group=RUN)
+    scenario: str = option("network_aware", f"env preset: {', '.join(list_presets())}; the scripts also take a scenario "
+                           "file NAME.yml (a preset plus overrides, docs/extend.md), run as its preset with the file's "
+                           "options in env_overrides", check="str", group=RUN)
     env_steps: int | None = option(None, "simulator steps (all drones act once) summed over env copies (None: the YAML's, "
                                    "200000); SB3 timesteps = env_steps x N drones", check="int>=1", none="YAML default",
                                    group=RUN)
@@ -185,7 +190,7 @@ class TrainConfig:
 def validate_config(cfg: TrainConfig) -> None:
     """Check every option before any work starts; messages name the option, the value and what is allowed."""
     _validate_options(cfg)
-    load_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams)
+    _hyperparams(cfg)
     # raises ConfigError naming scenario / option
     make_config(cfg.scenario, **{**load_env_overrides(cfg.hyperparams_file), **dict(cfg.env_overrides)})
 
@@ -193,6 +198,8 @@ def validate_config(cfg: TrainConfig) -> None:
 def _validate_options(cfg: TrainConfig) -> None:
     """The options' types and ranges as declared (not the files they name), and the held-out seeds below training's."""
     check_declared(cfg)
+    if cfg.method not in METHODS and not is_method_spec(cfg.method):
+        raise ValueError(not_allowed("method", cfg.method, FIELDS["method"].metadata["allowed"]))
     if cfg.eval_seed_base > TRAIN_SEED_START - cfg.eval_episodes:
         raise ValueError(not_allowed("eval_seed_base", cfg.eval_seed_base, FIELDS["eval_seed_base"].metadata["allowed"]))
 
@@ -204,10 +211,10 @@ FIELDS = {f.name: f for f in dataclasses.fields(TrainConfig)}
 def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
     """Validated copy of ``cfg`` with every ``None`` filled from the method's hyperparameters."""
     validate_config(cfg)
-    hp = load_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams)
+    hp, hyperparams = _hyperparams(cfg)
     # the YAML's env_overrides (tuned reward weights) apply to training; explicit ones win
     env_overrides = {**load_env_overrides(cfg.hyperparams_file), **dict(cfg.env_overrides)}
-    cfg = dataclasses.replace(cfg, env_overrides=env_overrides, hyperparams=dict(cfg.hyperparams))
+    cfg = dataclasses.replace(cfg, env_overrides=env_overrides, hyperparams=hyperparams)
     on = [k for k in OBS_OPTIONS if env_overrides.get(k)]
     if on:  # every built-in learner reads the CTDE layout, which has no room for them
         raise ValueError(f"{', '.join(on)}: the observation options need the local observation layout, and {cfg.method} "
@@ -219,8 +226,21 @@ def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
     if cfg.reward_mode is None:
         cfg.reward_mode = hp.reward_mode
     if cfg.run_dir is None:
-        cfg.run_dir = f"runs/{cfg.method}_{cfg.scenario}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+        name = cfg.method.rsplit(":", 1)[-1]  # a method of your own by its factory's name
+        cfg.run_dir = f"runs/{name}_{cfg.scenario}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
     return cfg, hp
+
+
+def _hyperparams(cfg: TrainConfig) -> tuple[Hyperparams, dict[str, Any]]:
+    """The method's hyperparameters, and what ``cfg.hyperparams`` holds once resolved: the overrides for a built-in
+    method; for a method of the user's own, every key of its YAML (what its factory is given,
+    :mod:`fv_sb3.marl.method_spec`)."""
+    if cfg.method in METHODS:
+        return load_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams), dict(cfg.hyperparams)
+    try:
+        return method_hyperparams(cfg.method, cfg.scenario, cfg.hyperparams_file, cfg.hyperparams)
+    except MethodSpecError as exc:
+        raise ValueError(str(exc)) from None
 
 
 # ---- building the model ------------------------------------------------------------------------

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 from fv_sb3.env.layout import TUNING_SEED_BASE
 from fv_sb3.inputs import option
@@ -45,7 +46,10 @@ class TuneSettings:
     method: str = "mappo"
     """training method: mappo | ippo | cppo | mappo_masked | mappo_lstm"""
     scenario: str = "network_aware"
-    """env preset (fv_sb3.env.list_presets()); its default reward scores the trials"""
+    """env preset (fv_sb3.env.list_presets()), or a scenario file NAME.yml (docs/extend.md); its default reward scores the trials"""
+    env_overrides: dict[str, Any] = field(default_factory=dict)
+    """env options of every trial on top of the preset (a scenario file's, --env-config's, --set's); recorded in the study,
+    whose default name then carries the scenario's name (a study of other overrides is refused)"""
     env_steps: int = option(30_000, "simulator steps per training run (the full budget is 200000)", check="int>=1")
     seeds_per_trial: int = option(2, f"training runs per trial (run seeds {TRIAL_SEED_BASE} + k); the trial's value is "
                                   "their mean (at least 2 recommended)", check="int>=1")
