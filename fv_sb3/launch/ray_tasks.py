@@ -83,6 +83,8 @@ def connect(address: str = AUTO, option: str = "--ray-address") -> dict[str, Any
     if worker_env():  # the portable math mode reaches the workers before their torch loads
         kwargs["runtime_env"] = {"env_vars": worker_env()}
     try:
+        if address != AUTO:
+            _check_listening(address)
         ray.init(address=None if address == AUTO else address, **kwargs)
     except Exception as exc:  # noqa: BLE001 - Ray raises ConnectionError, RuntimeError, ValueError, ...
         detail = " ".join(str(exc).split())[:300]
@@ -90,6 +92,24 @@ def connect(address: str = AUTO, option: str = "--ray-address") -> dict[str, Any
                              "auto (RAY_ADDRESS, a cluster started here with `ray start`, or a new local one) or the "
                              "head's HOST:PORT, e.g. 10.0.0.1:6379, of a running cluster") from None
     return {"nodes": len(alive_node_ips()), "cpus": int(ray.cluster_resources().get("CPU", 0))}
+
+
+CONNECT_TIMEOUT_S = 10.0
+"""Seconds to wait for the head's port to accept a TCP connection before Ray is asked to join it."""
+
+
+def _check_listening(address: str) -> None:
+    """Raise ``ConnectionError`` at once when nothing accepts connections at ``address`` (``HOST:PORT``; a
+    ``ray://`` client address is left to Ray): ``ray.init`` would retry for minutes before it fails."""
+    if "://" in address:
+        return
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"{address!r} is not HOST:PORT")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        raise ConnectionError(f"nothing accepts connections at {address} ({exc.strerror or exc})") from None
 
 
 def alive_node_ips() -> list[str]:
