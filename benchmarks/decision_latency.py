@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 import torch as th
 
-from fv_sb3.cli import ShortUsageParser
+from fv_sb3.cli import ShortUsageParser, apply_tiny
 from fv_sb3.deploy.actor import DroneActor
 from fv_sb3.deploy.onnx_export import ExportError, actor_module, export_bytes, saved_method
 from fv_sb3.env import make_config, parallel_env
@@ -117,7 +117,7 @@ def time_runtimes(deciders: dict[str, Callable[[np.ndarray], int]], obs: np.ndar
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = apply_tiny(build_parser().parse_args(argv))
     if args.n < 10:
         return _fail(f"--n {args.n} must be >= 10 (the p99 needs at least 10 calls)")
     if args.warmup < 0:

@@ -25,6 +25,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from fv_sb3.cli import apply_tiny
 from fv_sb3.env import parallel_env
 
 
@@ -119,7 +120,7 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=2.0, help="length of one timed window")
     p.add_argument("--repeats", type=int, default=3, help="timed windows per figure (the best is kept)")
     p.add_argument("--scenario", nargs="+", default=["network_aware", "paper_network_aware"])
-    args = p.parse_args()
+    args = apply_tiny(p.parse_args())
     trivial = parallel_steps_per_s(TrivialParallelEnv, args.seconds, args.repeats)
     emit("trivial_parallel_env_steps_per_s", "trivial", trivial, "env_steps/s")
     for scenario in args.scenario:

@@ -38,6 +38,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from fv_sb3.cli import apply_tiny  # noqa: E402
 from fv_sb3.launch.cluster import LocalCluster  # noqa: E402
 
 DEFAULT_GRID = ["--quick", "--env-steps", "8192"]
@@ -80,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=1, help="alternating runs of each launcher (default: 1)")
     p.add_argument("--grid", nargs=argparse.REMAINDER, default=None,
                    help="experiments/ablation.py options of the grid, last on the line (default: --quick --env-steps 8192)")
-    a = p.parse_args(argv)
+    a = apply_tiny(p.parse_args(argv))
     if a.repeats < 1:
         p.error(f"--repeats {a.repeats} is not allowed; allowed: an integer >= 1")
     grid = a.grid or DEFAULT_GRID

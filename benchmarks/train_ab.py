@@ -36,6 +36,7 @@ import time
 import torch as th
 from train_throughput import build, timed_learn  # this script's directory is on sys.path
 
+from fv_sb3.cli import apply_tiny
 from fv_sb3.runtime import _M_MMAP_THRESHOLD, _M_TRIM_THRESHOLD, configure_process, keep_freed_memory
 
 PIECES = ("fast", "flat_adam", "manual_mlp", "manual_loss", "defer_values", "scripted_update", "flush_denormal")
@@ -114,7 +115,7 @@ def main() -> None:
     p.add_argument("--env-steps", type=int, default=30_000, help="simulator steps of each run")
     p.add_argument("--method", default="mappo", choices=("mappo", "ippo", "cppo", "mappo_masked"), help="method trained")
     p.add_argument("--per-iteration", action="store_true", help="one run, the piece toggled before each PPO iteration")
-    a = p.parse_args()
+    a = apply_tiny(p.parse_args())
     if a.pairs < 1:
         p.error(f"--pairs={a.pairs} must be >= 1")
     configure_process(torch_threads=1)  # the suite's worker settings

@@ -33,6 +33,8 @@ import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor
 
+from fv_sb3.cli import apply_tiny
+
 
 def emit(name: str, value: float, unit: str, **extra) -> None:
     print(json.dumps({"name": name, "scenario": "network_aware", "value": round(float(value), 3), "unit": unit, **extra}), flush=True)
@@ -117,7 +119,7 @@ def main() -> None:
     p.add_argument("--side-by-side", action="store_true",
                    help="run the fast and the stock variant at once, one process per core, so that the machine's "
                         "drift hits both alike (needs 2 cores; the ratio is then tagged side_by_side)")
-    a = p.parse_args()
+    a = apply_tiny(p.parse_args())
     if a.side_by_side and a.only:
         p.error(f"--side-by-side runs both variants; it cannot be combined with --only {a.only}")
     if not a.skip_vecenv:

@@ -21,6 +21,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from fv_sb3.cli import apply_tiny
+
 FUNCTIONS = ("mlp_forward", "mlp_backward", "ppo_loss_grad", "clip_grad_norm_flat", "adam_foreach")
 """The fast path's functions (:mod:`fv_sb3.marl.fast.scripted`)."""
 
@@ -34,7 +36,7 @@ def main() -> None:
     p.add_argument("--warmup", type=int, default=3, help="PPO iterations trained before profiling (>= 1)")
     p.add_argument("--updates", type=int, default=3, help="train() calls profiled (>= 1)")
     p.add_argument("--top", type=int, default=10, help="aten ops listed (>= 1)")
-    a = p.parse_args()
+    a = apply_tiny(p.parse_args())
     for k in ("warmup", "updates", "top"):
         if getattr(a, k) < 1:
             p.error(f"--{k}={getattr(a, k)} must be an integer >= 1")

@@ -3,7 +3,7 @@
     python experiments/ablation.py                                # the default study (`make run`), into runs/ablation/
     python experiments/ablation.py --jobs 2 --methods default,variants
     python experiments/ablation.py --scenario paper_network_aware
-    python experiments/ablation.py --quick --out /tmp/abl         # smoke test, well under a minute
+    python experiments/ablation.py --quick                        # smoke test, well under a minute, into runs/ablation-quick/
     python experiments/ablation.py --policy my_policies:EdgeFirst # a policy of your own as a row of Table III
     python experiments/ablation.py --report-only --out reports    # rebuild the record's tables and figures, no training
     python experiments/ablation.py --out reports                  # (re)write the committed record itself

@@ -1,10 +1,16 @@
-"""Evaluate heuristics, saved models or a policy of your own under the reference protocol and print the KPI table.
+"""Evaluate heuristics, saved models, exported actors or a policy of your own and print the KPI table.
 
-Episode ``i`` runs on env seed ``seed + i``; KPIs come from the env's infos only. Examples::
+Episode ``i`` runs on env seed ``seed + i``; KPIs come from the env's infos only. The protocol follows the
+policy, as in Table III (``--protocol auto``, :data:`fv_sb3.evaluation.protocol.PROTOCOLS`): a saved model
+(``.zip``) or an exported actor (``.onnx``) the learned rows' (10 episodes, env seeds 10 000 + i, sampled
+actions), a heuristic or a policy of your own the heuristics' (30 episodes, env seeds 42 + i); a line says
+which. ``--protocol learned|heuristic`` picks one for every policy; ``--episodes`` / ``--seed`` change it.
+Examples::
 
     python experiments/evaluate.py --policy all --scenario network_aware
     python experiments/evaluate.py --policy mmde --episodes 30 --seed 42 --json runs/mmde.json
-    python experiments/evaluate.py --policy runs/mappo/model.zip --deterministic
+    python experiments/evaluate.py --policy runs/mappo_s0/final_model.zip --deterministic
+    python experiments/evaluate.py --policy reports/network_aware/actors/mappo_s0.onnx
     python experiments/evaluate.py --policy onboard --set edge_busy_prob=0.3 --env.n_drones 8
     PYTHONPATH=. python experiments/evaluate.py --policy my_policies:EdgeFirst,mmde
     python experiments/evaluate.py --policy planner,oracle,mmde --planner-horizon 40 --planner-weight 0.5
@@ -39,6 +45,7 @@ from typing import Any
 from fv_sb3.cli import (
     ShortUsageParser,
     add_dataclass_args,
+    apply_tiny,
     dataclass_from_namespace,
     explicit_dests,
     output_file_problem,
@@ -47,11 +54,11 @@ from fv_sb3.deploy.model_policy import evaluation_env, policy_from_model
 from fv_sb3.deploy.onnx_policy import OnnxPolicy, check_actor_file
 from fv_sb3.env import list_presets, make_config
 from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
-from fv_sb3.env.layout import ACTIONS, HEURISTIC_SEED_BASE
+from fv_sb3.env.layout import ACTIONS
 from fv_sb3.evaluation.heuristics import HEURISTICS, make_policy
 from fv_sb3.evaluation.planner import PLANNERS, PlannerSettings, make_planner
 from fv_sb3.evaluation.policy_spec import is_policy_spec, load_policy_spec
-from fv_sb3.evaluation.protocol import evaluate
+from fv_sb3.evaluation.protocol import PROTOCOLS, Protocol, evaluate
 from fv_sb3.io import atomic_write_json
 from fv_sb3.lifecycle import ignore_interrupts
 from fv_sb3.marl.saved_models import ModelEnv, load_model, model_env
@@ -60,14 +67,18 @@ from fv_sb3.marl.saved_models import ModelEnv, load_model, model_env
 @dataclass
 class Args:
     policy: str = "all"
-    """heuristic name, `all` (every heuristic), a saved model `PATH.zip`, a policy of your own `package.module:Name`, or a
-    comma-separated list of these"""
+    """what to evaluate, comma-separated: a heuristic (HEURISTICS), `all` (every heuristic), a saved model
+    `PATH.zip` (experiments/train.py's final_model.zip), an exported actor `PATH.onnx` (experiments/export.py), or a policy of
+    your own `package.module:Name` (a class or factory importable from PYTHONPATH)"""
     scenario: str = "network_aware"
     """env preset to evaluate on"""
-    episodes: int = 30
-    """number of evaluation episodes (reference protocol: 30)"""
-    seed: int = HEURISTIC_SEED_BASE
-    """env seed of the first episode; episode i runs on seed + i (the default is the reference protocol's)"""
+    protocol: str = "auto"
+    """auto: each policy's own, as in Table III (saved models and exported actors: learned, heuristics and your own: heuristic);
+    learned: 10 episodes on env seeds 10000 + i; heuristic: 30 episodes on env seeds 42 + i"""
+    episodes: int | None = None
+    """number of evaluation episodes (default: the protocol's, 10 learned, 30 heuristic)"""
+    seed: int | None = None
+    """env seed of the first episode; episode i runs on seed + i (default: the protocol's, 10000 learned, 42 heuristic)"""
     json: str | None = None
     """write the KPIs to this JSON file"""
     deterministic: bool = False
@@ -89,11 +100,14 @@ def build_parser() -> argparse.ArgumentParser:
     a short usage."""
     parser = ShortUsageParser(
         description=__doc__.split("\n\n")[0],
-        usage="%(prog)s [--policy NAME|all|PATH.zip|module:Name] [--scenario NAME] [--episodes N] [--seed S] "
-        "[--json FILE] [--deterministic] [--set KEY=VALUE ...] [--env.OPTION VALUE ...] (see --help)",
+        usage="%(prog)s [--policy HEURISTIC|all|PATH.zip|PATH.onnx|module:Name[,...]] [--scenario NAME] "
+        "[--protocol auto|learned|heuristic] [--episodes N] [--seed S] [--json FILE] [--deterministic] "
+        "[--set KEY=VALUE ...] [--env.OPTION VALUE ...] (see --help)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_dataclass_args(parser, Args)
+    policy = next(a for a in parser._actions if a.dest == "policy")
+    policy.help = str(policy.help).replace("(HEURISTICS)", f"({', '.join(HEURISTICS)})")
     add_env_args(parser)
     return parser
 
@@ -143,7 +157,7 @@ def load_policy(name: str, args: Args, models: dict[str, Any] | None = None) -> 
     if name in PLANNERS:
         return make_planner(name, planner_settings(args))
     if not name.endswith(".zip"):
-        return make_policy(name, seed=args.seed)
+        return make_policy(name, seed=protocol_of(name, args)[1])
     return policy_from_model(name, deterministic=args.deterministic)
 
 
@@ -168,6 +182,14 @@ def load_models(policies: list[str], args: Args) -> tuple[dict[str, Any], dict[s
             envs[name] = ModelEnv(actor.method, scenario, dict(actor.env_overrides),
                                   make_config(scenario, **actor.env_overrides).n_drones, "local")
     return loaded, envs
+
+
+def protocol_of(name: str, args: Args) -> tuple[Protocol, int, int]:
+    """The protocol ``name`` is evaluated under (``--protocol``; auto: learned for a saved model or an exported
+    actor, heuristic otherwise) and the episodes and first seed it runs (``--episodes`` / ``--seed`` win)."""
+    learned = name.endswith((".zip", ".onnx"))
+    proto = PROTOCOLS[args.protocol if args.protocol != "auto" else "learned" if learned else "heuristic"]
+    return proto, args.episodes or proto.episodes, proto.seed if args.seed is None else args.seed
 
 
 def _fmt_actions(shares: dict[str, float]) -> str:
@@ -212,12 +234,14 @@ def print_table(results: dict[str, dict[str, Any]], scenario: str, episodes: int
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     ns = parser.parse_args(argv)
-    args = dataclass_from_namespace(Args, ns)
+    args = apply_tiny(dataclass_from_namespace(Args, ns))
     # Validate everything before any work starts.
     presets = list_presets()
     if args.scenario not in presets:
         parser.error(f"--scenario {args.scenario!r} is not a known preset; allowed: {', '.join(presets)}")
-    if args.episodes < 1:
+    if args.protocol not in ("auto", *PROTOCOLS):
+        parser.error(f"--protocol {args.protocol!r} is not allowed; allowed: auto, {', '.join(PROTOCOLS)}")
+    if args.episodes is not None and args.episodes < 1:
         parser.error(f"--episodes {args.episodes} must be >= 1")
     problem = output_file_problem(args.json) if args.json else None
     if problem:
@@ -248,24 +272,34 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
     for note in notes:
         print(note)
+    groups: dict[tuple[int, int], list[str]] = {}
+    for name in policies:
+        proto, episodes, seed = protocol_of(name, args)
+        groups.setdefault((episodes, seed), []).append(name)
+        actions = "" if proto.name == "heuristic" else ", most likely actions" if args.deterministic else ", sampled actions"
+        print(f"{name}: {proto.describe(episodes, seed)}{actions}")
 
     results: dict[str, dict[str, Any]] = {}
     for name in policies:
         policy = load_policy(name, args, models)
         scenario, env_overrides = envs.get(name, (args.scenario, overrides))
+        proto, episodes, seed = protocol_of(name, args)
         start = time.perf_counter()
         results[name] = evaluate(
-            policy, scenario=scenario, episodes=args.episodes, seed=args.seed,
+            policy, scenario=scenario, episodes=episodes, seed=seed,
             env_overrides=env_overrides, progress=args.progress,
         )
         results[name]["policy"] = name
+        results[name]["protocol"] = proto.name
         results[name]["wall_time_s"] = round(time.perf_counter() - start, 3)
         if name in PLANNERS:
             plan = results[name]["planning"] = policy.record()
             print(f"{name}: {plan['decisions']} decisions, {plan['ms_per_decision']:.2f} ms and "
                   f"{plan['rollouts_per_decision']:.2f} rollouts of {plan['horizon']} steps per decision")
-    scenarios = sorted({r.get("scenario", args.scenario) for r in results.values()})
-    print_table(results, ", ".join(scenarios), args.episodes, args.seed)
+    for (episodes, seed), names in groups.items():
+        group = {n: results[n] for n in names}
+        scenarios = sorted({r.get("scenario", args.scenario) for r in group.values()})
+        print_table(group, ", ".join(scenarios), episodes, seed)
     if args.json:
         payload = next(iter(results.values())) if len(results) == 1 else results
         atomic_write_json(args.json, payload)

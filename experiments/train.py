@@ -36,6 +36,7 @@ apply_math_mode()  # --portable-math or FV_PORTABLE_MATH=1 takes effect before t
 from fv_sb3.cli import (
     ShortUsageParser,
     add_dataclass_args,
+    apply_tiny,
     dataclass_from_namespace,
     explicit_dests,
     settings_from,
@@ -90,7 +91,7 @@ def _one_line_warnings(message, category, filename, lineno, file=None, line=None
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     ns = parser.parse_args(argv)
-    args = dataclass_from_namespace(Args, ns)
+    args = apply_tiny(dataclass_from_namespace(Args, ns))
     if (problem := mode_problem(args.portable_math)) is not None:
         parser.error(problem)
     configure_process()  # this process is the suite's own (fv_sb3.runtime)
@@ -172,7 +173,8 @@ def _report(result: dict) -> int:
           f"in {result['wall_s']:.1f} s; run folder {result['run_dir']}")
     fe = result.get("final_eval")
     if fe:
-        print(f"held-out evaluation ({fe['episodes']} episodes from seed {fe['seed']}, sampled actions): "
+        print(f"held-out evaluation of the final model ({fe['episodes']} episodes from seed {fe['seed']}, sampled actions; "
+              "eval.csv's rows evaluate the policy before each rollout's update): "
               f"episode reward {fe['episode_reward_mean']:.1f} +- {fe['episode_reward_std']:.1f}, "
               f"completion {fe['completion_rate']:.1f}%, battery {fe['battery_usage']:.1f}%, "
               f"mean latency {fe['mean_latency']:.2f}")

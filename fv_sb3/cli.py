@@ -12,6 +12,9 @@ fields off the command line, ``append`` marks list fields given once per value.
 :func:`explicit_dests` tells which options the command line gave, so that an explicit option always
 beats a preset such as ``--quick``. :func:`output_dir_problem` and :func:`output_file_problem` check an
 output path before any work starts.
+
+:func:`apply_tiny` shrinks every budget of a parsed command line when the environment variable
+``FV_SB3_TINY=1`` is set (:data:`TINY_ENV`): the docs' commands run in seconds in a test (docs/README.md).
 """
 
 from __future__ import annotations
@@ -184,3 +187,42 @@ def module_installed(module: str) -> bool:
         return importlib.util.find_spec(module) is not None
     except (ImportError, ValueError):  # a broken or blocked installation
         return False
+
+
+TINY_ENV = "FV_SB3_TINY"
+"""The environment variable that, set to 1, makes every script run with tiny budgets (:func:`apply_tiny`)."""
+TINY_CAPS: dict[str, int | float] = {
+    "env_steps": 256, "n_envs": 2, "episodes": 2, "eval_episodes": 2, "heuristic_episodes": 2,
+    "eval_episodes_during_training": 2, "eval_freq": 128, "checkpoint_freq": 128, "n_evaluations": 1,
+    "seeds": 2, "seeds_per_trial": 1, "trials": 2, "bootstrap_reps": 100,
+    "seconds": 0.05, "repeats": 1, "pairs": 1, "rounds": 1, "steps": 200, "n": 200, "warmup": 1, "updates": 1,
+}
+"""Each budget option (by its ``dest``) -> its largest value under ``FV_SB3_TINY=1``. An unset budget (None: the
+YAML's) takes the cap; a disabled one (0) stays disabled; a seed list keeps its first seed."""
+
+
+def tiny() -> bool:
+    """Whether ``FV_SB3_TINY=1`` asks for tiny budgets (the one place the variable is read)."""
+    return os.environ.get(TINY_ENV, "").strip() == "1"
+
+
+def apply_tiny(args: Any) -> Any:
+    """Under ``FV_SB3_TINY=1``, cap every budget option of ``args`` (a parsed namespace or ``Args`` dataclass) at
+    :data:`TINY_CAPS`; otherwise leave it. Applied after the presets (``--quick``), so it wins over them.
+
+    :return: ``args``, changed in place
+    """
+    if not tiny():
+        return args
+    for name, cap in TINY_CAPS.items():
+        if not hasattr(args, name):
+            continue
+        value = getattr(args, name)
+        if isinstance(value, str):  # a seed list such as 0-4 or 0,1,7: its first seed
+            first = value.replace("-", ",").split(",")[0].strip()
+            setattr(args, name, first or value)
+        elif value is None and name in ("env_steps", "n_envs"):
+            setattr(args, name, cap)
+        elif isinstance(value, (int, float)) and not isinstance(value, bool) and value > cap:
+            setattr(args, name, type(value)(cap))
+    return args

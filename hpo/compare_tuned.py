@@ -38,7 +38,7 @@ from fv_sb3.machine import apply_math_mode, mode_problem  # noqa: E402
 apply_math_mode()  # --portable-math or FV_PORTABLE_MATH=1 takes effect before torch loads (fv_sb3.machine)
 
 from fv_sb3.analysis import stats  # noqa: E402
-from fv_sb3.cli import ShortUsageParser, module_installed  # noqa: E402
+from fv_sb3.cli import ShortUsageParser, apply_tiny, module_installed  # noqa: E402
 from fv_sb3.deploy.model_policy import policy_from_model  # noqa: E402
 from fv_sb3.env import list_presets  # noqa: E402
 from fv_sb3.env.layout import EVAL_SEED_BASE, TUNING_SEED_BASE  # noqa: E402
@@ -232,7 +232,7 @@ def validate(a: argparse.Namespace, best: Path, out: Path) -> list[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = build_parser()
-    a = p.parse_args(argv)
+    a = apply_tiny(p.parse_args(argv))
     study_dir = Path(a.study_dir)
     best = Path(a.best or study_dir / "best.yaml")
     out = Path(a.out) if a.out else ROOT / "runs" / "hpo" / study_dir.resolve().name

@@ -62,6 +62,7 @@ from fv_sb3.cli import (  # noqa: E402
     ShortUsageParser,
     add_dataclass_args,
     apply_presets,
+    apply_tiny,
     dataclass_from_namespace,
     module_installed,
     settings_from,
@@ -137,7 +138,7 @@ def parse(argv: Sequence[str] | None = None) -> tuple[argparse.ArgumentParser, A
     args = dataclass_from_namespace(Args, parser.parse_args(argv))
     if args.quick:
         apply_presets(args, parser, argv, QUICK)
-    return parser, args
+    return parser, apply_tiny(args)
 
 
 def _out_problem(out: Path) -> str | None:

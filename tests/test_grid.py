@@ -103,10 +103,10 @@ def test_report_only_reports_only_the_seeds_asked_for(grid_out, tmp_path):
     assert (table["mappo"]["seeds"], table["mappo"]["episodes"]) == ("1", "3")
     gen = [r for r in _rows(out / "network_aware" / "generalization.csv", "eval_scenario").values()]
     assert all(r["seeds"] == "1" for r in gen if r["method"] == "mappo")
-    # one seed against the two-seed record: nothing to judge, said in one line; the cells in the detail file
-    assert "record check: not comparable (seeds 1 vs 2" in p.stdout
+    # one seed against the two-seed record: nothing to judge, said in one line, and no cell compared
+    assert "record check: not comparable: seeds 1 vs 2 (" in p.stdout
     detail = (out / "network_aware" / "record_check.md").read_text()
-    assert "  mappo: " in detail and "onboard:" not in detail and "95% stratified-bootstrap CI of the IQM" in detail
+    assert "# Record check: not comparable" in detail and "  mappo: " not in detail and "OUTSIDE" not in detail
 
 
 def test_report_only_under_other_settings_or_bootstrap_reps_is_refused(grid_out):
@@ -249,8 +249,8 @@ def test_a_run_of_another_budget_is_not_comparable(tmp_path):
     _train_result(run, 2048)
     _train_result(record, 200_000)
     check = compare_to_record(run, record)
-    assert check.identical and check.verdict == "not comparable"
-    assert check.summary().startswith("record check: not comparable (budget 2048 vs 200000 env steps")
+    assert check.verdict == "not comparable" and check.cells == 0 and not check.intervals
+    assert check.summary().startswith("record check: not comparable: budget 2 048 vs 200 000 env steps (")
 
 
 def test_the_record_check_names_a_perturbed_cell_with_its_difference(tmp_path):

@@ -16,7 +16,8 @@ The **verdict** (:attr:`RecordCheck.verdict`), one line first (:meth:`RecordChec
   CPU gives in the fast math mode (:mod:`fv_sb3.machine`); the line names both machines;
 - ``NOT consistent``: a heuristic cell differs, or a learned IQM lies outside the record's interval;
 - ``not comparable``: the run and the record were made with other budgets, episodes, seeds or math
-  modes (their ``runs/*/result.json`` settings), so their cells say nothing of each other.
+  modes (their ``runs/*/result.json`` settings), so their cells say nothing of each other: no cell is
+  compared, and the line names the differences, e.g. ``not comparable: budget 2 048 vs 200 000 env steps``.
 
 :meth:`RecordCheck.markdown` gives the detail, cell by cell, for a file beside the tables.
 """
@@ -122,7 +123,7 @@ class RecordCheck:
     learned: set[str] = field(default_factory=set)
     """those of them with training seeds (the others are heuristics)"""
     protocol_differs: list[str] = field(default_factory=list)
-    """how the run's budget, episodes, seeds or math mode differ from the record's, e.g. ``budget 2048 vs 200000 env steps``"""
+    """how the run's budget, episodes, seeds or math mode differ from the record's, e.g. ``budget 2 048 vs 200 000 env steps``"""
     run_machine: str = "an unrecorded machine"
     record_machine: str = "an unrecorded machine"
 
@@ -159,7 +160,7 @@ class RecordCheck:
         learned_in = len([c for c in self.intervals if c.inside])
         if self.verdict == "not comparable":
             body = "; ".join(self.protocol_differs)
-            return f"record check: not comparable ({body}: the record in {self.record} is of another protocol{where})"
+            return f"record check: not comparable: {body} (the record {self.record} is of another protocol; no cell compared{where})"
         if self.verdict == "reproduced":
             return f"record check: reproduced ({self.cells} of {self.cells} cells identical{where})"
         parts = [f"heuristics {heur_same}/{len(heur)} identical",
@@ -222,6 +223,8 @@ def compare_to_record(run: str | Path, record: str | Path) -> RecordCheck | None
     check.protocol_differs = protocol_differences(study_protocol(run_results), study_protocol(record_results), new, old)
     check.run_machine = study_machine(run_results, check.learned)
     check.record_machine = study_machine(record_results, check.learned)
+    if check.protocol_differs:  # the cells of another protocol say nothing of each other: none is compared
+        return check
     for m in check.compared:
         for c in columns:
             check.cells += 1
@@ -271,8 +274,17 @@ def study_protocol(results: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, 
     return out
 
 
+def _grouped(value: Any) -> str:
+    """A whole number with its thousands apart (``200 000``), as the record check's line writes budgets."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return str(value)
+    return f"{int(number):,}".replace(",", " ") if number.is_integer() else str(value)
+
+
 def _values(vals: set[Any]) -> str:
-    return ",".join(str(v) for v in sorted(vals))
+    return ",".join(_grouped(v) for v in sorted(vals))
 
 
 _PROTOCOL_TEXT = {"env_steps": ("budget", " env steps"), "math_mode": ("math mode", "")}
@@ -284,14 +296,14 @@ def protocol_differences(run: Mapping[str, Mapping[str, set[Any]]], record: Mapp
                          run_rows: Mapping[str, Mapping[str, str]] | None = None,
                          record_rows: Mapping[str, Mapping[str, str]] | None = None) -> list[str]:
     """How a run's protocol differs from the record's, for the methods both hold: budgets and math modes of two
-    :func:`study_protocol`, seeds and episodes of two Table III (``*_rows``), e.g. ``budget 2048 vs 200000 env steps``."""
+    :func:`study_protocol`, seeds and episodes of two Table III (``*_rows``), e.g. ``budget 2 048 vs 200 000 env steps``."""
     found: dict[str, None] = {}
     run_rows, record_rows = run_rows or {}, record_rows or {}
     for m in (m for m in run_rows if m in record_rows):
         for col, name in _TABLE_PROTOCOL.items():
             cell, recorded = run_rows[m].get(col), record_rows[m].get(col)
             if cell is not None and recorded is not None and cell != recorded:
-                found[f"{name} {cell} vs {recorded}"] = None
+                found[f"{name} {_grouped(cell)} vs {_grouped(recorded)}"] = None
     for m in (m for m in run if m in record):
         for key, (name, unit) in _PROTOCOL_TEXT.items():
             a, b = run[m].get(key, set()), record[m].get(key, set())

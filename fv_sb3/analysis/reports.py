@@ -49,12 +49,15 @@ from fv_sb3.study.jobs import CONFIG_MARK, LEARNED, VARIANTS, Job, study_dir
 from fv_sb3.study.results import load_results
 
 __all__ = [
+    "PAPER_FLEET",
+    "PAPER_SCENARIO",
     "PAPER_TABLE3",
     "TABLE3_ORDER",
     "aggregate_learned",
     "build_reports",
     "generalization_table",
     "method_scores",
+    "paper_applies",
     "recorded_bootstrap_reps",
     "stats_table",
     "table3",
@@ -184,8 +187,20 @@ def _acts(shares: Mapping[str, float]) -> str:
     return "/".join(f"{shares[a]:.0f}" for a in ACTIONS)
 
 
-def _paper(m: str, i: int, fmt: str = "{:.1f}") -> str:
-    p = PAPER_TABLE3.get(m)
+PAPER_SCENARIO, PAPER_FLEET = "network_aware", 4
+"""The scenario and fleet size of the paper's Table III: its values are shown beside ours only there."""
+
+
+def paper_applies(scenario: str, settings: Mapping[str, Any] | None = None) -> bool:
+    """Whether the paper's Table III values describe this study: ``network_aware`` with its 4 drones and no other
+    env option (a fleet-size study's ``n_drones``, a mixture or the repaired model are other problems)."""
+    overrides = dict((settings or {}).get("env_overrides") or {})
+    fleet = overrides.pop("n_drones", PAPER_FLEET)
+    overrides.pop("server_scaling", None)  # at the paper's fleet, both scalings give the preset's capacity
+    return scenario == PAPER_SCENARIO and fleet == PAPER_FLEET and not overrides
+
+
+def _paper(p: tuple[float, ...] | None, i: int, fmt: str = "{:.1f}") -> str:
     return f" ({fmt.format(p[i])})" if p else ""
 
 
@@ -204,8 +219,9 @@ def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | 
     header = ["Method", "Completion %", "Reward (mean ± std)", "Median latency*", "Deadline violation %",
               "Battery usage %", "Actions L/E/C %", "True median latency†", "Decisions L/E/C %†", "n"]
     md_rows = []
+    paper = paper_applies(scenario, settings)
     for m, k in rows.items():
-        p = PAPER_TABLE3.get(m)
+        p = PAPER_TABLE3.get(m) if paper else None
         name = display_name(m) + f" `{m}`"
         reward = f"{k['episode_reward_mean']:.1f} ± {k['episode_reward_std']:.1f}"
         if p:
@@ -213,11 +229,11 @@ def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | 
         n = f"{k['seeds']}×{k['episodes'] // max(1, k['seeds'])}" if k.get("seeds") else f"{k['episodes']}"
         md_rows.append([
             name,
-            f"{k['completion_rate']:.1f}" + _paper(m, 0),
+            f"{k['completion_rate']:.1f}" + _paper(p, 0),
             reward,
-            f"{k['median_latency']:.1f}" + _paper(m, 3),
-            f"{k['deadline_violation']:.1f}" + _paper(m, 4),
-            f"{k['battery_usage']:.1f}" + _paper(m, 5),
+            f"{k['median_latency']:.1f}" + _paper(p, 3),
+            f"{k['deadline_violation']:.1f}" + _paper(p, 4),
+            f"{k['battery_usage']:.1f}" + _paper(p, 5),
             _acts(k["actions"]) + (f" ({p[6]:g}/{p[7]:g}/{p[8]:g})" if p else ""),
             f"{k['true_median_latency']:.1f}",
             _acts(k["decision_actions"]),
@@ -228,7 +244,9 @@ def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | 
     lines = [
         f"# Table III on `{scenario}`",
         "",
-        "Ours, with the paper's value in parentheses. Learned methods: "
+        ("Ours, with the paper's value in parentheses. " if paper else
+         f"Ours (the paper's values, of `{PAPER_SCENARIO}` with {PAPER_FLEET} drones, do not apply here). ")
+        + "Learned methods: "
         f"{_seeds_text(res)} held-out episodes each (env seeds {st.get('eval_seed_base', EVAL_SEED_BASE)} + i, sampled "
         "actions, final model); heuristics: episode i on env seed "
         f"{st.get('heuristic_seed', HEURISTIC_SEED_BASE)} + i. Reward std over all episodes (ddof 1).",
@@ -252,9 +270,9 @@ def table3(res: Mapping[str, Any], scenario: str, settings: Mapping[str, Any] | 
            if any(CONFIG_MARK in m for m in rows) else "")
         + (f"The release's own MAPPO reference run gave {RELEASE_MAPPO['completion_rate']:.1f}% completion and "
            f"{RELEASE_MAPPO['episode_reward_mean']:.1f} ± {RELEASE_MAPPO['episode_reward_std']:.1f} reward (5 seeds × 10 "
-           "episodes)." if scenario == "network_aware" else ""),
+           "episodes)." if paper else ""),
     ]
-    if "mappo" in rows and scenario == "network_aware":
+    if "mappo" in rows and paper:
         k = rows["mappo"]
         heur = {m: rows[m]["episode_reward_mean"] for m in rows if m in res["heuristic"]}
         best_h = max(heur, key=lambda m: heur[m]) if heur else None

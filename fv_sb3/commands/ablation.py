@@ -29,7 +29,9 @@ from fv_sb3.cli import (
     ShortUsageParser,
     add_dataclass_args,
     apply_presets,
+    apply_tiny,
     dataclass_from_namespace,
+    explicit_dests,
     field_docs,
     module_installed,
     output_dir_problem,
@@ -81,7 +83,9 @@ class Args(AblationSettings):
     """smoke test: 2 seeds x 2048 env steps of mappo and ippo, 3 episodes, 3 heuristics on 5 episodes, one generalization preset, no
     record check (options given explicitly win)"""
     out: str = "runs/ablation"
-    """output root: <out>/<scenario>/ gets the run folders, tables and figures (--out reports writes the committed record)"""
+    """output root: <out>/<scenario>/ gets the run folders, tables and figures (--out reports writes the committed record);
+    not given: runs/ablation at the paper's budget and protocol, runs/ablation-quick with --quick, and a folder named by the
+    settings for any other budget (e.g. runs/ablation-2048steps-3ep), so two budgets never share a folder"""
     compare_to: str = "reports"
     """record to compare each scenario's Table III with, cell by cell (<dir>/<scenario>/table3.csv and stats.csv); none: no comparison"""
     overwrite: bool = False
@@ -123,6 +127,9 @@ MAX_FLEET = 256
 QUICK = dict(methods="mappo,ippo,onboard,random,mmde", seeds="0,1", env_steps=2048, episodes=3, heuristic_episodes=5,
              generalization=["easy"], eval_freq=1024, checkpoint_freq=1024, bootstrap_reps=200, compare_to="none")
 """--quick's values, applied to every option the command line does not give."""
+OUT_NAMES = {"env_steps": "{}steps", "episodes": "{}ep", "heuristic_episodes": "{}hep", "eval_freq": "eval{}",
+             "bootstrap_reps": "{}reps"}
+"""The settings that name the default ``--out`` when they differ from the paper's protocol (or from ``--quick``'s)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -142,7 +149,18 @@ def parse_args(argv: list[str] | None = None) -> Args:
         apply_presets(args, parser, argv, QUICK)
     for name in NEGATED:
         setattr(args, name, not getattr(args, f"no_{name}"))
-    return args
+    if "out" not in explicit_dests(parser, argv):
+        args.out = default_out(args)
+    return apply_tiny(args)  # FV_SB3_TINY=1 shrinks the budgets, not the folder their command names
+
+
+def default_out(args: Args) -> str:
+    """The output root when ``--out`` is not given: ``runs/ablation`` at the paper's budget and protocol,
+    ``runs/ablation-quick`` with ``--quick``, plus a part for each setting of :data:`OUT_NAMES` that differs
+    (``runs/ablation-2048steps-3ep``): a grid of one budget never meets the folders of another."""
+    reference = Args(**(QUICK if args.quick else {}))  # type: ignore[arg-type]
+    parts = [name.format(getattr(args, k)) for k, name in OUT_NAMES.items() if getattr(args, k) != getattr(reference, k)]
+    return "-".join([Args.out + ("-quick" if args.quick else ""), *parts])
 
 
 # ---- validation: every option, before any work --------------------------------------------------

@@ -1,6 +1,8 @@
 """The evaluation protocol (``docs/simulator.md#metrics``): roll a policy for N seeded episodes and aggregate the KPIs.
 
-Episode ``i`` runs on env seed ``seed + i`` (reference protocol: 30 episodes from seed 42). Only the
+Episode ``i`` runs on env seed ``seed + i``. Two protocols (:data:`PROTOCOLS`): the heuristics' reference
+protocol, 30 episodes from seed 42, and the learned rows' held-out one, 10 episodes from seed 10 000
+(no training episode ever uses those seeds). Only the
 env's infos are read: the ``episode`` dict every agent's info carries on the final step. The result
 holds, with percentages on a 0-100 scale:
 
@@ -27,16 +29,40 @@ from __future__ import annotations
 import inspect
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
 from fv_sb3.env import parallel_env
-from fv_sb3.env.layout import ACTIONS
+from fv_sb3.env.layout import ACTIONS, EVAL_SEED_BASE, HEURISTIC_SEED_BASE
 from fv_sb3.evaluation.heuristics import make_policy
 
-__all__ = ["evaluate", "KPI_KEYS", "summarize"]
+__all__ = ["evaluate", "KPI_KEYS", "PROTOCOLS", "Protocol", "summarize"]
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """An evaluation protocol: ``episodes`` episodes, episode i on env seed ``seed + i``."""
+
+    name: str
+    episodes: int
+    seed: int
+
+    def describe(self, episodes: int | None = None, seed: int | None = None) -> str:
+        """``learned protocol: 10 episodes, env seeds 10000 + i`` (with the episodes and seed actually used, if given)."""
+        n, s = episodes or self.episodes, self.seed if seed is None else seed
+        changed = " (changed)" if (n, s) != (self.episodes, self.seed) else ""
+        return f"{self.name} protocol{changed}: {n} episodes, env seeds {s} + i"
+
+
+PROTOCOLS: dict[str, Protocol] = {
+    "learned": Protocol("learned", 10, EVAL_SEED_BASE),
+    "heuristic": Protocol("heuristic", 30, HEURISTIC_SEED_BASE),
+}
+"""The learned rows' held-out protocol (a trained model's final evaluation, Table III's learned rows) and the
+heuristics' reference protocol (Table III's heuristic rows)."""
 
 KPI_KEYS: tuple[str, ...] = (
     "completion_rate",
