@@ -196,9 +196,13 @@ TINY_CAPS: dict[str, int | float] = {
     "eval_episodes_during_training": 2, "eval_freq": 128, "checkpoint_freq": 128, "n_evaluations": 1,
     "seeds": 2, "seeds_per_trial": 1, "trials": 2, "bootstrap_reps": 100,
     "seconds": 0.05, "repeats": 1, "pairs": 1, "rounds": 1, "steps": 200, "n": 200, "warmup": 1, "updates": 1,
+    "jobs": 0, "n_jobs": 1,
 }
 """Each budget option (by its ``dest``) -> its largest value under ``FV_SB3_TINY=1``. An unset budget (None: the
-YAML's) takes the cap; a disabled one (0) stays disabled; a seed list keeps its first seed."""
+YAML's) takes the cap; a disabled one (0) stays disabled; a seed list keeps its first seed. Worker processes
+too: the grid runs its jobs in its own process (``--jobs 0``), tuning in one worker (``--n-jobs 1``)."""
+TINY_GENERALIZATION = ["easy"]
+"""The generalization presets of a grid under ``FV_SB3_TINY=1`` when it asks for ``auto`` (every other preset)."""
 
 
 def tiny() -> bool:
@@ -214,6 +218,8 @@ def apply_tiny(args: Any) -> Any:
     """
     if not tiny():
         return args
+    if getattr(args, "generalization", None) == ["auto"]:
+        args.generalization = list(TINY_GENERALIZATION)
     for name, cap in TINY_CAPS.items():
         if not hasattr(args, name):
             continue

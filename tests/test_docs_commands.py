@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import os
 import re
+import resource
 import shlex
 import shutil
 import subprocess
@@ -65,7 +66,7 @@ class MyPolicy:
     def act(self, observations):
         return {a: EDGE if i % 2 else LOCAL for i, a in enumerate(observations)}
 '''
-TIMEOUT_S = 300
+TIMEOUT_S = 240
 IGNORED = shutil.ignore_patterns(".git", ".venv", "runs", "__pycache__", ".mypy_cache", ".ruff_cache", ".pytest_cache",
                                  "*.egg-info", "episode.gif", "*.onnx.tmp")
 
@@ -160,8 +161,16 @@ def _paths(cmd: Command, work: Path) -> set[Path]:
             if "/" in part or re.search(r"\.(zip|onnx|json|ya?ml|gif|mp4|db|csv)$", part):
                 found.add(Path(os.path.normpath(part)))
     script = words[1] if words[0] == "python" and len(words) > 1 else ""
-    if script == "experiments/ablation.py":
-        found |= {Path("runs"), Path("reports")}  # its default --out under runs/, the record it compares with
+    if script == "experiments/ablation.py":  # its --out (given or not) and the record it compares with
+        from fv_sb3.commands.ablation import parse_args
+
+        try:
+            args = parse_args([_substitute(w) for w in words[2:]])
+        except SystemExit:  # a bad option: the command fails on its own, wherever it runs
+            return found | {Path("runs"), Path("reports")}
+        found.add(Path(os.path.normpath(args.out)))
+        if args.compare_to != "none":
+            found |= {Path(args.compare_to) / sc for sc in args.scenario}
     elif script.startswith("hpo/"):
         found.add(Path("runs/hpo"))
     elif script == "experiments/render.py":
@@ -279,6 +288,7 @@ def run_all(commands: list[Command], work: Path, workers: int = 2) -> list[tuple
             res = (cmd, *_run(cmd, work))
         with lock:
             results[i] = res
+            print(f"[{len(results)}/{len(todo)}] exit {res[1]} in {res[3]:.1f} s: {cmd.where} {cmd.text}", flush=True)
 
     pending = list(range(len(todo)))
     running: dict[Future, int] = {}
@@ -344,12 +354,13 @@ def test_every_documented_command_runs(tmp_path):
     work = tmp_path / "repo"
     prepare(work)
     commands = unique(documented())
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     results = run_all(commands, work)
-    wall = time.perf_counter() - t0
+    wall, cpu1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = cpu1.ru_utime + cpu1.ru_stime - cpu0.ru_utime - cpu0.ru_stime
     failed = [(c, rc, tail) for c, rc, tail, _ in results if rc != 0 and c.text not in EXPECTED_TO_FAIL]
     slowest = sorted(results, key=lambda r: -r[3])[:5]
-    print(f"{len(results)} commands run ({len(commands) - len(results)} skipped) in {wall:.0f} s; slowest: "
+    print(f"{len(results)} commands run ({len(commands) - len(results)} skipped) in {wall:.0f} s, {cpu:.0f} CPU s; slowest: "
           + "; ".join(f"{c.text[:60]} {s:.1f} s" for c, _, _, s in slowest))
     assert not failed, "\n\n".join(f"{c.where}: {c.text}\nexit status {rc}\n{tail}" for c, rc, tail in failed)
 

@@ -128,8 +128,9 @@ QUICK = dict(methods="mappo,ippo,onboard,random,mmde", seeds="0,1", env_steps=20
              generalization=["easy"], eval_freq=1024, checkpoint_freq=1024, bootstrap_reps=200, compare_to="none")
 """--quick's values, applied to every option the command line does not give."""
 OUT_NAMES = {"env_steps": "{}steps", "episodes": "{}ep", "heuristic_episodes": "{}hep", "eval_freq": "eval{}",
-             "bootstrap_reps": "{}reps"}
-"""The settings that name the default ``--out`` when they differ from the paper's protocol (or from ``--quick``'s)."""
+             "bootstrap_reps": "{}reps", "no_fast": "sb3loops"}
+"""The settings that name the default ``--out`` when they differ from the paper's protocol (or from ``--quick``'s);
+a switch's part is its name alone (``--no-fast``: ``runs/ablation-sb3loops``)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
