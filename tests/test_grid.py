@@ -253,6 +253,15 @@ def test_a_run_of_another_budget_is_not_comparable(tmp_path):
     assert check.summary().startswith("record check: not comparable: budget 2 048 vs 200 000 env steps (")
 
 
+def test_a_run_whose_rows_the_record_does_not_hold_is_not_comparable(tmp_path):
+    run = tmp_path / "variants"
+    run.mkdir()
+    shutil.copy(ROOT / "reports" / "variants" / "network_aware" / "table3.csv", run / "table3.csv")
+    check = compare_to_record(run, RECORD)
+    assert check.verdict == "not comparable" and check.cells == 0
+    assert check.summary().startswith("record check: not comparable: no row in common (")
+
+
 def test_the_record_check_names_a_perturbed_cell_with_its_difference(tmp_path):
     run = _run_copy(tmp_path)
     recorded = _rows(RECORD / "table3.csv")["mappo"]["completion_rate"]

@@ -17,7 +17,8 @@ The **verdict** (:attr:`RecordCheck.verdict`), one line first (:meth:`RecordChec
 - ``NOT consistent``: a heuristic cell differs, or a learned IQM lies outside the record's interval;
 - ``not comparable``: the run and the record were made with other budgets, episodes, seeds or math
   modes (their ``runs/*/result.json`` settings), so their cells say nothing of each other: no cell is
-  compared, and the line names the differences, e.g. ``not comparable: budget 2 048 vs 200 000 env steps``.
+  compared, and the line names the differences, e.g. ``not comparable: budget 2 048 vs 200 000 env steps``
+  (or ``no row in common``, when the record holds none of the run's methods).
 
 :meth:`RecordCheck.markdown` gives the detail, cell by cell, for a file beside the tables.
 """
@@ -218,6 +219,9 @@ def compare_to_record(run: str | Path, record: str | Path) -> RecordCheck | None
     columns = [c for c in new_cols if c in old_cols and c != "method"]
     check.compared = [m for m in new if m in old]
     check.learned = {m for m in check.compared if (_number(new[m].get("seeds", "")) or 0) > 0}
+    if not check.compared:  # e.g. the variant rows' study against the default record: no row to judge
+        check.protocol_differs = ["no row in common"]
+        return check
     compared = set(check.compared)
     run_results, record_results = study_results(run, compared), study_results(record, compared)
     check.protocol_differs = protocol_differences(study_protocol(run_results), study_protocol(record_results), new, old)
