@@ -156,8 +156,8 @@ def load_policy(name: str, args: Args, models: dict[str, Any] | None = None) -> 
         return load_policy_spec(name).build()
     if name in PLANNERS:
         return make_planner(name, planner_settings(args))
-    if not name.endswith(".zip"):
-        return make_policy(name, seed=protocol_of(name, args)[1])
+    if not name.endswith(".zip"):  # a heuristic, seeded with its first episode's seed
+        return make_policy(name, seed=protocol_of(name, args)[2] if hasattr(args, "protocol") else args.seed)
     return policy_from_model(name, deterministic=args.deterministic)
 
 

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from fv_sb3.cli import ShortUsageParser, add_dataclass_args, dataclass_from_namespace, output_file_problem
+from fv_sb3.cli import ShortUsageParser, add_dataclass_args, dataclass_from_namespace, output_file_problem, tiny_env_options
 from fv_sb3.env import list_presets, make_config, parallel_env
 from fv_sb3.env.config import ConfigError, add_env_args, env_overrides_from_args
 from fv_sb3.evaluation.protocol import _accepts_seed, run_episode
@@ -151,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     if len(policies) != 1:
         parser.error(f"--policy {args.policy!r}: give one policy, not {len(policies)}")
     try:
-        overrides = env_overrides_from_args(ns)
+        overrides = tiny_env_options(env_overrides_from_args(ns))  # FV_SB3_TINY=1: a short episode
         make_config(args.scenario, **overrides)
         models, _ = load_models(policies, args)  # a bad model file is named in one line, as evaluate.py does
     except (ConfigError, ValueError) as exc:

@@ -193,7 +193,7 @@ TINY_ENV = "FV_SB3_TINY"
 """The environment variable that, set to 1, makes every script run with tiny budgets (:func:`apply_tiny`)."""
 TINY_CAPS: dict[str, int | float] = {
     "env_steps": 256, "n_envs": 2, "episodes": 2, "eval_episodes": 2, "heuristic_episodes": 2,
-    "eval_episodes_during_training": 2, "eval_freq": 128, "checkpoint_freq": 128, "n_evaluations": 1,
+    "eval_episodes_during_training": 2, "eval_freq": 256, "checkpoint_freq": 128, "n_evaluations": 1,
     "seeds": 2, "seeds_per_trial": 1, "trials": 2, "bootstrap_reps": 100,
     "seconds": 0.05, "repeats": 1, "pairs": 1, "rounds": 1, "steps": 200, "n": 200, "warmup": 1, "updates": 1,
     "jobs": 0, "n_jobs": 1,
@@ -201,6 +201,8 @@ TINY_CAPS: dict[str, int | float] = {
 """Each budget option (by its ``dest``) -> its largest value under ``FV_SB3_TINY=1``. An unset budget (None: the
 YAML's) takes the cap; a disabled one (0) stays disabled; a seed list keeps its first seed. Worker processes
 too: the grid runs its jobs in its own process (``--jobs 0``), tuning in one worker (``--n-jobs 1``)."""
+TINY_EPISODE_STEPS = 20
+"""The length of a rendered episode under ``FV_SB3_TINY=1`` (the env option ``max_steps``, :func:`tiny_env_options`)."""
 TINY_GENERALIZATION = ["easy"]
 """The generalization presets of a grid under ``FV_SB3_TINY=1`` when it asks for ``auto`` (every other preset)."""
 
@@ -208,6 +210,14 @@ TINY_GENERALIZATION = ["easy"]
 def tiny() -> bool:
     """Whether ``FV_SB3_TINY=1`` asks for tiny budgets (the one place the variable is read)."""
     return os.environ.get(TINY_ENV, "").strip() == "1"
+
+
+def tiny_env_options(overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """``overrides`` (env options), under ``FV_SB3_TINY=1`` with ``max_steps`` at most :data:`TINY_EPISODE_STEPS`:
+    for a script that plays one whole episode (``experiments/render.py``)."""
+    if not tiny():
+        return dict(overrides)
+    return {**overrides, "max_steps": min(int(overrides.get("max_steps", TINY_EPISODE_STEPS)), TINY_EPISODE_STEPS)}
 
 
 def apply_tiny(args: Any) -> Any:

@@ -9,6 +9,7 @@ How (docs/README.md, "The docs' commands are tested"):
   command makes fails, as it would for a reader. Commands that share no path run two at a time.
 - ``FV_SB3_TINY=1`` (:func:`fv_sb3.cli.apply_tiny`) caps every budget: env steps, env copies, episodes,
   seeds, trials, bootstrap replications, the benchmarks' repeats.
+- Run only by the slow test (``pytest -m slow``): the commands of :data:`SLOW`, each also run by a default test.
 - Not run: a block preceded by ``<!-- docs-test: skip REASON -->`` (a cluster, a batch script), and the
   lines of :data:`SKIP`, each with its reason. ``make`` targets are dry-run (``make -n``: they set up
   ``.venv``; the commands they run are documented and run on their own); ``pip install`` lines are
@@ -16,7 +17,8 @@ How (docs/README.md, "The docs' commands are tested"):
   checked for their program and the folder or database they read, not started.
 - Placeholders (:data:`PLACEHOLDERS`) stand for what the reader supplies: ``<study>`` is the default
   study's folder, ``mypkg.policies:MyPolicy`` a small policy module this test writes.
-- An exact duplicate of an earlier command runs once.
+- A duplicate of an earlier command runs once: the same words once the budget options (capped anyway) and
+  ``FV_SB3_TINY=1`` are left out (``--jobs 2``, ``--trials 30`` / ``50``, ``--env-steps 50000``, ...).
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 PROGRAMS = ("python", "make", "pip", "tensorboard", "optuna-dashboard", "ray", "kubectl", "docker")
@@ -43,6 +47,17 @@ SKIP = {
     "make test": "the test suite itself",
 }
 """Documented commands not run, with the reason (an exact command, comments and spacing aside)."""
+SLOW = {
+    "python benchmarks/launchers.py": "starts a Ray cluster of two nodes; tests/test_ray_launcher.py runs the same grid on "
+    "both launchers by default",
+    "python benchmarks/decision_latency.py": "tests/test_export.py runs it by default",
+    "python benchmarks/decision_latency.py --model runs/mappo_s0/final_model.zip --n 50000": "tests/test_export.py runs "
+    "decision_latency.py by default",
+    "python benchmarks/train_throughput.py --skip-vecenv": "tests/test_benchmarks.py runs it by default",
+    "python benchmarks/update_profile.py --warmup 20": "tests/test_benchmarks.py runs it by default",
+    "python benchmarks/train_ab.py SWITCH --pairs 3": "tests/test_benchmarks.py runs it by default, for every switch",
+}
+"""Documented commands run only by the slow test (``pytest -m slow``), with the reason: each is run by a default test too."""
 EXPECTED_TO_FAIL = {
     "python experiments/train.py --method mappo --no-fast": "train.py takes no --no-fast yet (fast is not a flag of its TrainConfig)",
 }
@@ -67,8 +82,12 @@ class MyPolicy:
         return {a: EDGE if i % 2 else LOCAL for i, a in enumerate(observations)}
 '''
 TIMEOUT_S = 240
-IGNORED = shutil.ignore_patterns(".git", ".venv", "runs", "__pycache__", ".mypy_cache", ".ruff_cache", ".pytest_cache",
-                                 "*.egg-info", "episode.gif", "*.onnx.tmp")
+_IGNORED = shutil.ignore_patterns(".git", ".venv", "__pycache__", ".mypy_cache", ".ruff_cache", ".pytest_cache", "*.egg-info")
+
+
+def _ignored(folder: str, names: list[str]) -> set[str]:
+    """What the working copy leaves out: version control, caches, and the top-level runs/ (a reader starts without it)."""
+    return set(_IGNORED(folder, names)) | ({"runs"} if Path(folder) == ROOT else set())
 
 
 @dataclass
@@ -153,7 +172,7 @@ def documented() -> list[Command]:
 
 def _paths(cmd: Command, work: Path) -> set[Path]:
     """The paths a command names (arguments with a / or a file suffix) and the folders it writes by default."""
-    env, words = _program(list(cmd.words))
+    env, words = _program([_substitute(w) for w in cmd.words])
     found: set[Path] = set()
     for w in words[1:]:
         for part in w.split("=", 1)[-1].split(","):
@@ -262,7 +281,7 @@ def _substitute(word: str) -> str:
 
 def prepare(work: Path) -> None:
     """The repository's files in ``work`` (not .git, .venv or runs/), and the placeholders' files."""
-    shutil.copytree(ROOT, work, ignore=IGNORED, dirs_exist_ok=True)
+    shutil.copytree(ROOT, work, ignore=_ignored, dirs_exist_ok=True)
     (work / "mypkg").mkdir(exist_ok=True)
     (work / "mypkg" / "__init__.py").write_text("")
     (work / "mypkg" / "policies.py").write_text(USER_POLICY)
@@ -311,12 +330,32 @@ def run_all(commands: list[Command], work: Path, workers: int = 2) -> list[tuple
     return [results[i] for i in sorted(results)]
 
 
+BUDGET_FLAGS = {"--" + name.replace("_", "-") for name in ("env_steps", "n_envs", "episodes", "eval_episodes", "trials",
+                                                              "seeds", "seeds_per_trial", "eval_freq", "checkpoint_freq",
+                                                              "jobs", "n_jobs", "n", "pairs", "warmup")}
+"""Options whose values FV_SB3_TINY=1 caps: two commands differing only in them run the same."""
+
+
+def _budget_free(words: list[str]) -> str:
+    out, skip = [], False
+    for w in words:
+        if skip:
+            skip = False
+        elif w in BUDGET_FLAGS:
+            skip = True
+        elif w != "FV_SB3_TINY=1":
+            out.append(w)
+    return shlex.join(out)
+
+
 def unique(commands: list[Command]) -> list[Command]:
+    """The commands without those that would run as an earlier one does (:func:`_budget_free`)."""
     seen: set[str] = set()
     out = []
     for c in commands:
-        if c.text not in seen:
-            seen.add(c.text)
+        key = _budget_free(c.words)
+        if key not in seen:
+            seen |= {key} if c.skip is None else set()  # a command not run never stands for one that is
             out.append(c)
     return out
 
@@ -329,7 +368,7 @@ def test_the_docs_commands_are_found_and_every_skip_names_one():
     texts = {c.text for c in commands}
     assert len(commands) > 50
     assert {c.doc for c in commands} >= {"README.md", "docs/training.md", "docs/ablation.md", "docs/tuning.md", "docs/deploy.md"}
-    for listed in (*SKIP, *EXPECTED_TO_FAIL):
+    for listed in (*SKIP, *SLOW, *EXPECTED_TO_FAIL):
         assert listed in texts, f"{listed!r} is listed in this test but documented nowhere: remove it"
     assert all(c.skip for c in commands if c.words[0] in ("ray", "kubectl", "docker"))
 
@@ -350,10 +389,18 @@ def test_a_vanished_flag_and_a_path_no_command_makes_fail(tmp_path):
     assert "--no-such-flag" in results[0][2] and "runs/nowhere" in results[1][2] and "no earlier" in results[2][2]
 
 
+@pytest.mark.slow
+def test_the_slow_documented_commands_run(tmp_path):
+    work = tmp_path / "repo"
+    prepare(work)
+    results = run_all([c for c in unique(documented()) if c.text in SLOW], work)
+    assert results and all(rc == 0 for _, rc, _, _ in results), "\n".join(f"{c.where}: {tail}" for c, _, tail, _ in results)
+
+
 def test_every_documented_command_runs(tmp_path):
     work = tmp_path / "repo"
     prepare(work)
-    commands = unique(documented())
+    commands = [c for c in unique(documented()) if c.text not in SLOW]
     t0, cpu0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     results = run_all(commands, work)
     wall, cpu1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
