@@ -328,3 +328,17 @@ def test_quick_smoke_subprocess(tmp_path):
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr[-2000:]
     assert "0 ran, 12 skipped (finished before)" in p.stdout
+
+
+@pytest.mark.parametrize("argv, out", [
+    ([], "runs/ablation"),
+    (["--quick"], "runs/ablation-quick"),
+    (["--quick", "--env-steps", "8192"], "runs/ablation-quick-8192steps"),
+    (["--env-steps", "2048", "--episodes", "3"], "runs/ablation-2048steps-3ep"),
+    (["--no-fast"], "runs/ablation-sb3loops"),
+    (["--seeds", "0", "--methods", "mappo"], "runs/ablation"),  # the same budget: the same folder
+    (["--quick", "--out", "x"], "x"),
+])
+def test_a_grid_of_another_budget_gets_its_own_default_folder(argv, out, monkeypatch):
+    monkeypatch.setenv("FV_SB3_TINY", "1")  # the tiny budgets keep the folder the command names
+    assert cmd.parse_args(argv).out == out

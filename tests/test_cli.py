@@ -94,3 +94,20 @@ def test_output_paths_are_checked_without_creating_anything(make, kind, problem,
     got = check(make(tmp_path))
     assert got == (problem.format(t=tmp_path) if problem else None)
     assert sorted(tmp_path.rglob("*")) == before
+
+
+def test_tiny_budgets_cap_every_budget_option_only_when_asked(monkeypatch):
+    from fv_sb3.cli import TINY_CAPS, apply_tiny
+
+    def args():
+        return dataclasses.replace(AblationSettings(), episodes=10, heuristic_episodes=30, eval_freq=0)
+
+    monkeypatch.delenv("FV_SB3_TINY", raising=False)
+    assert apply_tiny(args()) == args()
+    monkeypatch.setenv("FV_SB3_TINY", "1")
+    tiny = apply_tiny(args())
+    assert tiny.env_steps == TINY_CAPS["env_steps"] and tiny.n_envs == TINY_CAPS["n_envs"]  # unset: the cap
+    assert tiny.episodes == tiny.heuristic_episodes == TINY_CAPS["episodes"]
+    assert tiny.eval_freq == 0 and tiny.checkpoint_freq == TINY_CAPS["checkpoint_freq"]  # disabled stays disabled
+    ns = apply_tiny(type("Ns", (), {"seeds": "3-7", "trials": 1, "fast": True})())
+    assert (ns.seeds, ns.trials, ns.fast) == ("3", 1, True)  # a seed list keeps its first; smaller values stay

@@ -88,3 +88,22 @@ def test_policy_specs_load_in_process():
     assert load_policy_spec("user_policies:make_edge_first").name == "edge_when_connected"
     with pytest.raises(PolicySpecError, match="--policy 'user_policies'"):
         load_policy_spec("user_policies")
+
+
+def test_the_protocol_follows_the_policy_and_is_named(tmp_path):
+    proc = _run("--policy", "mmde", "--episodes", "1")
+    assert proc.returncode == 0, proc.stderr
+    assert "mmde: heuristic protocol (changed): 1 episodes, env seeds 42 + i" in proc.stdout
+    proc = _run("--policy", "onboard", "--protocol", "learned", "--episodes", "1", "--json", str(tmp_path / "k.json"))
+    assert proc.returncode == 0 and "learned protocol (changed): 1 episodes, env seeds 10000 + i" in proc.stdout
+    kpis = json.loads((tmp_path / "k.json").read_text())
+    assert (kpis["protocol"], kpis["seed"]) == ("learned", 10000)
+    bad = _run("--policy", "mmde", "--protocol", "paper")
+    assert bad.returncode == 2 and "--protocol 'paper' is not allowed; allowed: auto, learned, heuristic" in bad.stderr
+
+
+def test_a_committed_actor_is_evaluated_on_the_learned_rows_protocol():
+    actor = "reports/network_aware/actors/mappo_s0.onnx"
+    proc = _run("--policy", actor, "--seed", "10000", "--episodes", "1")
+    assert proc.returncode == 0, proc.stderr
+    assert f"{actor}: learned protocol (changed): 1 episodes, env seeds 10000 + i, sampled actions" in proc.stdout

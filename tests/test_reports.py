@@ -45,3 +45,18 @@ def test_reference_gaps_leave_a_missing_cell_out_of_the_counts():
 
 def test_reference_gaps_are_empty_without_a_reference_heuristic():
     assert reference_gaps({**RES, "transfer_heuristic": {}}, "mix:easy,hard", ["mix:easy,hard"], ["ippo"]) == []
+
+
+def test_the_papers_values_stand_beside_ours_only_on_its_scenario_and_fleet():
+    from pathlib import Path
+
+    from fv_sb3.analysis.reports import paper_applies
+
+    assert paper_applies("network_aware") and paper_applies("network_aware", {"env_overrides": {"n_drones": 4}})
+    assert not paper_applies("network_aware", {"env_overrides": {"n_drones": 8}})
+    assert not paper_applies("paper_network_aware") and not paper_applies("mix:reference")
+    reports = Path(__file__).resolve().parents[1] / "reports"
+    assert "| 83.3 (83.3) |" in (reports / "network_aware" / "table3.md").read_text()
+    for study in ("paper_network_aware", "mix_reference"):
+        text = (reports / study / "table3.md").read_text()
+        assert "(83.3)" not in text and "do not apply here" in text, study
