@@ -9,7 +9,10 @@ How (docs/README.md, "The docs' commands are tested"):
   command makes fails, as it would for a reader. Commands that share no path run two at a time.
 - ``FV_SB3_TINY=1`` (:func:`fv_sb3.cli.apply_tiny`) caps every budget: env steps, env copies, episodes,
   seeds, trials, bootstrap replications, the benchmarks' repeats.
-- Run only by the slow test (``pytest -m slow``): the commands of :data:`SLOW`, each also run by a default test.
+- The default suite runs the commands outside the grids and studies (training, evaluation, export,
+  rendering, the checks: seconds each); the slow test (``pytest -m slow``, ``make test-slow``) runs every
+  command in order, the grids' and studies' (:data:`GRID_SCRIPTS`, and the commands reading what they
+  write) and those of :data:`SLOW` (benchmarks a default test runs) included.
 - Not run: a block preceded by ``<!-- docs-test: skip REASON -->`` (a cluster, a batch script), and the
   lines of :data:`SKIP`, each with its reason. ``make`` targets are dry-run (``make -n``: they set up
   ``.venv``; the commands they run are documented and run on their own); ``pip install`` lines are
@@ -56,6 +59,7 @@ SLOW = {
     "python benchmarks/train_throughput.py --skip-vecenv": "tests/test_benchmarks.py runs it by default",
     "python benchmarks/update_profile.py --warmup 20": "tests/test_benchmarks.py runs it by default",
     "python benchmarks/train_ab.py SWITCH --pairs 3": "tests/test_benchmarks.py runs it by default, for every switch",
+    "python benchmarks/planner.py": "tests/test_planner.py runs it by default",
 }
 """Documented commands run only by the slow test (``pytest -m slow``), with the reason: each is run by a default test too."""
 EXPECTED_TO_FAIL = {
@@ -389,18 +393,29 @@ def test_a_vanished_flag_and_a_path_no_command_makes_fail(tmp_path):
     assert "--no-such-flag" in results[0][2] and "runs/nowhere" in results[1][2] and "no earlier" in results[2][2]
 
 
-@pytest.mark.slow
-def test_the_slow_documented_commands_run(tmp_path):
-    work = tmp_path / "repo"
-    prepare(work)
-    results = run_all([c for c in unique(documented()) if c.text in SLOW], work)
-    assert results and all(rc == 0 for _, rc, _, _ in results), "\n".join(f"{c.where}: {tail}" for c, _, tail, _ in results)
+GRID_SCRIPTS = ("experiments/ablation.py", "experiments/fleet_size.py", "experiments/tradeoff.py",
+                "experiments/planning_front.py", "hpo/tune_reward.py", "hpo/compare_tuned.py")
+"""The scripts of grids and studies: their commands, and those reading what they write, run in the slow test."""
 
 
-def test_every_documented_command_runs(tmp_path):
+def _script(cmd: Command) -> str:
+    words = _program(list(cmd.words))[1]
+    return words[1] if words[0] == "python" and len(words) > 1 else ""
+
+
+def grid_commands(commands: list[Command]) -> list[Command]:
+    """The commands of :data:`GRID_SCRIPTS`, and every later one that names a path one of them names."""
+    out, touched = [], set()
+    for c in commands:
+        if c.skip is None and (_script(c) in GRID_SCRIPTS or _overlap(_paths(c, ROOT), touched)):
+            touched |= _paths(c, ROOT) - {Path("reports")}
+            out.append(c)
+    return out
+
+
+def _run_and_report(commands: list[Command], tmp_path: Path) -> None:
     work = tmp_path / "repo"
     prepare(work)
-    commands = [c for c in unique(documented()) if c.text not in SLOW]
     t0, cpu0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     results = run_all(commands, work)
     wall, cpu1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -410,6 +425,19 @@ def test_every_documented_command_runs(tmp_path):
     print(f"{len(results)} commands run ({len(commands) - len(results)} skipped) in {wall:.0f} s, {cpu:.0f} CPU s; slowest: "
           + "; ".join(f"{c.text[:60]} {s:.1f} s" for c, _, _, s in slowest))
     assert not failed, "\n\n".join(f"{c.where}: {c.text}\nexit status {rc}\n{tail}" for c, rc, tail in failed)
+
+
+def test_the_documented_commands_outside_the_grids_run(tmp_path):
+    """Training, evaluation, export, rendering, the checks: the commands that take seconds each."""
+    commands = unique(documented())
+    grid = {c.text for c in grid_commands(commands)}
+    _run_and_report([c for c in commands if c.text not in SLOW and c.text not in grid], tmp_path)
+
+
+@pytest.mark.slow
+def test_every_documented_command_runs(tmp_path):
+    """All of them in order, the grids' and studies' commands and :data:`SLOW` included (``pytest -m slow``)."""
+    _run_and_report(unique(documented()), tmp_path)
 
 
 if __name__ == "__main__":  # python tests/test_docs_commands.py: list the commands and how each is treated
