@@ -196,10 +196,10 @@ TINY_CAPS: dict[str, int | float] = {
     "eval_episodes_during_training": 2, "eval_freq": 256, "checkpoint_freq": 128, "n_evaluations": 1,
     "seeds": 2, "seeds_per_trial": 1, "trials": 2, "bootstrap_reps": 100,
     "seconds": 0.05, "repeats": 1, "pairs": 1, "rounds": 1, "steps": 200, "n": 200, "warmup": 1, "updates": 1,
-    "jobs": 0, "n_jobs": 1,
+    "jobs": 0, "n_jobs": 1, "planner_horizon": 2, "planner_samples": 1,
 }
 """Each budget option (by its ``dest``) -> its largest value under ``FV_SB3_TINY=1``. An unset budget (None: the
-YAML's) takes the cap; a disabled one (0) stays disabled; a seed list keeps its first seed. Worker processes
+YAML's, or the evaluation protocol's) takes the cap; a disabled one (0) stays disabled; a seed list keeps its first seed. Worker processes
 too: the grid runs its jobs in its own process (``--jobs 0``), tuning in one worker (``--n-jobs 1``)."""
 TINY_EPISODE_STEPS = 20
 """The length of a rendered episode under ``FV_SB3_TINY=1`` (the env option ``max_steps``, :func:`tiny_env_options`)."""
@@ -237,7 +237,7 @@ def apply_tiny(args: Any) -> Any:
         if isinstance(value, str):  # a seed list such as 0-4 or 0,1,7: its first seed
             first = value.replace("-", ",").split(",")[0].strip()
             setattr(args, name, first or value)
-        elif value is None and name in ("env_steps", "n_envs"):
+        elif value is None and name in ("env_steps", "n_envs", "episodes"):  # None: the YAML's, the protocol's
             setattr(args, name, cap)
         elif isinstance(value, (int, float)) and not isinstance(value, bool) and value > cap:
             setattr(args, name, type(value)(cap))
