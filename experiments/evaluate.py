@@ -1,16 +1,12 @@
 """Evaluate heuristics, saved models, exported actors or a policy of your own and print the KPI table.
 
-Episode ``i`` runs on env seed ``seed + i``; KPIs come from the env's infos only. The protocol follows the
-policy, as in Table III (``--protocol auto``, :data:`fv_sb3.evaluation.protocol.PROTOCOLS`): a saved model
-(``.zip``) or an exported actor (``.onnx``) the learned rows' (10 episodes, env seeds 10 000 + i, sampled
-actions), a heuristic or a policy of your own the heuristics' (30 episodes, env seeds 42 + i); a line says
-which. ``--protocol learned|heuristic`` picks one for every policy; ``--episodes`` / ``--seed`` change it.
-Examples::
+Episode ``i`` runs on env seed ``seed + i``; KPIs come from the env's infos only. Each policy's protocol is
+Table III's (:func:`fv_sb3.evaluation.protocol.protocol_for`; a line names it): saved models and exported actors
+10 episodes from env seed 10 000, the others 30 from 42; ``--protocol``, ``--episodes``, ``--seed`` change it::
 
     python experiments/evaluate.py --policy all --scenario network_aware
     python experiments/evaluate.py --policy mmde --episodes 30 --seed 42 --json runs/mmde.json
-    python experiments/evaluate.py --policy runs/mappo_s0/final_model.zip --deterministic
-    python experiments/evaluate.py --policy reports/network_aware/actors/mappo_s0.onnx
+    python experiments/evaluate.py --policy runs/mappo_s0/final_model.zip --deterministic    # or an actor PATH.onnx
     python experiments/evaluate.py --policy onboard --set edge_busy_prob=0.3 --env.n_drones 8
     PYTHONPATH=. python experiments/evaluate.py --policy my_policies:EdgeFirst,mmde
     python experiments/evaluate.py --policy planner,oracle,mmde --planner-horizon 40 --planner-weight 0.5
@@ -58,7 +54,7 @@ from fv_sb3.env.layout import ACTIONS
 from fv_sb3.evaluation.heuristics import HEURISTICS, make_policy
 from fv_sb3.evaluation.planner import PLANNERS, PlannerSettings, make_planner
 from fv_sb3.evaluation.policy_spec import is_policy_spec, load_policy_spec
-from fv_sb3.evaluation.protocol import PROTOCOLS, Protocol, evaluate
+from fv_sb3.evaluation.protocol import PROTOCOLS, Protocol, evaluate, protocol_for
 from fv_sb3.io import atomic_write_json
 from fv_sb3.lifecycle import ignore_interrupts
 from fv_sb3.marl.saved_models import ModelEnv, load_model, model_env
@@ -185,10 +181,8 @@ def load_models(policies: list[str], args: Args) -> tuple[dict[str, Any], dict[s
 
 
 def protocol_of(name: str, args: Args) -> tuple[Protocol, int, int]:
-    """The protocol ``name`` is evaluated under (``--protocol``; auto: learned for a saved model or an exported
-    actor, heuristic otherwise) and the episodes and first seed it runs (``--episodes`` / ``--seed`` win)."""
-    learned = name.endswith((".zip", ".onnx"))
-    proto = PROTOCOLS[args.protocol if args.protocol != "auto" else "learned" if learned else "heuristic"]
+    """``name``'s protocol (:func:`fv_sb3.evaluation.protocol.protocol_for`), its episodes and first seed."""
+    proto = protocol_for(name, args.protocol)
     return proto, args.episodes or proto.episodes, proto.seed if args.seed is None else args.seed
 
 
@@ -278,28 +272,22 @@ def main(argv: list[str] | None = None) -> int:
         groups.setdefault((episodes, seed), []).append(name)
         actions = "" if proto.name == "heuristic" else ", most likely actions" if args.deterministic else ", sampled actions"
         print(f"{name}: {proto.describe(episodes, seed)}{actions}")
-
     results: dict[str, dict[str, Any]] = {}
     for name in policies:
         policy = load_policy(name, args, models)
         scenario, env_overrides = envs.get(name, (args.scenario, overrides))
         proto, episodes, seed = protocol_of(name, args)
         start = time.perf_counter()
-        results[name] = evaluate(
-            policy, scenario=scenario, episodes=episodes, seed=seed,
-            env_overrides=env_overrides, progress=args.progress,
-        )
-        results[name]["policy"] = name
-        results[name]["protocol"] = proto.name
-        results[name]["wall_time_s"] = round(time.perf_counter() - start, 3)
+        results[name] = evaluate(policy, scenario=scenario, episodes=episodes, seed=seed, env_overrides=env_overrides,
+                                 progress=args.progress)
+        results[name].update(policy=name, protocol=proto.name, wall_time_s=round(time.perf_counter() - start, 3))
         if name in PLANNERS:
             plan = results[name]["planning"] = policy.record()
             print(f"{name}: {plan['decisions']} decisions, {plan['ms_per_decision']:.2f} ms and "
                   f"{plan['rollouts_per_decision']:.2f} rollouts of {plan['horizon']} steps per decision")
-    for (episodes, seed), names in groups.items():
-        group = {n: results[n] for n in names}
-        scenarios = sorted({r.get("scenario", args.scenario) for r in group.values()})
-        print_table(group, ", ".join(scenarios), episodes, seed)
+    for (episodes, seed), names in groups.items():  # one table per protocol
+        scenarios = sorted({results[n].get("scenario", args.scenario) for n in names})
+        print_table({n: results[n] for n in names}, ", ".join(scenarios), episodes, seed)
     if args.json:
         payload = next(iter(results.values())) if len(results) == 1 else results
         atomic_write_json(args.json, payload)

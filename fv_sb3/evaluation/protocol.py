@@ -39,7 +39,7 @@ from fv_sb3.env import parallel_env
 from fv_sb3.env.layout import ACTIONS, EVAL_SEED_BASE, HEURISTIC_SEED_BASE
 from fv_sb3.evaluation.heuristics import make_policy
 
-__all__ = ["evaluate", "KPI_KEYS", "PROTOCOLS", "Protocol", "summarize"]
+__all__ = ["evaluate", "KPI_KEYS", "PROTOCOLS", "Protocol", "protocol_for", "summarize"]
 
 
 @dataclass(frozen=True)
@@ -63,6 +63,15 @@ PROTOCOLS: dict[str, Protocol] = {
 }
 """The learned rows' held-out protocol (a trained model's final evaluation, Table III's learned rows) and the
 heuristics' reference protocol (Table III's heuristic rows)."""
+
+
+def protocol_for(policy: str, choice: str = "auto") -> Protocol:
+    """The protocol a policy is evaluated under, as Table III does: ``choice`` (a name of :data:`PROTOCOLS`), or
+    with ``auto`` the learned one for a saved model (``PATH.zip``) or an exported actor (``PATH.onnx``), the
+    heuristics' for anything else (a heuristic, a planner, a policy of your own)."""
+    if choice == "auto":
+        choice = "learned" if str(policy).endswith((".zip", ".onnx")) else "heuristic"
+    return PROTOCOLS[choice]
 
 KPI_KEYS: tuple[str, ...] = (
     "completion_rate",
