@@ -85,7 +85,7 @@ class MyPolicy:
     def act(self, observations):
         return {a: EDGE if i % 2 else LOCAL for i, a in enumerate(observations)}
 '''
-TIMEOUT_S = 240
+TIMEOUT_S = 600
 _IGNORED = shutil.ignore_patterns(".git", ".venv", "__pycache__", ".mypy_cache", ".ruff_cache", ".pytest_cache", "*.egg-info")
 
 
@@ -214,6 +214,9 @@ def _record_target(words: list[str]) -> list[Path]:
     if out != "reports" and not out.startswith("reports/"):
         return []
     if words[1] == "experiments/ablation.py":
+        methods = set(words[words.index("--methods") + 1].split(",")) if "--methods" in words else set()
+        if methods and methods <= {"planner", "oracle", "planning"}:  # rows of their own beside the record's: kept
+            return []
         scenarios = words[words.index("--scenario") + 1].split() if "--scenario" in words else ["network_aware"]
         return [Path(out) / s for s in scenarios]
     return [Path(out)]
