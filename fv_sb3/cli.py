@@ -14,6 +14,9 @@ option value not allowed), and
 :func:`explicit_dests` tells which options the command line gave, so that an explicit option always
 beats a preset such as ``--quick``. :func:`output_dir_problem` and :func:`output_file_problem` check an
 output path before any work starts.
+
+:func:`apply_tiny` shrinks every budget of a parsed command line when the environment variable
+``FV_SB3_TINY=1`` is set (:data:`TINY_ENV`): the docs' commands run in seconds in a test (docs/README.md).
 """
 
 from __future__ import annotations
@@ -230,3 +233,58 @@ def options_table(cls: type, flags: Mapping[str, str] | None = None) -> str:
         cells = [f"`{f.name}`", f"`{flag}`" if flag else "", f"`{_default(f)!r}`", allowed_words(meta), meta["help"]]
         rows.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
     return "\n".join(rows) + "\n"
+
+
+TINY_ENV = "FV_SB3_TINY"
+"""The environment variable that, set to 1, makes every script run with tiny budgets (:func:`apply_tiny`)."""
+TINY_CAPS: dict[str, int | float] = {
+    "env_steps": 256, "n_envs": 2, "episodes": 2, "eval_episodes": 2, "heuristic_episodes": 2,
+    "eval_episodes_during_training": 2, "eval_freq": 256, "checkpoint_freq": 128, "n_evaluations": 1,
+    "seeds": 2, "seeds_per_trial": 1, "trials": 2, "bootstrap_reps": 100,
+    "seconds": 0.05, "repeats": 1, "pairs": 1, "rounds": 1, "steps": 200, "n": 200, "warmup": 1, "updates": 1,
+    "jobs": 0, "n_jobs": 1, "planner_horizon": 2, "planner_samples": 1,
+}
+"""Each budget option (by its ``dest``) -> its largest value under ``FV_SB3_TINY=1``. An unset budget (None: the
+YAML's, or the evaluation protocol's) takes the cap; a disabled one (0) stays disabled; a seed list keeps its first seed. Worker processes
+too: the grid runs its jobs in its own process (``--jobs 0``), tuning in one worker (``--n-jobs 1``)."""
+TINY_EPISODE_STEPS = 20
+"""The length of a rendered episode under ``FV_SB3_TINY=1`` (the env option ``max_steps``, :func:`tiny_env_options`)."""
+TINY_GENERALIZATION = ["easy"]
+"""The generalization presets of a grid under ``FV_SB3_TINY=1`` when it asks for ``auto`` (every other preset)."""
+
+
+def tiny() -> bool:
+    """Whether ``FV_SB3_TINY=1`` asks for tiny budgets (the one place the variable is read)."""
+    return os.environ.get(TINY_ENV, "").strip() == "1"
+
+
+def tiny_env_options(overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """``overrides`` (env options), under ``FV_SB3_TINY=1`` with ``max_steps`` at most :data:`TINY_EPISODE_STEPS`:
+    for a script that plays one whole episode (``experiments/render.py``)."""
+    if not tiny():
+        return dict(overrides)
+    return {**overrides, "max_steps": min(int(overrides.get("max_steps", TINY_EPISODE_STEPS)), TINY_EPISODE_STEPS)}
+
+
+def apply_tiny(args: Any) -> Any:
+    """Under ``FV_SB3_TINY=1``, cap every budget option of ``args`` (a parsed namespace or ``Args`` dataclass) at
+    :data:`TINY_CAPS`; otherwise leave it. Applied after the presets (``--quick``), so it wins over them.
+
+    :return: ``args``, changed in place
+    """
+    if not tiny():
+        return args
+    if getattr(args, "generalization", None) == ["auto"]:
+        args.generalization = list(TINY_GENERALIZATION)
+    for name, cap in TINY_CAPS.items():
+        if not hasattr(args, name):
+            continue
+        value = getattr(args, name)
+        if isinstance(value, str):  # a seed list such as 0-4 or 0,1,7: its first seed
+            first = value.replace("-", ",").split(",")[0].strip()
+            setattr(args, name, first or value)
+        elif value is None and name in ("env_steps", "n_envs", "episodes"):  # None: the YAML's, the protocol's
+            setattr(args, name, cap)
+        elif isinstance(value, (int, float)) and not isinstance(value, bool) and value > cap:
+            setattr(args, name, type(value)(cap))
+    return args
