@@ -62,9 +62,7 @@ SLOW = {
     "python benchmarks/planner.py": "tests/test_planner.py runs it by default",
 }
 """Documented commands run only by the slow test (``pytest -m slow``), with the reason: each is run by a default test too."""
-EXPECTED_TO_FAIL = {
-    "python experiments/train.py --method mappo --no-fast": "train.py takes no --no-fast yet (fast is not a flag of its TrainConfig)",
-}
+EXPECTED_TO_FAIL: dict[str, str] = {}
 """Documented commands known to fail, with the reason: run and reported, not a failure of this test."""
 PLACEHOLDERS = {
     "<study>": "mappo_network_aware_reward_v3",  # hpo/tune_reward.py's default study, runs/hpo/<study>/
