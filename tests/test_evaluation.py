@@ -87,7 +87,7 @@ def test_cli_evaluates_several_policies_into_one_mapping(tmp_path):
     assert proc.returncode == 0, proc.stderr
     data = json.loads(out.read_text())
     assert list(data) == ["edge", "cloud"]
-    assert data["edge"]["env_overrides"] == {"max_steps": "50"}
+    assert data["edge"]["env_overrides"] == {"max_steps": 50}  # typed as the option is
 
 
 @pytest.mark.parametrize(

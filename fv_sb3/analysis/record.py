@@ -298,6 +298,17 @@ _TABLE_PROTOCOL = {"seeds": "seeds", "episodes": "episodes"}
 """Table III's columns of the protocol: training seeds, and episodes per seed (per heuristic)."""
 
 
+def _per_seed(row: Mapping[str, str], col: str) -> str | None:
+    """A Table III row's ``col``; its ``episodes`` per training seed on a learned row (the table counts them all)."""
+    cell = row.get(col)
+    seeds = _number(row.get("seeds", ""))
+    episodes = _number(cell or "")
+    if col == "episodes" and seeds and episodes is not None:
+        per_seed = episodes / seeds
+        return str(int(per_seed)) if per_seed.is_integer() else str(per_seed)
+    return cell
+
+
 def protocol_differences(run: Mapping[str, Mapping[str, set[Any]]], record: Mapping[str, Mapping[str, set[Any]]],
                          run_rows: Mapping[str, Mapping[str, str]] | None = None,
                          record_rows: Mapping[str, Mapping[str, str]] | None = None) -> list[str]:
@@ -307,7 +318,7 @@ def protocol_differences(run: Mapping[str, Mapping[str, set[Any]]], record: Mapp
     run_rows, record_rows = run_rows or {}, record_rows or {}
     for m in (m for m in run_rows if m in record_rows):
         for col, name in _TABLE_PROTOCOL.items():
-            cell, recorded = run_rows[m].get(col), record_rows[m].get(col)
+            cell, recorded = _per_seed(run_rows[m], col), _per_seed(record_rows[m], col)
             if cell is not None and recorded is not None and cell != recorded:
                 found[f"{name} {_grouped(cell)} vs {_grouped(recorded)}"] = None
     for m in (m for m in run if m in record):
