@@ -8,7 +8,8 @@ refused: its actor reads the global state (every drone's features), which one dr
 The graph (see :data:`INPUTS` and :data:`OUTPUTS`):
 
 - ``mappo`` / ``ippo``: input ``obs`` float32 ``[batch, 16]`` (:data:`~fv_sb3.env.layout.LOCAL_FEATURES`,
-  in that order), output ``logits`` float32 ``[batch, 3]``, the raw action-head logits
+  in that order; ``[batch, 16 + K]`` with the observation options' K features after them, named in the
+  metadata's ``observation_features``), output ``logits`` float32 ``[batch, 3]``, the raw action-head logits
   (:data:`~fv_sb3.env.layout.ACTIONS`, in that order);
 - ``mappo_masked``: inputs ``obs`` and ``action_mask`` bool ``[batch, 3]`` (True: the action is
   allowed); output ``logits`` with the masked-out actions set to :data:`MASKED_LOGIT`, as sb3-contrib's
@@ -39,6 +40,7 @@ import torch as th
 from torch import nn
 
 from fv_sb3.env.layout import ACTIONS, LOCAL_FEATURES, LOCAL_OBS_DIM
+from fv_sb3.env.obs_options import extra_names
 from fv_sb3.io import atomic_write_bytes
 from fv_sb3.marl.policies import CTDEMaskablePolicy, CTDERecurrentPolicy, reads
 from fv_sb3.marl.saved_models import load_model
@@ -57,6 +59,7 @@ __all__ = [
     "export_bytes",
     "export_runs",
     "find_run_models",
+    "observation_features",
     "read_metadata",
     "saved_method",
 ]
@@ -176,8 +179,8 @@ def actor_module(model: Any) -> nn.Module:
     return module.to("cpu").eval()
 
 
-def _example_inputs(module: nn.Module, batch: int = 2) -> tuple[th.Tensor, ...]:
-    obs = th.zeros(batch, LOCAL_OBS_DIM)
+def _example_inputs(module: nn.Module, n_obs: int = LOCAL_OBS_DIM, batch: int = 2) -> tuple[th.Tensor, ...]:
+    obs = th.zeros(batch, n_obs)
     if isinstance(module, MaskedActor):
         return obs, th.ones(batch, len(ACTIONS), dtype=th.bool)
     if isinstance(module, RecurrentActor):
@@ -238,6 +241,16 @@ def _version() -> str:
         return "unknown"
 
 
+def observation_features(model: Any) -> list[str]:
+    """The names of the features the actor of ``model`` reads, in order: the 16 local features, then the observation
+    options' features it was trained with (:mod:`fv_sb3.env.obs_options`)."""
+    n_extra = getattr(getattr(model, "policy", model), "obs_extra", 0)
+    extra = extra_names(dict(getattr(model, "fv_env_overrides", None) or {}))
+    if len(extra) != n_extra:  # a bare policy (no env overrides): the option features by position
+        extra = tuple(f"option_{i}" for i in range(n_extra))
+    return [*LOCAL_FEATURES, *extra]
+
+
 def _metadata(model: Any, kind: str, command: str) -> dict[str, str]:
     policy = getattr(model, "policy", model)
     method = getattr(model, "fv_method", None) or {"masked": "mappo_masked", "recurrent": "mappo_lstm"}.get(
@@ -247,7 +260,7 @@ def _metadata(model: Any, kind: str, command: str) -> dict[str, str]:
         "actor_kind": kind,
         "scenario": getattr(model, "fv_scenario", None) or "unknown",
         "env_overrides": dict(getattr(model, "fv_env_overrides", None) or {}),
-        "observation_features": list(LOCAL_FEATURES),
+        "observation_features": observation_features(model),
         "actions": list(ACTIONS),
         "actor_net": list(policy.actor_net),
         "fv_sb3_version": _version(),
@@ -293,7 +306,8 @@ def export_bytes(model: Any, command: str = "unknown") -> bytes:
         warnings.filterwarnings("ignore", message="Exporting a model to ONNX with a batch_size other than 1")
         warnings.filterwarnings("ignore", category=DeprecationWarning)
         warnings.filterwarnings("ignore", category=th.jit.TracerWarning)
-        th.onnx.export(module, _example_inputs(module), buf, input_names=list(inputs), output_names=list(outputs),
+        example = _example_inputs(module, LOCAL_OBS_DIM + getattr(getattr(model, "policy", model), "obs_extra", 0))
+        th.onnx.export(module, example, buf, input_names=list(inputs), output_names=list(outputs),
                        dynamic_axes=dynamic_axes, opset_version=OPSET, dynamo=False)
     proto = onnx.load_from_string(buf.getvalue())
     proto.doc_string = (f"FieldVision-SB3 {kind} actor of one drone: {', '.join(inputs)} -> {', '.join(outputs)} "

@@ -94,6 +94,8 @@ class OnnxPolicy:
         self.scenario: str | None = None if self.metadata.get("scenario") in (None, "unknown") else self.metadata["scenario"]
         self.env_overrides: dict[str, Any] = dict(self.metadata.get("env_overrides") or {})
         self.rng = np.random.default_rng()
+        # the features the actor reads: the 16 local ones, then the observation options' it was trained with
+        self._n_obs = len(self.metadata.get("observation_features") or ()) or LOCAL_OBS_DIM
         self._env: Any = None
         self._row: dict[str, int] = {}
         empty = np.zeros(0, np.float32)  # the LSTM states and episode starts, set by reset()
@@ -123,7 +125,7 @@ class OnnxPolicy:
     def logits(self, obs: np.ndarray, agents: list[str] | None = None) -> np.ndarray:
         """The actor's logits for the drones' local features ``obs [n, 16]`` (advancing the LSTM states
         of ``agents``, in the order of ``obs``, for the recurrent actor)."""
-        obs = np.ascontiguousarray(obs[:, :LOCAL_OBS_DIM], dtype=np.float32)
+        obs = np.ascontiguousarray(obs[:, : self._n_obs], dtype=np.float32)
         feeds: dict[str, np.ndarray] = {"obs": obs}
         if self.kind == "masked":
             feeds["action_mask"] = self._masks(obs)

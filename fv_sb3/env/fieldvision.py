@@ -29,7 +29,7 @@ from fv_sb3.env.layout import (
 )
 from fv_sb3.env.mixture import MixtureEnv
 from fv_sb3.env.network import NetworkModel, NetworkTrace, make_network, survey_lanes, survey_positions
-from fv_sb3.env.obs_options import OBS_OPTIONS, extra_dim, extra_features
+from fv_sb3.env.obs_options import extra_dim, extra_features
 from fv_sb3.env.presets import make_config, mixture_members
 from fv_sb3.env.render import FrameRenderer, FrameState, ansi_frame
 from fv_sb3.env.tasks import schedule
@@ -170,6 +170,9 @@ class FieldVisionEnv(StepPhases, ParallelEnv):
     edge busy slots / slots, cloud busy slots / slots. The link features show the state drawn at the
     start of the step just played; the next action meets a newly drawn state.
     ``obs_layout="ctde"``: ``local (16) | agent one-hot (N) | global state (16 N + 7)``, for CTDE learners.
+    The observation options (``obs_head_chunk``, ``obs_steps_left``, ``obs_battery_chunks``; off by default,
+    :mod:`fv_sb3.env.obs_options`) append K features to each drone's local part in both layouts and in the
+    global state: ``16 + K`` local features, ``(16 + K) N + 7`` state features.
     ``state()`` is the global state: the N local observations, then t / max_steps, edge load / max,
     edge busy / slots, cloud load / max, cloud busy / slots, in-flight uploads to the edge / 10 and
     to the cloud / 10 (71 features for N = 4).
@@ -246,12 +249,9 @@ class FieldVisionEnv(StepPhases, ParallelEnv):
         self.possible_agents = list(cfg.agent_names)
         self.agents: list[str] = []
         n = self.n_drones = cfg.n_drones
-        self.state_dim = state_dim(n)
-        self._n_extra = extra_dim(cfg)  # observation options (fv_sb3.env.obs_options), local layout only
-        if self._n_extra and obs_layout != "local":
-            on = [k for k in OBS_OPTIONS if getattr(cfg, k)]
-            raise ValueError(f"{', '.join(on)}: the observation options need obs_layout='local', got {obs_layout!r}")
-        obs_dim = LOCAL_OBS_DIM + self._n_extra if obs_layout == "local" else ctde_obs_dim(n)
+        self._n_extra = k = extra_dim(cfg)  # observation options (fv_sb3.env.obs_options): K features per drone
+        self.state_dim = state_dim(n, k)
+        obs_dim = LOCAL_OBS_DIM + k if obs_layout == "local" else ctde_obs_dim(n, k)
         self._obs_space = spaces.Box(0.0, np.inf, shape=(obs_dim,), dtype=np.float32)
         self._act_space = spaces.Discrete(N_ACTIONS)
         self.observation_spaces = {a: self._obs_space for a in self.possible_agents}
@@ -582,18 +582,20 @@ class FieldVisionEnv(StepPhases, ParallelEnv):
             t / cfg.max_steps, edge.load / edge.max_load, edge_busy, cloud.load / cloud.max_load, cloud_busy,
             n_edge * _PER_UPLOAD, n_cloud * _PER_UPLOAD,
         )
+        d = LOCAL_OBS_DIM
+        if self._n_extra:  # each drone's option features after its 16, in the state as in the observations
+            extra = extra_features(self).tolist()
+            flat = [v for k in range(n) for v in (*flat[d * k : d * k + d], *extra[k])] + flat[d * n :]
+            d += self._n_extra
         self._last_masks = masks
         self._state_flat = flat  # state() builds its own array from it
         state = np.array(flat, dtype=np.float32)  # private: the observations below may be views of it
         if self.obs_layout == "local":
-            rows = state[: LOCAL_OBS_DIM * n].reshape(n, LOCAL_OBS_DIM)
-            if self._n_extra:
-                rows = np.hstack((rows, extra_features(self)))
-        else:
-            rows = np.empty((n, self._obs_space.shape[0]), dtype=np.float32)
-            rows[:, :LOCAL_OBS_DIM] = state[: LOCAL_OBS_DIM * n].reshape(n, LOCAL_OBS_DIM)
-            rows[:, LOCAL_OBS_DIM : LOCAL_OBS_DIM + n] = self._onehot
-            rows[:, LOCAL_OBS_DIM + n :] = state
+            return state[: d * n].reshape(n, d)
+        rows = np.empty((n, self._obs_space.shape[0]), dtype=np.float32)
+        rows[:, :d] = state[: d * n].reshape(n, d)
+        rows[:, d : d + n] = self._onehot
+        rows[:, d + n :] = state
         return rows
 
     # ---- KPIs -----------------------------------------------------------------------------------

@@ -4,7 +4,9 @@ A drone's **local observation** has :data:`LOCAL_OBS_DIM` features, in the order
 :data:`LOCAL_FEATURES`; the link features are normalised by :data:`BANDWIDTH_SCALE_MBPS` and
 :data:`LATENCY_SCALE_MS`, the compute speed by :data:`SPEED_SCALE_MB`. The **global state** is the N
 local observations followed by :data:`GLOBAL_FEATURES`. The **CTDE layout** that learners see per
-drone is ``local (16) | agent one-hot (N) | global state (16 N + 7)`` (:func:`obs_slices`).
+drone is ``local (16) | agent one-hot (N) | global state (16 N + 7)`` (:func:`obs_slices`). The observation
+options (:mod:`fv_sb3.env.obs_options`) append ``K`` features to each drone's local part, in both layouts and
+in the global state: ``local (16 + K) | agent one-hot (N) | global state ((16 + K) N + 7)``.
 
 Episode seeds keep training and evaluation apart: training episodes use seeds at or above
 :data:`TRAIN_SEED_START` (:func:`train_episode_seed`); held-out evaluation of learned methods uses
@@ -80,40 +82,54 @@ GLOBAL_FEATURES = (
 GLOBAL_EXTRA_DIM = len(GLOBAL_FEATURES)
 
 
-def state_dim(n_agents: int) -> int:
-    """Size of the global state of ``n_agents`` drones: ``16 N + 7``."""
-    return LOCAL_OBS_DIM * n_agents + GLOBAL_EXTRA_DIM
+def state_dim(n_agents: int, n_extra: int = 0) -> int:
+    """Size of the global state of ``n_agents`` drones: ``(16 + K) N + 7``, ``K = n_extra`` the features the
+    observation options append to each drone's local part (:mod:`fv_sb3.env.obs_options`; 0 by default)."""
+    return (LOCAL_OBS_DIM + n_extra) * n_agents + GLOBAL_EXTRA_DIM
 
 
-def ctde_obs_dim(n_agents: int) -> int:
-    """Size of one drone's CTDE observation: ``16 + N + 16 N + 7 = 17 N + 23``."""
-    return LOCAL_OBS_DIM + n_agents + state_dim(n_agents)
+def ctde_obs_dim(n_agents: int, n_extra: int = 0) -> int:
+    """Size of one drone's CTDE observation: ``(16 + K) + N + (16 + K) N + 7`` (``17 N + 23`` without options)."""
+    return LOCAL_OBS_DIM + n_extra + n_agents + state_dim(n_agents, n_extra)
 
 
-def n_agents_from_obs_dim(obs_dim: int) -> int:
-    """Number of drones N of a CTDE observation of size ``obs_dim`` (``17 N + 23``)."""
-    n, rest = divmod(obs_dim - LOCAL_OBS_DIM - GLOBAL_EXTRA_DIM, LOCAL_OBS_DIM + 1)
+def n_agents_from_obs_dim(obs_dim: int, n_extra: int = 0) -> int:
+    """Number of drones N of a CTDE observation of size ``obs_dim`` (``(17 + K) N + 23 + K``, ``K = n_extra``)."""
+    local = LOCAL_OBS_DIM + n_extra
+    n, rest = divmod(obs_dim - local - GLOBAL_EXTRA_DIM, local + 1)
     if n < 1 or rest != 0:
         raise ValueError(
-            f"observation size {obs_dim} is not a CTDE layout 16 + N + (16N + 7) = 17N + 23 for any N >= 1; "
-            "build the env with obs_layout='ctde' (fv_sb3.marl.vec_env.make_vec_env does)"
+            f"observation size {obs_dim} is not a CTDE layout {local} + N + ({local}N + 7) for any N >= 1 "
+            f"({n_extra} option features per drone); build the env with obs_layout='ctde' "
+            "(fv_sb3.marl.vec_env.make_vec_env does) and give the policy obs_extra = the option features per drone"
         )
     return n
 
 
-def obs_slices(n_agents: int) -> dict[str, slice]:
-    """Slices of the CTDE observation: ``local``, ``onehot``, ``global``."""
-    a = LOCAL_OBS_DIM
+def n_extra_from_obs_dim(obs_dim: int, n_agents: int) -> int:
+    """The option features per drone ``K`` of a CTDE observation of size ``obs_dim`` of ``n_agents`` drones."""
+    k, rest = divmod(obs_dim - ctde_obs_dim(n_agents), n_agents + 1)
+    if k < 0 or rest != 0:
+        raise ValueError(f"observation size {obs_dim} is not a CTDE layout of {n_agents} drones for any number of option features")
+    return k
+
+
+def obs_slices(n_agents: int, n_extra: int = 0) -> dict[str, slice]:
+    """Slices of the CTDE observation: ``local`` (the 16 features and the ``n_extra`` option features), ``onehot``,
+    ``global``."""
+    a = LOCAL_OBS_DIM + n_extra
     b = a + n_agents
-    return {"local": slice(0, a), "onehot": slice(a, b), "global": slice(b, b + state_dim(n_agents))}
+    return {"local": slice(0, a), "onehot": slice(a, b), "global": slice(b, b + state_dim(n_agents, n_extra))}
 
 
-def ctde_feature_names(n_agents: int, agents: tuple[str, ...] | None = None) -> list[str]:
-    """Names of every entry of the CTDE observation of ``n_agents`` drones (for exports and plots)."""
+def ctde_feature_names(n_agents: int, agents: tuple[str, ...] | None = None, extra: tuple[str, ...] = ()) -> list[str]:
+    """Names of every entry of the CTDE observation of ``n_agents`` drones (for exports and plots); ``extra``: the
+    names of the option features of each drone's local part (:func:`fv_sb3.env.obs_options.extra_names`)."""
     agents = agents or tuple(f"drone_{i}" for i in range(n_agents))
     onehot = [f"is_{a}" for a in agents]
-    state = [f"{a}.{f}" for a in agents for f in LOCAL_FEATURES] + [f"global.{f}" for f in GLOBAL_FEATURES]
-    return [*LOCAL_FEATURES, *onehot, *state]
+    local = (*LOCAL_FEATURES, *extra)
+    state = [f"{a}.{f}" for a in agents for f in local] + [f"global.{f}" for f in GLOBAL_FEATURES]
+    return [*local, *onehot, *state]
 
 
 # ---- episode seeds --------------------------------------------------------------------------------
@@ -145,7 +161,7 @@ def train_episode_seed(run_seed: int, copy: int, episode: int) -> int:
 __all__ = [
     "ACTIONS", "CLOUD", "EDGE", "EVAL_SEED_BASE", "N_ACTIONS", "OBS_LAYOUTS", "GLOBAL_EXTRA_DIM", "GLOBAL_FEATURES", "HEURISTIC_SEED_BASE",
     "LOCAL", "LOCAL_FEATURES", "LOCAL_OBS_DIM", "TRAIN_SEED_START", "TUNING_SEED_BASE", "ctde_feature_names",
-    "ctde_obs_dim", "n_agents_from_obs_dim", "obs_slices", "state_dim", "train_episode_seed",
+    "ctde_obs_dim", "n_agents_from_obs_dim", "n_extra_from_obs_dim", "obs_slices", "state_dim", "train_episode_seed",
     "BANDWIDTH_SCALE_MBPS", "LATENCY_SCALE_MS", "SPEED_SCALE_MB", "QUEUE_SCALE", "DRAIN_SCALE", "UPLOADS_SCALE",
     "F_QUEUE", "F_DEADLINE", "F_PRIORITY", "F_PENDING", "F_BATTERY", "F_LOAD", "F_BUSY", "F_AVAILABLE", "F_SPEED",
     "F_DRAIN", "F_BANDWIDTH", "F_LATENCY", "F_CONNECTED", "F_LOSS", "F_EDGE_BUSY", "F_CLOUD_BUSY",

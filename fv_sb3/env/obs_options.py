@@ -1,8 +1,10 @@
 """Observation options (``docs/simulator.md#observation-options``): features a policy may see beyond the 16 local ones.
 
 Each option of :data:`OBS_OPTIONS` is an :class:`~fv_sb3.env.EnvConfig` switch, off by default, that appends its
-features to every drone's local observation (``obs_layout="local"`` only; the CTDE layout refuses them), in the
-order of :data:`OBS_OPTIONS`. They read the env's own state, so they change what a policy sees, never the
+features to every drone's local features, in the order of :data:`OBS_OPTIONS`: on the ``local`` layout after the 16,
+on the ``ctde`` layout after the 16 of the drone's local part and of each drone in the global state
+(:func:`fv_sb3.env.layout.obs_slices` with ``n_extra`` = :func:`extra_dim`), so the built-in learners' actors and
+critics read them. They read the env's own state, so they change what a policy sees, never the
 dynamics: an episode's steps, rewards and KPIs are the same with or without them.
 
 - ``obs_head_chunk``: the head chunk's size / 20 MB, its expected onboard compute time (size / the drone's
@@ -15,13 +17,14 @@ dynamics: an episode's steps, rewards and KPIs are the same with or without them
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-from fv_sb3.env.config import EnvConfig
+from fv_sb3.env.config import EnvConfig, build_config
 
-__all__ = ["OBS_OPTIONS", "extra_dim", "extra_features", "mean_chunk_mb"]
+__all__ = ["OBS_OPTIONS", "extra_dim", "extra_features", "extra_names", "mean_chunk_mb"]
 
 OBS_OPTIONS: dict[str, tuple[str, ...]] = {
     "obs_head_chunk": ("head_size", "head_compute_steps", "head_upload_steps"),
@@ -44,6 +47,14 @@ def mean_chunk_mb(cfg: EnvConfig) -> float:
 def extra_dim(cfg: EnvConfig) -> int:
     """How many features the options switched on in ``cfg`` append."""
     return sum(len(names) for opt, names in OBS_OPTIONS.items() if getattr(cfg, opt))
+
+
+def extra_names(options: EnvConfig | Mapping[str, Any]) -> tuple[str, ...]:
+    """The names of the features appended by the options switched on in ``options``: a config, or env overrides
+    (values as the command line gives them, e.g. ``"true"``)."""
+    if isinstance(options, Mapping):
+        options = build_config(EnvConfig(), {k: options[k] for k in OBS_OPTIONS if k in options})
+    return tuple(name for opt, names in OBS_OPTIONS.items() if getattr(options, opt) for name in names)
 
 
 def extra_features(env: Any) -> np.ndarray:

@@ -4,8 +4,9 @@ The observation of one VecEnv slot (one drone) is laid out, once and for all, as
 
     local (16) | agent one-hot (N) | global state (16 N + 7)
 
-(:mod:`fv_sb3.env.layout`, built by :func:`fv_sb3.marl.vec_env.make_vec_env`). Each configuration lets the actor and the critic read only
-the slices they are allowed to:
+(``16 + K`` and ``(16 + K) N + 7`` with the observation options' ``K`` features per drone, the policies'
+``obs_extra``; :mod:`fv_sb3.env.layout`, built by :func:`fv_sb3.marl.vec_env.make_vec_env`). Each configuration
+lets the actor and the critic read only the slices they are allowed to:
 
 ========  ==============================  ==============================
 config    actor reads                     critic reads
@@ -98,13 +99,15 @@ def _mlp(in_dim: int, hidden: tuple[int, ...], activation: type[nn.Module]) -> n
 class CTDEMlpExtractor(nn.Module):
     """SB3 ``mlp_extractor`` whose actor and critic branches each read their own slice.
 
-    :param obs_dim: size of the CTDE observation (17 N + 23)
+    :param obs_dim: size of the CTDE observation (17 N + 23 without observation options)
     :param mode: one of :data:`CTDE_MODES`
     :param actor_net: hidden sizes of the actor
     :param critic_net: hidden sizes of the critic
     :param activation_fn: activation class
-    :param obs_is_sliced: the input is already the branch's slice (recurrent policy: the LSTMs sit in
+    :param actor_in: the actor's input size when its input is already sliced (recurrent policy: the LSTMs sit in
         between); then ``forward_actor``/``forward_critic`` take their input as is
+    :param critic_in: the critic's input size in that case
+    :param obs_extra: the observation options' features per drone (:func:`fv_sb3.env.obs_options.extra_dim`)
     """
 
     def __init__(
@@ -116,10 +119,10 @@ class CTDEMlpExtractor(nn.Module):
         activation_fn: type[nn.Module] = nn.ReLU,
         actor_in: int | None = None,
         critic_in: int | None = None,
+        obs_extra: int = 0,
     ) -> None:
         super().__init__()
-        n = n_agents_from_obs_dim(obs_dim)
-        sl = obs_slices(n)
+        sl = obs_slices(n_agents_from_obs_dim(obs_dim, obs_extra), obs_extra)
         r = reads(mode)
         self.actor_slice = ObsSlice([sl[k] for k in r["actor"]])
         self.critic_slice = ObsSlice([sl[k] for k in r["critic"]])
@@ -172,8 +175,12 @@ class CTDEMixin(_PolicyBase):
         normalize_value: bool,
         actor_net: tuple[int, ...] | list[int],
         critic_net: tuple[int, ...] | list[int],
+        obs_extra: int = 0,
     ) -> None:
         reads(ctde_mode)  # validates
+        if not (isinstance(obs_extra, int) and obs_extra >= 0):
+            raise ValueError(f"obs_extra={obs_extra!r} must be an int >= 0 (the observation options' features per drone)")
+        self.obs_extra = obs_extra
         if not critic_lr_scale > 0:
             raise ValueError(f"critic_lr_scale={critic_lr_scale!r} must be > 0 (critic_lr / actor_lr)")
         self.ctde_mode = ctde_mode
@@ -260,6 +267,8 @@ class CTDEMixin(_PolicyBase):
             actor_net=self.actor_net,
             critic_net=self.critic_net,
         )
+        if self.obs_extra:
+            data["obs_extra"] = self.obs_extra
         data.pop("net_arch", None)
         return data
 
@@ -271,6 +280,8 @@ _CTDE_DOC = """
     :param normalize_value: the critic learns normalised returns (running mean / variance)
     :param actor_net: hidden sizes of the actor MLP (ReLU)
     :param critic_net: hidden sizes of the critic MLP (ReLU)
+    :param obs_extra: the features the observation options append to each drone's local part (0: none;
+        :func:`fv_sb3.env.obs_options.extra_dim` of the env's config)
     Other keyword arguments go to the SB3 policy class (``ortho_init``, ``optimizer_kwargs``...).
 """
 
@@ -290,16 +301,17 @@ class _CTDEFeedForward(CTDEMixin):
         actor_net: tuple[int, ...] | list[int] = ACTOR_NET,
         critic_net: tuple[int, ...] | list[int] = CRITIC_NET,
         activation_fn: type[nn.Module] = nn.ReLU,
+        obs_extra: int = 0,
         **kwargs: Any,
     ) -> None:
-        self._init_ctde(ctde_mode, critic_lr_scale, normalize_value, actor_net, critic_net)
+        self._init_ctde(ctde_mode, critic_lr_scale, normalize_value, actor_net, critic_net, obs_extra)
         kwargs.pop("net_arch", None)
         super().__init__(observation_space, action_space, lr_schedule, activation_fn=activation_fn, **kwargs)
         self._register_value_norm()
 
     def _build_mlp_extractor(self) -> None:
         self.mlp_extractor = CTDEMlpExtractor(
-            self.features_dim, self.ctde_mode, self.actor_net, self.critic_net, self.activation_fn
+            self.features_dim, self.ctde_mode, self.actor_net, self.critic_net, self.activation_fn, obs_extra=self.obs_extra
         )
 
     def _build(self, lr_schedule) -> None:
@@ -338,9 +350,10 @@ class CTDERecurrentPolicy(CTDEMixin, RecurrentActorCriticPolicy):
         critic_net: tuple[int, ...] | list[int] = CRITIC_NET,
         activation_fn: type[nn.Module] = nn.ReLU,
         lstm_hidden_size: int = 64,
+        obs_extra: int = 0,
         **kwargs: Any,
     ) -> None:
-        self._init_ctde(ctde_mode, critic_lr_scale, normalize_value, actor_net, critic_net)
+        self._init_ctde(ctde_mode, critic_lr_scale, normalize_value, actor_net, critic_net, obs_extra)
         kwargs.pop("net_arch", None)
         for k in ("share_features_extractor", "shared_lstm", "enable_critic_lstm", "features_extractor_class"):
             kwargs.pop(k, None)
@@ -357,7 +370,7 @@ class CTDERecurrentPolicy(CTDEMixin, RecurrentActorCriticPolicy):
             **kwargs,
         )
         # SB3 built both LSTMs on the full observation; rebuild them on the slices.
-        sl = obs_slices(n_agents_from_obs_dim(self._obs_dim))
+        sl = obs_slices(n_agents_from_obs_dim(self._obs_dim, obs_extra), obs_extra)
         r = reads(ctde_mode)
         self.pi_features_extractor = SliceExtractor(observation_space, [sl[k] for k in r["actor"]])
         self.vf_features_extractor = SliceExtractor(observation_space, [sl[k] for k in r["critic"]])
@@ -371,7 +384,8 @@ class CTDERecurrentPolicy(CTDEMixin, RecurrentActorCriticPolicy):
     def _build_mlp_extractor(self) -> None:
         h = self.lstm_output_dim
         self.mlp_extractor = CTDEMlpExtractor(
-            self._obs_dim, self.ctde_mode, self.actor_net, self.critic_net, self.activation_fn, actor_in=h, critic_in=h
+            self._obs_dim, self.ctde_mode, self.actor_net, self.critic_net, self.activation_fn, actor_in=h, critic_in=h,
+            obs_extra=self.obs_extra,
         )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:

@@ -57,7 +57,6 @@ from fv_sb3.dashboards import RUN_LAYOUT, end_run_session, start_run_session, te
 from fv_sb3.deploy.model_policy import policy_from_model
 from fv_sb3.env import make_config
 from fv_sb3.env.layout import EVAL_SEED_BASE
-from fv_sb3.env.obs_options import OBS_OPTIONS
 from fv_sb3.evaluation.protocol import evaluate
 from fv_sb3.inputs import not_allowed, read_yaml
 from fv_sb3.io import atomic_write_bytes, atomic_write_text
@@ -227,10 +226,6 @@ def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
     # the YAML's env_overrides (tuned reward weights) apply to training; explicit ones win
     env_overrides = {**load_env_overrides(cfg.hyperparams_file), **dict(cfg.env_overrides)}
     cfg = dataclasses.replace(cfg, env_overrides=env_overrides, hyperparams=dict(cfg.hyperparams))
-    on = [k for k in OBS_OPTIONS if env_overrides.get(k)]
-    if on:  # every built-in learner reads the CTDE layout, which has no room for them
-        raise ValueError(f"{', '.join(on)}: the observation options need the local observation layout, and {cfg.method} "
-                         "reads the CTDE layout; allowed: off (docs/simulator.md#observation-options)")
     if cfg.env_steps is None:
         cfg.env_steps = hp.env_steps
     if cfg.n_envs is None:
