@@ -117,7 +117,7 @@ def test_fast_path_learns_what_the_stock_loops_learn_with_the_options_on(tmp_pat
     assert first.shape[1] == LOCAL_OBS_DIM + K_ALL
 
 
-def test_documented_commands_train_resume_evaluate_and_export_with_the_options(tmp_path, monkeypatch):
+def test_documented_commands_train_resume_evaluate_and_export_with_the_options(tmp_path, monkeypatch, capsys):
     """docs/training.md#observation-options (tiny budgets): train MAPPO with the three options, continue it, evaluate
     it and its ONNX actor; and a policy of your own on the local layout (docs/simulator.md#observation-options)."""
     monkeypatch.chdir(tmp_path)
@@ -133,6 +133,9 @@ def test_documented_commands_train_resume_evaluate_and_export_with_the_options(t
     assert result["status"] == "finished" and result["resumed_from"] == 1024 and 0 < result["final_eval"]["completion_rate"] <= 100
     evaluate_main = load_script("experiments/evaluate.py").main
     assert evaluate_main(["--policy", "runs/mappo_obs/final_model.zip", "--episodes", "2"]) == 0
+    with pytest.raises(SystemExit) as exc:
+        evaluate_main(["--policy", "runs/mappo_obs/final_model.zip", "--episodes", "1", "--set", "obs_steps_left=false"])
+    assert exc.value.code == 2 and "trained with the observation option features" in capsys.readouterr().err
     assert load_script("experiments/export.py").main(["runs/mappo_obs/final_model.zip", "--out", "actor.onnx"]) in (0, None)
     assert evaluate_main(["--policy", "actor.onnx", "--episodes", "2", "--deterministic"]) == 0
     onnx, actor = OnnxPolicy("actor.onnx"), DroneActor.from_model(model)

@@ -28,6 +28,7 @@ from fv_sb3.deploy.actor import DroneActor, sample_actions
 from fv_sb3.env import make_config
 from fv_sb3.env.fieldvision import action_mask_bits
 from fv_sb3.env.layout import ctde_obs_dim
+from fv_sb3.env.obs_options import extra_names
 from fv_sb3.marl.saved_models import ModelEnv, evaluation_overrides, load_model, policies_method
 
 
@@ -127,7 +128,14 @@ def evaluation_env(model: ModelEnv, scenario: str | None = None, overrides: Mapp
     """
     scenario = scenario or model.scenario
     env_overrides = {**evaluation_overrides(model.env_overrides), **dict(overrides or {})}
-    n = make_config(scenario, **env_overrides).n_drones
+    cfg = make_config(scenario, **env_overrides)
+    trained, asked = extra_names(model.env_overrides), extra_names(cfg)
+    if trained != asked:
+        raise ModelEnvMismatch(
+            f"--policy {name}: the {model.method} model was trained with the observation option features "
+            f"{', '.join(trained) or 'none'}, this env gives {', '.join(asked) or 'none'}: evaluate it with the "
+            "observation options it was trained with (drop the --set obs_* / --env.obs_* overrides)")
+    n = cfg.n_drones
     if n == model.n_drones:
         return scenario, env_overrides, None
     if model.obs_layout == "local":

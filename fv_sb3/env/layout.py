@@ -106,14 +106,6 @@ def n_agents_from_obs_dim(obs_dim: int, n_extra: int = 0) -> int:
     return n
 
 
-def n_extra_from_obs_dim(obs_dim: int, n_agents: int) -> int:
-    """The option features per drone ``K`` of a CTDE observation of size ``obs_dim`` of ``n_agents`` drones."""
-    k, rest = divmod(obs_dim - ctde_obs_dim(n_agents), n_agents + 1)
-    if k < 0 or rest != 0:
-        raise ValueError(f"observation size {obs_dim} is not a CTDE layout of {n_agents} drones for any number of option features")
-    return k
-
-
 def obs_slices(n_agents: int, n_extra: int = 0) -> dict[str, slice]:
     """Slices of the CTDE observation: ``local`` (the 16 features and the ``n_extra`` option features), ``onehot``,
     ``global``."""
@@ -161,7 +153,7 @@ def train_episode_seed(run_seed: int, copy: int, episode: int) -> int:
 __all__ = [
     "ACTIONS", "CLOUD", "EDGE", "EVAL_SEED_BASE", "N_ACTIONS", "OBS_LAYOUTS", "GLOBAL_EXTRA_DIM", "GLOBAL_FEATURES", "HEURISTIC_SEED_BASE",
     "LOCAL", "LOCAL_FEATURES", "LOCAL_OBS_DIM", "TRAIN_SEED_START", "TUNING_SEED_BASE", "ctde_feature_names",
-    "ctde_obs_dim", "n_agents_from_obs_dim", "n_extra_from_obs_dim", "obs_slices", "state_dim", "train_episode_seed",
+    "ctde_obs_dim", "n_agents_from_obs_dim", "obs_slices", "state_dim", "train_episode_seed",
     "BANDWIDTH_SCALE_MBPS", "LATENCY_SCALE_MS", "SPEED_SCALE_MB", "QUEUE_SCALE", "DRAIN_SCALE", "UPLOADS_SCALE",
     "F_QUEUE", "F_DEADLINE", "F_PRIORITY", "F_PENDING", "F_BATTERY", "F_LOAD", "F_BUSY", "F_AVAILABLE", "F_SPEED",
     "F_DRAIN", "F_BANDWIDTH", "F_LATENCY", "F_CONNECTED", "F_LOSS", "F_EDGE_BUSY", "F_CLOUD_BUSY",

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 
 from stable_baselines3.common.utils import LinearSchedule
 
-from fv_sb3.env.layout import n_extra_from_obs_dim
+from fv_sb3.env.obs_options import extra_dim
 from fv_sb3.marl.hyperparams import Hyperparams
 from fv_sb3.marl.saved_models import METHOD_CLASSES, algorithm_class, obs_layout_of
 
@@ -37,7 +37,7 @@ def build_model(cfg: TrainConfig, hp: Hyperparams, env):
     if cfg.method == "mappo_lstm":
         policy_kwargs["lstm_hidden_size"] = hp.lstm_hidden_size
     n_drones = int(env.num_envs // cfg.n_envs)
-    obs_extra = n_extra_from_obs_dim(int(env.observation_space.shape[0]), n_drones)
+    obs_extra = extra_dim(env.get_attr("config", [0])[0]) if env.has_attr("config") else 0
     if obs_extra:  # the observation options' features in each drone's local part (fv_sb3.env.obs_options)
         policy_kwargs["obs_extra"] = obs_extra
     model = algo_cls(
