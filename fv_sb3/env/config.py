@@ -197,12 +197,13 @@ class EnvConfig:
     # ---- episode -----------------------------------------------------------------------------
     max_steps: int = _opt(300, "truncation limit, steps", "episode", "int_pos")
     obs_head_chunk: bool = _opt(
-        False, "obs_layout local: append the head chunk's size / 20 MB and its expected onboard compute and upload "
-        "(to the edge, at the current link) times / 10 steps (docs/simulator.md#observation-options)", "episode"
+        False, "append to each drone's local features (both layouts) the head chunk's size / 20 MB and its expected "
+        "onboard compute and upload (to the edge, at the current link) times / 10 steps (docs/simulator.md#observation-options)",
+        "episode"
     )
-    obs_steps_left: bool = _opt(False, "obs_layout local: append the steps left in the episode / max_steps", "episode")
+    obs_steps_left: bool = _opt(False, "append to each drone's local features the steps left in the episode / max_steps", "episode")
     obs_battery_chunks: bool = _opt(
-        False, "obs_layout local: append the chunks of the scenario's mean size the battery can still compute / 10", "episode"
+        False, "append to each drone's local features the chunks of the scenario's mean size the battery can still compute / 10", "episode"
     )
 
     # ---- repairs of the released simulator (docs/simulator.md#repairs) -----------------------
