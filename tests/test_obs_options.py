@@ -143,3 +143,17 @@ def test_documented_commands_train_resume_evaluate_and_export_with_the_options(t
     obs = np.stack(list(parallel_env("paper_network_aware", **ALL).reset(seed=3)[0].values()))
     assert np.allclose(onnx.logits(obs), actor.logits(obs), atol=1e-5)
     assert evaluate_main(["--policy", "user_policies:EdgeWhenConnected", "--episodes", "1", "--set", "obs_head_chunk=true"]) == 0
+
+
+def test_the_grid_trains_and_evaluates_a_configuration_with_the_options(tmp_path):
+    """A configuration's ``env_overrides:`` switching an option on: the grid trains with it and evaluates the model
+    with it (its reward coefficients would stay out)."""
+    cfg = tmp_path / "obs_steps.yml"
+    cfg.write_text("method: mappo\ndefault:\n  n_envs: 2\n  n_steps: 16\n  batch_size: 64\n  env_steps: 64\n"
+                   "env_overrides:\n  obs_steps_left: true\n")
+    assert load_script("experiments/ablation.py").main(["--scenario", "easy", "--methods", str(cfg), "--seeds", "0", "--jobs", "0",
+                                                        "--out", str(tmp_path / "out"), "--compare-to", "none", "--no-figures",
+                                                        "--no-progress"]) in (0, None)
+    result = json.loads((tmp_path / "out/easy/runs/mappo+obs_steps_s0/result.json").read_text())
+    assert result["status"] == "finished" and len(result["per_episode"]) > 0
+    assert load_model(tmp_path / "out/easy/runs/mappo+obs_steps_s0/train/final_model.zip").policy.obs_extra == 1

@@ -38,6 +38,7 @@ from typing import Any
 import yaml
 
 from fv_sb3.deploy.model_policy import policy_from_model
+from fv_sb3.env.obs_options import OBS_OPTIONS
 from fv_sb3.evaluation.planner import PlannerSettings, make_planner
 from fv_sb3.evaluation.policy_spec import load_policy_spec
 from fv_sb3.evaluation.protocol import evaluate
@@ -368,6 +369,13 @@ def _read_json(path: Path) -> dict[str, Any]:
     return data if isinstance(data, dict) else {}
 
 
+
+def _eval_overrides(model: Any, st: Any) -> dict[str, Any]:
+    """The grid's env options for evaluating ``model``, with the observation options it was trained with (its
+    configuration's ``env_overrides:``; its reward coefficients stay out, as the protocol says)."""
+    trained = getattr(model, "fv_env_overrides", None) or {}
+    return {**{k: v for k, v in trained.items() if k in OBS_OPTIONS}, **dict(st.env_overrides)}
+
 def _train_job(job: Job, st: AblationSettings) -> dict[str, Any]:
     run_dir = Path(job.folder) / "train"
     t0 = time.perf_counter()
@@ -396,7 +404,7 @@ def _train_job(job: Job, st: AblationSettings) -> dict[str, Any]:
     saved = _read_json(prior)
     model = load_model(final)
     kpis = evaluate(policy_from_model(model), scenario=job.scenario, episodes=st.episodes, seed=st.eval_seed_base,
-                    env_overrides=st.env_overrides)
+                    env_overrides=_eval_overrides(model, st))
     return result_record(job, st, kpis, {
         "train": {k: saved.get(k) for k in ("env_steps", "timesteps", "wall_s", "status")} | {"how": how},
         "model": str(final),
@@ -424,7 +432,7 @@ def _transfer_job(job: Job, st: AblationSettings) -> dict[str, Any]:
     t0 = time.perf_counter()
     model = load_model(Path(str(job.depends_on)) / "train" / FINAL_MODEL)
     kpis = evaluate(policy_from_model(model), scenario=str(job.eval_scenario), episodes=st.episodes,
-                    seed=st.eval_seed_base, env_overrides=st.env_overrides)
+                    seed=st.eval_seed_base, env_overrides=_eval_overrides(model, st))
     return result_record(job, st, kpis, {"wall_s": time.perf_counter() - t0})
 
 
