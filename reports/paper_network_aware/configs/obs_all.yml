@@ -1,7 +1,7 @@
 # MAPPO at its defaults with the three observation options on (docs/simulator.md#observation-options): the head
 # chunk's size and expected compute and upload times, the steps left, the chunks the battery can still compute.
 # The default reward. Rerun:
-#   python experiments/ablation.py --scenario paper_network_aware --methods reports/paper_network_aware/configs/obs_all.yml --seeds 0-2 --out reports
+#   python experiments/ablation.py --scenario paper_network_aware --methods reports/paper_network_aware/configs/obs_all.yml --seeds 0-2 --out runs/obs_study --compare-to none
 method: mappo
 default:
   # rollout: n_envs env copies x n_steps simulator steps; each copy has N drone slots
