@@ -8,7 +8,9 @@ the settings. Script-specific behaviour stays in the script: ``aliases`` adds fl
 (rl-baselines3-zoo's ``--n-trials``), ``rename`` gives a field another flag, ``exclude`` keeps
 fields off the command line, ``append`` marks list fields given once per value.
 
-:class:`ShortUsageParser` answers a mistyped option with one error line and a short usage, and
+:class:`ShortUsageParser` answers a mistyped option with one error line and a short usage
+(:func:`usage_error`, the one exit-2 message of every script; :func:`bad_option` the one message of an
+option value not allowed), and
 :func:`explicit_dests` tells which options the command line gave, so that an explicit option always
 beats a preset such as ``--quick``. :func:`output_dir_problem` and :func:`output_file_problem` check an
 output path before any work starts.
@@ -28,15 +30,20 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NoReturn, TypeVar
 
+from fv_sb3.inputs import allowed_words
+
 T = TypeVar("T")
 
 
 def field_docs(cls: type) -> dict[str, str]:
-    """The docstring written under each dataclass field (a subclass's own docs win over its bases')."""
+    """The help of each dataclass field: its declaration's (:func:`fv_sb3.inputs.option`), else the docstring
+    written under it (a subclass's own docs win over its bases')."""
     docs: dict[str, str] = {}
     for klass in reversed(cls.__mro__):
         if not dataclasses.is_dataclass(klass) or klass is object:
             continue
+        own = vars(klass).get("__annotations__", {})
+        docs.update({f.name: f.metadata["help"] for f in dataclasses.fields(klass) if f.name in own and "help" in f.metadata})
         node = ast.parse(textwrap.dedent(inspect.getsource(klass))).body[0]
         assert isinstance(node, ast.ClassDef)
         body = node.body
@@ -64,8 +71,10 @@ def add_dataclass_args(
     exclude: Iterable[str] = (),
     rename: Mapping[str, str] | None = None,
 ) -> None:
-    """Add one flag per field of ``cls``: bools are switches, ``list`` fields take several values
-    (or one per flag, for the fields named in ``append``), ``int``/``float`` fields are converted.
+    """Add one flag per field of ``cls``: bools are switches (``--x/--no-x`` when on by default), ``list``
+    fields take several values (or one per flag, for the fields named in ``append``), ``int``/``float``
+    fields are converted. A field declared with a ``group`` (:func:`fv_sb3.inputs.option`) goes to that
+    section of ``--help``, the sections in the order the fields first name them.
 
     :param aliases: extra flags of a field, e.g. ``{"trials": ["--n-trials"]}``
     :param append: list fields given once per value (``--hp a=1 --hp b=2``)
@@ -77,9 +86,12 @@ def add_dataclass_args(
     rename = rename or {}
     append = set(append)
     excluded = set(exclude)
+    groups: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
         if f.name in excluded:
             continue
+        group = f.metadata.get("group")
+        where = parser if group is None else groups.setdefault(group, parser.add_argument_group(group))
         flags = [rename.get(f.name, f"--{f.name.replace('_', '-')}"), *aliases.get(f.name, ())]
         default = _default(f)
         named: dict[str, Any] = {"metavar": flags[0].lstrip("-").replace("-", "_").upper()} if f.name in rename else {}
@@ -87,14 +99,15 @@ def add_dataclass_args(
         shown = doc if default is None else f"{doc} (default: {default})"
         kind = str(f.type)
         if kind == "bool" or f.type is bool:
-            parser.add_argument(*flags, dest=f.name, action="store_true", default=default, help=doc)
+            action = argparse.BooleanOptionalAction if default is True else "store_true"
+            where.add_argument(*flags, dest=f.name, action=action, default=default, help=doc)
         elif f.name in append:
-            parser.add_argument(*flags, dest=f.name, action="append", default=default, metavar="KEY=VALUE", help=doc)
+            where.add_argument(*flags, dest=f.name, action="append", default=default, metavar="KEY=VALUE", help=doc)
         elif kind.startswith("list"):
-            parser.add_argument(*flags, dest=f.name, nargs="+", default=default, help=shown)
+            where.add_argument(*flags, dest=f.name, nargs="+", default=default, help=shown)
         else:
             conv = int if kind.startswith("int") else float if kind.startswith("float") else str
-            parser.add_argument(*flags, dest=f.name, type=conv, default=default, help=shown, **named)
+            where.add_argument(*flags, dest=f.name, type=conv, default=default, help=shown, **named)
 
 
 def dataclass_from_namespace(cls: type[T], ns: argparse.Namespace) -> T:
@@ -107,12 +120,25 @@ def settings_from(cls: type[T], args: Any, **changes: Any) -> T:
     return cls(**{**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)}, **changes})  # type: ignore[arg-type]
 
 
+def bad_option(option: str, value: Any, allowed: str) -> str:
+    """``--option 'value' is not allowed; allowed: <allowed>``: the one message of a command-line option with a
+    value it may not take (``option`` as the field or the flag: ``n_jobs`` and ``--n-jobs`` read the same)."""
+    return f"--{option.lstrip('-').replace('_', '-')} {value!r} is not allowed; allowed: {allowed}"
+
+
+def usage_error(prog: str, message: str) -> int:
+    """Print the exit-2 message of the script ``prog`` on stderr: ``usage: PROG [options]``, the message and a
+    pointer to ``--help`` (three lines, no traceback), as :class:`ShortUsageParser` does; return 2."""
+    sys.stderr.write(f"usage: {prog} [options]\n{prog}: error: {message}\nrun {prog} --help for every option\n")
+    return 2
+
+
 class ShortUsageParser(argparse.ArgumentParser):
     """An ``ArgumentParser`` whose errors print ``usage: PROG [options]``, the message and a pointer to
-    ``--help`` (three lines, not the whole usage), then exit with status 2."""
+    ``--help`` (three lines, not the whole usage, :func:`usage_error`), then exit with status 2."""
 
     def error(self, message: str) -> NoReturn:
-        self.exit(2, f"usage: {self.prog} [options]\n{self.prog}: error: {message}\nrun {self.prog} --help for every option\n")
+        self.exit(usage_error(self.prog, message))
 
 
 def explicit_dests(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None) -> set[str]:
@@ -184,3 +210,23 @@ def module_installed(module: str) -> bool:
         return importlib.util.find_spec(module) is not None
     except (ImportError, ValueError):  # a broken or blocked installation
         return False
+
+
+def options_table(cls: type, flags: Mapping[str, str] | None = None) -> str:
+    """The Markdown table of ``cls``'s declared options (:func:`fv_sb3.inputs.option`): field and flag,
+    default, what is allowed, meaning; the docs' table of the settings is this text.
+
+    :param flags: the flag of a field when it is not ``--<field>`` (``""``: none)
+    """
+    flags = flags or {}
+    rows = ["| field | flag | default | allowed | meaning |", "|---|---|---|---|---|"]
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        meta = f.metadata
+        if "help" not in meta:
+            continue
+        flag = flags.get(f.name, f"--{f.name.replace('_', '-')}")
+        if f.type in (bool, "bool") and _default(f) is True and f.name not in flags:
+            flag += f", --no-{flag[2:]}"
+        cells = [f"`{f.name}`", f"`{flag}`" if flag else "", f"`{_default(f)!r}`", allowed_words(meta), meta["help"]]
+        rows.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    return "\n".join(rows) + "\n"

@@ -35,6 +35,7 @@ TensorBoard events under trials/trial_<n>/seed_<k>/tb (tensorboard --logdir <out
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import socket
 import sys
@@ -58,12 +59,14 @@ from fv_sb3.cli import (  # noqa: E402
     ShortUsageParser,
     add_dataclass_args,
     apply_presets,
+    bad_option,
     dataclass_from_namespace,
     module_installed,
     settings_from,
 )
 from fv_sb3.env import ConfigError  # noqa: E402
 from fv_sb3.env.scenario_file import resolve_scenario  # noqa: E402
+from fv_sb3.inputs import allowed_words, is_allowed  # noqa: E402
 from fv_sb3.lifecycle import ignore_interrupts  # noqa: E402
 from fv_sb3.marl.saved_models import METHODS  # noqa: E402
 from fv_sb3.tuning import TuneSettings  # noqa: E402
@@ -99,7 +102,7 @@ class Args(TuneSettings):
     timeout: float | None = None
     """stop starting new trials after this many seconds (per worker)"""
     seed: int = 0
-    """sampler seed (worker i uses seed + 1000 i)"""
+    """sampler seed: each trial's draws are seeded from it and the trial number (fv_sb3.tuning.study.trial_seed)"""
     no_tensorboard: bool = False
     """do not write TensorBoard events of the trial runs"""
     launcher: str = "local"
@@ -143,12 +146,12 @@ def parse(argv: Sequence[str] | None = None) -> tuple[argparse.ArgumentParser, A
 
 def _out_problem(out: Path) -> str | None:
     if out.exists() and not out.is_dir():
-        return f"--out={str(out)!r} is a regular file; allowed: a folder (created if missing)"
+        return f"--out {str(out)!r} is a regular file; allowed: a folder (created if missing)"
     existing = out
     while not existing.exists() and existing != existing.parent:
         existing = existing.parent
     if not existing.is_dir():
-        return f"--out={str(out)!r} is under {existing}, a regular file; allowed: a folder (created if missing)"
+        return f"--out {str(out)!r} is under {existing}, a regular file; allowed: a folder (created if missing)"
     return None
 
 
@@ -159,15 +162,13 @@ def validate(args: Args) -> list[str]:
     is created by the check)."""
     errors = []
 
-    def bad(opt, val, allowed):
-        errors.append(f"--{opt}={val!r} is not allowed; allowed: {allowed}")
+    def bad(opt: str, val: object, allowed: str) -> None:
+        errors.append(bad_option(opt, val, allowed))
 
     if args.sampler not in tuning.SAMPLERS:
         bad("sampler", args.sampler, ", ".join(tuning.SAMPLERS))
     if args.pruner is not None and args.pruner not in tuning.PRUNERS:
         bad("pruner", args.pruner, ", ".join(tuning.PRUNERS))
-    if args.objective not in tuning.OBJECTIVES:
-        bad("objective", args.objective, ", ".join(tuning.OBJECTIVES))
     if args.method not in METHODS:
         bad("method", args.method, ", ".join(METHODS))
     try:
@@ -179,16 +180,16 @@ def validate(args: Args) -> list[str]:
     if args.launcher not in LAUNCHERS:
         bad("launcher", args.launcher, ", ".join(LAUNCHERS))
     elif args.launcher == "ray" and not module_installed("ray"):
-        errors.append("--launcher='ray' needs Ray, which is not installed here; allowed: local, or install it with "
+        errors.append("--launcher 'ray' needs Ray, which is not installed here; allowed: local, or install it with "
                       "pip install -e '.[ray]'")
     if not args.ray_address.strip():
         bad("ray-address", args.ray_address, "auto or the head node's HOST:PORT, e.g. 10.0.0.1:6379")
-    for k, low in (("trials", 1), ("n_jobs", 1), ("n_evaluations", 1), ("seeds_per_trial", 1), ("eval_episodes", 1),
-                   ("env_steps", 1), ("n_startup_trials", 0)):
-        if getattr(args, k) < low:
-            bad(k.replace("_", "-"), getattr(args, k), f"an integer >= {low}")
-    if args.n_envs is not None and args.n_envs < 1:
-        bad("n-envs", args.n_envs, "an integer >= 1")
+    for f in dataclasses.fields(TuneSettings):  # as declared: type, range, choices
+        if "check" in f.metadata and not is_allowed(getattr(args, f.name), f.metadata):
+            bad(f.name, getattr(args, f.name), allowed_words(f.metadata))
+    for k, low in (("trials", 1), ("n_jobs", 1), ("n_startup_trials", 0)):
+        if not is_allowed(getattr(args, k), {"check": f"int>={low}"}):
+            bad(k, getattr(args, k), f"an integer >= {low}")
     if args.timeout is not None and args.timeout <= 0:
         bad("timeout", args.timeout, "a number of seconds > 0")
     if args.multi_objective:
@@ -237,7 +238,7 @@ def main(argv: Sequence[str] | None = None, objective_factory: tuning.ObjectiveF
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            parser.error(f"--out={str(out)!r} cannot be created ({exc.strerror or exc}); allowed: a folder this user can write")
+            parser.error(f"--out {str(out)!r} cannot be created ({exc.strerror or exc}); allowed: a folder this user can write")
 
     if args.storage is None:  # the study's SQLite file goes into --out
         make_out()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import subprocess
 import sys
 from pathlib import Path
 
@@ -72,6 +73,27 @@ def test_parsed_command_line_gives_back_the_settings(rel):
     for f in dataclasses.fields(settings):
         if f.name not in ("env_steps", "out"):  # tune_reward's --out means "default folder of the study" when unset
             assert getattr(got, f.name) == getattr(defaults, f.name), f.name
+
+
+def test_train_help_shows_the_training_options_first_and_the_env_options_behind_help_env(capsys):
+    from fv_sb3.env import list_presets
+
+    parser = _script("experiments/train.py").build_parser()
+    text = parser.format_help()
+    assert "--env.n_drones" not in text and "--help-env" in text
+    assert text.index("--method") < text.index("--eval-freq") < text.index("--env-config")
+    assert all(name in text for name in list_presets())  # --scenario's help names the presets
+    with pytest.raises(SystemExit) as exc:
+        parser.parse_args(["--help-env"])
+    assert exc.value.code == 0 and "--env.n_drones" in capsys.readouterr().out
+    assert parser.parse_args(["--env.n_drones", "8"]).env__n_drones == "8"  # listed or not, every flag works
+    assert parser.parse_args(["--no-fast"]).fast is False and parser.parse_args(["--fast"]).fast is True
+    assert parser.parse_args([]).fast is True
+
+
+def test_the_docs_table_of_train_options_is_written_from_their_declarations():
+    result = subprocess.run([sys.executable, str(ROOT / "scripts" / "options_table.py"), "--check"])
+    assert result.returncode == 0, "docs/training.md's options table is stale: run python scripts/options_table.py"
 
 
 @pytest.mark.parametrize(

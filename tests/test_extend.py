@@ -213,7 +213,7 @@ BAD_FILES = [
     ("preset: easy\n", "no name: key"),
     ("name: easy\npreset: easy\n", "name='easy' is not allowed"),
     ("name: s\npreset: easy\nedge_busy_prb: 0.3\n", "line 3: unknown option 'edge_busy_prb'. Did you mean edge_busy_prob"),
-    ("name: s\npreset: easy\nrepairs:\n  edge_busy_prob: 3\n", "line 4: invalid option edge_busy_prob=3.0: allowed a probability"),
+    ("name: s\npreset: easy\nrepairs:\n  edge_busy_prob: 3\n", "line 4: edge_busy_prob=3.0 is not allowed; allowed: a probability"),
     ("name: s\npreset: easy\nw_latency: 0.9\n", "w_latency + w_energy"),
 ]
 
@@ -242,7 +242,7 @@ def test_a_bad_scenario_file_stops_every_script_before_any_work(script, text, me
     (["--methods", "examples.methods:nope"], "'examples.methods' has no attribute 'nope'"),
     (["--methods", "examples.nowhere:a2c"], "module 'examples.nowhere' not found"),
     (["--methods", "mmde,examples.heuristics:BatteryAware,examples.heuristics:BatteryAware"], None),
-    (["--set", "edge_busy_prob=2"], "--set: invalid option edge_busy_prob=2.0: allowed a probability in [0, 1]"),
+    (["--set", "edge_busy_prob=2"], "--set: edge_busy_prob=2.0 is not allowed; allowed: a probability in [0, 1]"),
     (["--set", "edge_busy_prb=2"], "unknown option 'edge_busy_prb'"),
     (["--scenario", "examples/busy_edge.yml", "--fleet-sizes", "4,8"], "scenario 'busy_edge' sets n_drones=3"),
 ])

@@ -30,6 +30,7 @@ from fv_sb3.cli import (
     ShortUsageParser,
     add_dataclass_args,
     apply_presets,
+    bad_option,
     dataclass_from_namespace,
     field_docs,
     module_installed,
@@ -42,6 +43,7 @@ from fv_sb3.env.scenario_file import Scenario, is_scenario_file, resolve_scenari
 from fv_sb3.evaluation.heuristics import HEURISTICS
 from fv_sb3.evaluation.planner import PLANNERS
 from fv_sb3.evaluation.policy_spec import PolicySpecError, load_policy_spec
+from fv_sb3.inputs import allowed_words, is_allowed
 from fv_sb3.io import atomic_write_text
 from fv_sb3.marl.method_spec import (
     MethodSpecError,
@@ -172,7 +174,7 @@ class OptionError(ValueError):
 
 
 def _bad(option: str, value: Any, allowed: str) -> OptionError:
-    return OptionError(f"--{option.replace('_', '-')} {value!r} is not allowed; allowed: {allowed}")
+    return OptionError(bad_option(option, value, allowed))
 
 
 def parse_methods(spec: str) -> tuple[list[str], dict[str, str]]:
@@ -468,14 +470,11 @@ def _check_numbers(args: Args) -> None:
     cpus = os.cpu_count() or 1
     if not isinstance(args.jobs, int) or not 0 <= args.jobs <= max(cpus, 1) * 4:
         raise _bad("jobs", args.jobs, f"an integer 0..{max(cpus, 1) * 4} (this machine has {cpus} cores; 0 = in-process)")
-    for k in ("episodes", "heuristic_episodes", "bootstrap_reps"):
-        if getattr(args, k) < 1:
-            raise _bad(k, getattr(args, k), "an integer >= 1")
-    if args.env_steps is not None and args.env_steps < 1:
-        raise _bad("env_steps", args.env_steps, "an integer >= 1 (default: the YAML's 200000)")
-    for k in ("eval_freq", "checkpoint_freq"):
-        if getattr(args, k) < 0:
-            raise _bad(k, getattr(args, k), "an integer >= 0 (0 disables)")
+    for f in dataclasses.fields(AblationSettings):  # as declared: type, range, choices
+        if not is_allowed(getattr(args, f.name), f.metadata):
+            raise _bad(f.name, getattr(args, f.name), allowed_words(f.metadata))
+    if not is_allowed(args.bootstrap_reps, {"check": "int>=1"}):
+        raise _bad("bootstrap_reps", args.bootstrap_reps, "an integer >= 1")
 
 
 SCENARIO_RECORD = "scenario.yml"

@@ -29,7 +29,7 @@ from fv_sb3.env.network import NETWORK_MODELS
 from fv_sb3.env.network.tracefile import COLUMNS as TRACE_COLUMNS
 from fv_sb3.env.network.tracefile import DRONE_RULE as TRACE_DRONE_RULE
 from fv_sb3.env.network.tracefile import TraceFileError, read_trace
-from fv_sb3.inputs import InputError, read_text, yaml_problem
+from fv_sb3.inputs import InputError, not_allowed, read_text, yaml_problem
 
 DRONE_CLASSES = ("MPD", "LPD")
 """Known drone classes: high-capability (MPD) and low-capability (LPD), Table I."""
@@ -316,7 +316,7 @@ FIELDS: dict[str, dataclasses.Field] = {f.name: f for f in dataclasses.fields(En
 
 
 def _fail(name: str, value: Any, allowed: str) -> None:
-    raise ConfigError(f"invalid option {name}={value!r}: allowed {allowed}")
+    raise ConfigError(not_allowed(name, value, allowed))
 
 
 def _is_number(v: Any) -> bool:
@@ -453,7 +453,7 @@ def _coerce(name: str, value: Any) -> Any:
         return value
     except (TypeError, ValueError):
         allowed = _TYPE_WORDS.get(type(proto), type(proto).__name__)
-        raise ConfigError(f"invalid option {name}={value!r}: allowed {allowed} ({f.metadata['help']})") from None
+        raise ConfigError(not_allowed(name, value, f"{allowed} ({f.metadata['help']})")) from None
 
 
 _TYPE_WORDS = {bool: "true or false", int: "an integer", float: "a number", tuple: "a list (or comma-separated values)"}
@@ -463,7 +463,8 @@ def unknown_option_error(name: str) -> ConfigError:
     close = difflib.get_close_matches(name, FIELDS, n=3)
     hint = f" Did you mean {', '.join(close)}?" if close else ""
     script = sys.argv[0] if sys.argv and sys.argv[0].endswith(".py") else "experiments/evaluate.py"
-    return ConfigError(f"unknown option {name!r}.{hint} Options are listed by `python {script} --help`.")
+    listing = "--help-env" if script.endswith("train.py") else "--help"
+    return ConfigError(f"unknown option {name!r}.{hint} Options are listed by `python {script} {listing}`.")
 
 
 def build_config(base: EnvConfig, overrides: Mapping[str, Any]) -> EnvConfig:
@@ -589,17 +590,24 @@ def _kind(value: Any) -> str:
     return names.get(type(value), f"a {type(value).__name__}")
 
 
-def add_env_args(parser: argparse.ArgumentParser) -> None:
-    """Add ``--scenario``, ``--env-config FILE`` and ``--env.OPTION VALUE`` flags for every option.
+def add_env_args(parser: argparse.ArgumentParser, listed: bool = True) -> None:
+    """Add ``--env-config FILE``, ``--set KEY=VALUE`` and ``--env.OPTION VALUE`` flags for every option.
 
-    The flags are generated from :class:`EnvConfig`; read them back with :func:`config_from_args`.
+    The flags are generated from :class:`EnvConfig`; read them back with :func:`env_overrides_from_args`.
+
+    :param listed: list every ``--env.OPTION`` in ``--help``; False: they work the same, and ``--help-env``
+        lists them (a script whose own options come first)
     """
-    g = parser.add_argument_group("simulator options (any EnvConfig field; default: the preset's value)")
+    title = "simulator options (any EnvConfig field; default: the preset's value)"
+    g = parser.add_argument_group(title, None if listed else f"--env.OPTION VALUE sets any of the {len(FIELDS)} "
+                                  "simulator options, listed by --help-env")
     add_override_args(g)
+    if not listed:
+        g.add_argument("--help-env", action=_EnvHelp, help="list every --env.OPTION flag and exit")
     for name, f in FIELDS.items():
         g.add_argument(
             f"--env.{name}", dest=f"env__{name}", metavar=name.upper(), default=None,
-            help=f"[{f.metadata['section']}] {f.metadata['help']}",
+            help=f"[{f.metadata['section']}] {f.metadata['help']}" if listed else argparse.SUPPRESS,
         )
 
 
@@ -613,6 +621,20 @@ def add_override_args(parser: Any) -> None:
         default=[],
         help="override one env option, repeatable, e.g. --set edge_busy_prob=0.3 --set n_drones=8",
     )
+
+
+class _EnvHelp(argparse.Action):
+    """``--help-env``: print the simulator options' flags, then exit."""
+
+    def __init__(self, option_strings: list[str], dest: str = argparse.SUPPRESS, default: Any = argparse.SUPPRESS,
+                 help: str | None = None) -> None:
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: Any, values: Any, option_string: str | None = None) -> None:
+        full = argparse.ArgumentParser(prog=parser.prog, usage=f"{parser.prog} [--env.OPTION VALUE ...]", add_help=False)
+        add_env_args(full)
+        full.print_help()
+        parser.exit()
 
 
 def env_overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
