@@ -3,7 +3,7 @@
     python experiments/ablation.py                                # the default study (`make run`), into runs/ablation/
     python experiments/ablation.py --jobs 2 --methods default,variants
     python experiments/ablation.py --scenario paper_network_aware
-    python experiments/ablation.py --quick --out /tmp/abl         # smoke test, well under a minute
+    python experiments/ablation.py --quick                        # smoke test, well under a minute, into runs/ablation-quick/
     python experiments/ablation.py --policy my_policies:EdgeFirst # a policy of your own as a row of Table III
     PYTHONPATH=. python experiments/ablation.py --scenario examples/busy_edge.yml --methods default,examples.methods:a2c
                                                                   # a scenario and a learned method of your own (docs/extend.md)
