@@ -2,7 +2,6 @@
 
     python hpo/tune_reward.py --trials 50                          # TPE + median pruner, SQLite under --out
     python hpo/tune_reward.py --trials 50 --n-jobs 2               # two worker processes, one study
-    python hpo/tune_reward.py --trials 50                          # again: continues the study, keeps finished trials
     python hpo/tune_reward.py --multi-objective --trials 50        # completion vs battery usage, Pareto front
     python hpo/tune_reward.py --storage postgresql://user@host/db --study-name s1 --trials 200   # on each machine
     python hpo/tune_reward.py --quick --trials 3                   # smoke test
