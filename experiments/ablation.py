@@ -3,7 +3,7 @@
     python experiments/ablation.py                                # the default study (`make run`), into runs/ablation/
     python experiments/ablation.py --jobs 2 --methods default,variants
     python experiments/ablation.py --scenario paper_network_aware
-    python experiments/ablation.py --quick                        # smoke test, well under a minute, into runs/ablation-quick/
+    python experiments/ablation.py --quick                        # smoke test, into runs/ablation-quick/
     python experiments/ablation.py --policy my_policies:EdgeFirst # a policy of your own as a row of Table III
     PYTHONPATH=. python experiments/ablation.py --scenario examples/busy_edge.yml --methods default,examples.methods:a2c
                                                                   # a scenario and a learned method of your own (docs/extend.md)
@@ -35,8 +35,9 @@ the difference, and for the learned methods whether the new IQM of reward and co
 the record's 95% stratified-bootstrap CI of the IQM (``stats.csv``).
 
 Protocol: learned methods train for the paper's budget (200k env steps, the YAMLs), then their final
-model is evaluated on 10 held-out episodes (env seeds 10000 + i, sampled actions); heuristics on 30
-episodes (env seeds 42 + i). Reports (:mod:`fv_sb3.analysis.reports`): ``table3.md/.csv``, ``stats.md/.csv``
+model is evaluated under the learned rows' protocol (held-out env seeds ``EVAL_SEED_BASE + i``, sampled actions), heuristics
+under theirs (env seeds ``HEURISTIC_SEED_BASE + i``), as ``fv_sb3.evaluation.protocol.PROTOCOLS`` declares them. Reports
+(:mod:`fv_sb3.analysis.reports`): ``table3.md/.csv``, ``stats.md/.csv``
 (IQM, stratified bootstrap CIs, probability of improvement), ``generalization.md/.csv``,
 ``fig4_learning_curves.png``, ``fig3_network.png``, and ``ablation_log.jsonl`` (one line per run of
 this script: command, grid, wall-clock).

@@ -10,7 +10,7 @@ Trains the tuned settings (best.yaml: PPO hyperparameters and the tuned reward w
 its final model (a rerun only evaluates), or --defaults-from names a folder with default runs to reuse (any */final_model.zip below it,
 e.g. the ablation's MAPPO runs). --scenario takes a scenario file NAME.yml too and --env-config / --set change the env of every run
 (docs/extend.md); a run folder trained with other env options is refused. Every final policy is evaluated under the DEFAULT reward (the
-scenario's other options kept) with the ablation's protocol: 10 episodes on env seeds 10000+i, sampled actions. Per run the KPI means
+scenario's other options kept) with the learned rows' protocol (sampled actions; fv_sb3.evaluation.protocol). Per run the KPI means
 are the unit; the comparison reports mean and IQM over runs with 95% percentile-bootstrap confidence intervals (10000 resamples), and
 the tuned - default difference of means with its bootstrap CI. Results in --out (default runs/hpo/<study-dir name>/, the default folder
 of that study): final/ (the runs), comparison.json, comparison.md, and the comparison section of --out's summary.md if it has one. With

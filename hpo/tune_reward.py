@@ -11,7 +11,7 @@
 Each trial samples the reward coefficients and the eq. 3 weight w_L (w_E = 1 - w_L) and PPO's actor and critic
 learning rates, epochs, batch size, rollout length, entropy coefficient, GAE lambda, clip range and layer widths
 (fv_sb3.tuning.sample_reward_params / sample_ppo_params), trains --seeds-per-trial runs of --env-steps each, and
-scores them under the scenario's DEFAULT reward on held-out env seeds 20000+i (never the sampled reward: the objective
+scores them under the scenario's DEFAULT reward on held-out env seeds TUNING_SEED_BASE + i (never the sampled reward: the objective
 must not move with the weights being tuned). Intermediate evaluations (--n-evaluations per run) feed the pruner. A
 diverged (NaN) trial is pruned, a failing one recorded as failed; neither stops the study. Ctrl-C marks the running
 trial failed and keeps the finished ones; a rerun continues. A trial left running by a killed worker is marked failed
