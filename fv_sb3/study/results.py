@@ -7,7 +7,7 @@ holds is a :class:`CorruptResult`.
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -105,18 +105,23 @@ def load_results(out: str | Path, scenario: str, jobs: Sequence[Job] | None = No
     return res
 
 
-def recorded_configs(out: str | Path, scenario: str) -> dict[str, str]:
-    """Configuration row -> the YAML its recorded train results were made with (what ``--report-only`` reuses)."""
-    found: dict[str, str] = {}
+def _readable_results(out: str | Path, scenario: str) -> Iterator[dict[str, Any]]:
+    """Every readable ``result.json`` under ``out/scenario`` (a missing or corrupt one is skipped)."""
     for folder in _result_folders(Path(out), scenario, None):
         try:
             data = read_result(folder)
         except CorruptResult:
             continue
-        if data is None or CONFIG_MARK not in str(data["job"].get("method")):
-            continue
+        if data is not None:
+            yield data
+
+
+def recorded_configs(out: str | Path, scenario: str) -> dict[str, str]:
+    """Configuration row -> the YAML its recorded train results were made with (what ``--report-only`` reuses)."""
+    found: dict[str, str] = {}
+    for data in _readable_results(out, scenario):
         file = (data.get("settings") or {}).get("hyperparams_file")
-        if file:
+        if CONFIG_MARK in str(data["job"].get("method")) and file:
             found.setdefault(str(data["job"]["method"]), str(file))
     return found
 
@@ -125,25 +130,13 @@ def recorded_methods(out: str | Path, scenario: str) -> dict[str, str]:
     """Row of a learned method of the user's own -> the ``package.module:factory`` its recorded results were
     trained with (what ``--report-only`` reuses)."""
     found: dict[str, str] = {}
-    for folder in _result_folders(Path(out), scenario, None):
-        try:
-            data = read_result(folder)
-        except CorruptResult:
-            continue
-        spec = ((data or {}).get("settings") or {}).get("method_spec")
+    for data in _readable_results(out, scenario):
+        spec = (data.get("settings") or {}).get("method_spec")
         if spec:
-            found.setdefault(str(data["job"]["method"]), str(spec))  # type: ignore[index]
+            found.setdefault(str(data["job"]["method"]), str(spec))
     return found
 
 
 def recorded_jobs(out: str | Path, scenario: str) -> list[dict[str, Any]]:
     """The ``job`` entries of every readable result under ``out/scenario`` (what a record holds)."""
-    jobs = []
-    for folder in _result_folders(Path(out), scenario, None):
-        try:
-            data = read_result(folder)
-        except CorruptResult:
-            continue
-        if data is not None:
-            jobs.append(dict(data["job"]))
-    return jobs
+    return [dict(data["job"]) for data in _readable_results(out, scenario)]
