@@ -20,7 +20,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from fv_sb3.machine import PORTABLE_ENV, SWITCH, cpu_info
+from fv_sb3.machine import PORTABLE_ENV, SWITCH, cpu_label
 
 HERE = Path(__file__).resolve().parent
 
@@ -47,8 +47,7 @@ def main() -> None:
             rec = json.loads(line)
             if rec["name"].startswith("mappo_paper_budget_wall_s"):
                 walls[mode] = float(rec["value"])
-    cpu = cpu_info()
-    tag = {"env_steps": a.env_steps, "cpu": f"{cpu['model_name']} ({cpu['vendor']} family {cpu['family']} model {cpu['model']})"}
+    tag = {"env_steps": a.env_steps, "cpu": cpu_label()}
     for mode, wall in walls.items():
         emit(f"math_mode_{mode}_paper_budget_wall_s", wall, "s", **tag)
     emit("math_mode_portable_vs_fast_ratio", walls["portable"] / walls["fast"], "ratio", side_by_side=True, **tag)

@@ -28,17 +28,12 @@ import statistics
 import tempfile
 import time
 
+from fv_sb3.machine import cpu_label
+
 
 def emit(name: str, value: float, unit: str, **extra) -> None:
     print(json.dumps({"name": name, "scenario": "network_aware", "value": round(float(value), 4), "unit": unit, **extra}),
           flush=True)
-
-
-def cpu_name() -> str:
-    from fv_sb3.machine import cpu_info
-
-    cpu = cpu_info()
-    return f"{cpu['model_name']} ({cpu['vendor']} family {cpu['family']} model {cpu['model']})"
 
 
 class TensorBoardClock:
@@ -127,11 +122,11 @@ def main() -> None:
                 emit("tb_run", wall, "s", tensorboard=tb, pair=i, env_steps=a.env_steps, cpu_s=round(cpu, 3),
                      tensorboard_cpu_s=round(tb_cpu, 4))
     emit("tensorboard_on_vs_off_ratio", statistics.median(walls[True]) / statistics.median(walls[False]), "ratio",
-         env_steps=a.env_steps, pairs=a.pairs, cpu=cpu_name(), torch_threads=1)
+         env_steps=a.env_steps, pairs=a.pairs, cpu=cpu_label(), torch_threads=1)
     emit("tensorboard_on_vs_off_cpu_ratio", statistics.median(cpus[True]) / statistics.median(cpus[False]), "ratio",
-         env_steps=a.env_steps, pairs=a.pairs, cpu=cpu_name(), torch_threads=1)
+         env_steps=a.env_steps, pairs=a.pairs, cpu=cpu_label(), torch_threads=1)
     emit("tensorboard_cpu_share", statistics.median(shares), "fraction", env_steps=a.env_steps, runs=len(shares),
-         cpu=cpu_name(), torch_threads=1)
+         cpu=cpu_label(), torch_threads=1)
 
 if __name__ == "__main__":
     main()

@@ -40,6 +40,7 @@ __all__ = [
     "MathModeError",
     "apply_math_mode",
     "cpu_info",
+    "cpu_label",
     "machine_info",
     "math_mode",
     "mode_problem",
@@ -135,6 +136,12 @@ def cpu_info(cpuinfo: str | None = None) -> dict[str, Any]:
         "vector_isa": widest,
         "cores": os.cpu_count(),
     }
+
+
+def cpu_label(cpu: dict[str, Any] | None = None) -> str:
+    """``model name (vendor family F model M)`` of :func:`cpu_info` (this machine's, by default): the CPU a benchmark names."""
+    cpu = cpu or cpu_info()
+    return f"{cpu['model_name']} ({cpu['vendor']} family {cpu['family']} model {cpu['model']})"
 
 
 def _mkl_version(config: str) -> str | None:
