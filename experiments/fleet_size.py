@@ -14,7 +14,7 @@ import argparse
 import sys
 
 from fv_sb3.analysis.fleet_size import FleetReportError, build_fleet_report, fleet_studies
-from fv_sb3.cli import ShortUsageParser, bad_option, output_dir_problem
+from fv_sb3.cli import ShortUsageParser, apply_tiny, bad_option, output_dir_problem
 from fv_sb3.env import list_presets
 from fv_sb3.lifecycle import ignore_interrupts
 
@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    a = parser.parse_args(argv)
+    a = apply_tiny(parser.parse_args(argv))
     presets = list_presets()
     if a.scenario not in presets:
         parser.error(bad_option("scenario", a.scenario, ", ".join(presets)))

@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from fv_sb3.cli import ShortUsageParser, output_dir_problem
+from fv_sb3.cli import ShortUsageParser, apply_tiny, output_dir_problem
 from fv_sb3.env import list_presets
 from fv_sb3.env.layout import HEURISTIC_SEED_BASE
 from fv_sb3.evaluation.planner import PLANNERS, PlannerSettings
@@ -48,7 +48,7 @@ def _weights(spec: str) -> list[float] | None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    a = parser.parse_args(argv)
+    a = apply_tiny(parser.parse_args(argv))
     presets = list_presets()
     if a.scenario not in presets:
         parser.error(f"--scenario {a.scenario!r} is not allowed; allowed: {', '.join(presets)}")

@@ -14,7 +14,7 @@ import argparse
 import sys
 
 from fv_sb3.analysis.tradeoff import TradeoffError, build_tradeoff_report
-from fv_sb3.cli import ShortUsageParser, bad_option, output_dir_problem
+from fv_sb3.cli import ShortUsageParser, apply_tiny, bad_option, output_dir_problem
 from fv_sb3.env import list_presets
 from fv_sb3.env.presets import mixture_members
 from fv_sb3.lifecycle import ignore_interrupts
@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    a = parser.parse_args(argv)
+    a = apply_tiny(parser.parse_args(argv))
     presets = list_presets()
     try:
         mixture = mixture_members(a.scenario)

@@ -9,10 +9,10 @@ import dataclasses
 import importlib.util
 import json
 import logging
-import subprocess
 import sys
 from pathlib import Path
 
+import preloaded
 import pytest
 import yaml
 
@@ -309,7 +309,7 @@ def test_method_groups_and_seed_ranges():
 def test_quick_smoke_subprocess(tmp_path):
     out = tmp_path / "reports"
     cmd = [sys.executable, str(SCRIPT), "--quick", "--out", str(out), "--jobs", "2", "--no-progress"]
-    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=240)
+    p = preloaded.run(cmd, cwd=ROOT, timeout=240)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
     root = out / "network_aware"
     for name in ("table3.md", "table3.csv", "stats.md", "stats.csv", "generalization.md", "generalization.csv",
@@ -325,7 +325,7 @@ def test_quick_smoke_subprocess(tmp_path):
     assert "In short" in (root / "stats.md").read_text()
     assert (root / "runs" / "mappo_s1" / "train" / "eval.csv").is_file()
     # a rerun skips every finished job
-    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    p = preloaded.run(cmd, cwd=ROOT, timeout=120)
     assert p.returncode == 0, p.stderr[-2000:]
     assert "0 ran, 12 skipped (finished before)" in p.stdout
 

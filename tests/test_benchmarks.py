@@ -3,18 +3,17 @@
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
+import preloaded
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _ab_lines(*args: str) -> list[dict]:
-    out = subprocess.run([sys.executable, "benchmarks/train_ab.py", *args], cwd=ROOT, capture_output=True, text=True,
-                         timeout=300, check=True).stdout
+    out = preloaded.run([sys.executable, "benchmarks/train_ab.py", *args], cwd=ROOT, timeout=300, check=True).stdout
     return [json.loads(line) for line in out.splitlines() if line.startswith("{")]
 
 
@@ -46,15 +45,14 @@ def test_train_ab_per_iteration_toggles_each_iteration_and_learns_the_same_param
 
 
 def test_train_ab_rejects_an_unknown_switch():
-    res = subprocess.run([sys.executable, "benchmarks/train_ab.py", "warp_drive"], cwd=ROOT, capture_output=True,
-                         text=True, timeout=60)
+    res = preloaded.run([sys.executable, "benchmarks/train_ab.py", "warp_drive"], cwd=ROOT, timeout=60)
     assert res.returncode == 2 and "warp_drive" in res.stderr and "manual_mlp" in res.stderr
 
 
 def test_update_profile_splits_the_update_by_op_and_function():
-    out = subprocess.run(
+    out = preloaded.run(
         [sys.executable, "benchmarks/update_profile.py", "--warmup", "1", "--updates", "1", "--top", "3"],
-        cwd=ROOT, capture_output=True, text=True, timeout=300, check=True,
+        cwd=ROOT, timeout=300, check=True,
     ).stdout
     rows = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
     by = {r["name"]: r for r in rows}
@@ -68,8 +66,8 @@ def test_update_profile_splits_the_update_by_op_and_function():
 
 @pytest.mark.parametrize("mode", [[], ["--side-by-side"]])
 def test_train_throughput_reports_both_variants_and_their_ratio(mode):
-    out = subprocess.run([sys.executable, "benchmarks/train_throughput.py", "--skip-vecenv", "--env-steps", "2048", *mode],
-                         cwd=ROOT, capture_output=True, text=True, timeout=300, check=True).stdout
+    out = preloaded.run([sys.executable, "benchmarks/train_throughput.py", "--skip-vecenv", "--env-steps", "2048", *mode],
+                         cwd=ROOT, timeout=300, check=True).stdout
     rows = {r["name"]: r for r in map(json.loads, (line for line in out.splitlines() if line.startswith("{")))}
     fast, stock = rows["mappo_paper_budget_wall_s_extrapolated"], rows["mappo_paper_budget_stock_wall_s_extrapolated"]
     assert fast["variant"] == "fast" and stock["variant"] == "stock" and fast["agent_steps"] == stock["agent_steps"]
@@ -79,15 +77,14 @@ def test_train_throughput_reports_both_variants_and_their_ratio(mode):
 
 
 def test_train_throughput_refuses_side_by_side_with_one_variant():
-    proc = subprocess.run([sys.executable, "benchmarks/train_throughput.py", "--side-by-side", "--only", "fast"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    proc = preloaded.run([sys.executable, "benchmarks/train_throughput.py", "--side-by-side", "--only", "fast"],
+                          cwd=ROOT, timeout=60)
     assert proc.returncode == 2 and "--side-by-side" in proc.stderr and "--only fast" in proc.stderr
     assert "Traceback" not in proc.stderr
 
 
 def test_math_mode_reports_both_modes_and_their_ratio_with_the_cpu():
-    out = subprocess.run([sys.executable, "benchmarks/math_mode.py", "--env-steps", "2048"], cwd=ROOT, capture_output=True,
-                         text=True, timeout=300, check=True).stdout
+    out = preloaded.run([sys.executable, "benchmarks/math_mode.py", "--env-steps", "2048"], cwd=ROOT, timeout=300, check=True).stdout
     rows = {r["name"]: r for r in map(json.loads, (line for line in out.splitlines() if line.startswith("{")))}
     fast, portable = rows["math_mode_fast_paper_budget_wall_s"], rows["math_mode_portable_paper_budget_wall_s"]
     ratio = rows["math_mode_portable_vs_fast_ratio"]
@@ -95,8 +92,8 @@ def test_math_mode_reports_both_modes_and_their_ratio_with_the_cpu():
 
 
 def test_tensorboard_cost_times_runs_with_and_without_tensorboard_and_its_own_cpu_share():
-    out = subprocess.run([sys.executable, "benchmarks/tensorboard_cost.py", "--env-steps", "1024", "--pairs", "1"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=300, check=True).stdout
+    out = preloaded.run([sys.executable, "benchmarks/tensorboard_cost.py", "--env-steps", "1024", "--pairs", "1"],
+                         cwd=ROOT, timeout=300, check=True).stdout
     rows = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
     runs = [r for r in rows if r["name"] == "tb_run"]
     assert [r["tensorboard"] for r in runs] == [True, False]

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import optuna
+import preloaded
 import pytest
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState, create_trial
@@ -25,7 +26,7 @@ TINY = dict(n_envs=2, eval_freq=512, eval_episodes=2, checkpoint_freq=0, progres
 
 
 def _py(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    p = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    p = preloaded.run([sys.executable, *args], cwd=ROOT, timeout=timeout)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
     return p
 
@@ -284,8 +285,8 @@ def test_report_only_rebuilds_the_grid_board_byte_for_byte(grid):
 
 
 def test_the_screenshot_script_names_a_missing_chromium_in_one_line():
-    p = subprocess.run([sys.executable, "scripts/screenshots.py", "--chromium", "no-such-chromium"], cwd=ROOT,
-                       capture_output=True, text=True, timeout=120)
+    p = preloaded.run([sys.executable, "scripts/screenshots.py", "--chromium", "no-such-chromium"], cwd=ROOT,
+                       timeout=120)
     assert p.returncode == 2 and "no-such-chromium" in p.stderr and "apt-get install -y chromium" in p.stderr
     assert "Traceback" not in p.stderr
 

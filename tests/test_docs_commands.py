@@ -9,10 +9,10 @@ How (docs/README.md, "The docs' commands are tested"):
   command makes fails, as it would for a reader. Commands that share no path run two at a time.
 - ``FV_SB3_TINY=1`` (:func:`fv_sb3.cli.apply_tiny`) caps every budget: env steps, env copies, episodes,
   seeds, trials, bootstrap replications, the benchmarks' repeats.
-- The default suite runs the commands outside the grids and studies (training, evaluation, export,
-  rendering, the checks: seconds each); the slow test (``pytest -m slow``, ``make test-slow``) runs every
-  command in order, the grids' and studies' (:data:`GRID_SCRIPTS`, and the commands reading what they
-  write) and those of :data:`SLOW` (benchmarks a default test runs) included.
+- The default suite runs every command (but :data:`SLOW`), each in a forked child of an interpreter that has
+  imported the libraries once (``tests/preloaded.py``: the script runs as ``python SCRIPT`` would, minus the
+  imports); the slow test (``pytest -m slow``, ``make test-slow``) runs them all, :data:`SLOW` included, each in
+  a fresh ``python`` process. A command needing a fresh interpreter (the portable math mode) is one in both.
 - Not run: a block preceded by ``<!-- docs-test: skip REASON -->`` (a cluster, a batch script), and the
   lines of :data:`SKIP`, each with its reason. ``make`` targets are dry-run (``make -n``: they set up
   ``.venv``; the commands they run are documented and run on their own); ``pip install`` lines are
@@ -27,18 +27,21 @@ How (docs/README.md, "The docs' commands are tested"):
 from __future__ import annotations
 
 import os
+import queue
 import re
 import resource
 import shlex
 import shutil
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import preloaded
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -205,19 +208,34 @@ def _overlap(a: set[Path], b: set[Path]) -> bool:
 
 
 def _record_target(words: list[str]) -> list[Path]:
-    """The folders of the committed record that a record-writing command (``--out reports...``) makes anew."""
-    if "--out" not in words:
+    """The folders and files of the committed record that a record-writing command (``--out reports...``) makes anew."""
+    if "--out" not in words or _record_report(words):  # a report rebuilt from what is there
         return []
     out = words[words.index("--out") + 1]
     if out != "reports" and not out.startswith("reports/"):
         return []
+    if out == "reports" and words[1] != "experiments/ablation.py":  # a script adding to the studies (a front, a figure)
+        return []
     if words[1] == "experiments/ablation.py":
         methods = set(words[words.index("--methods") + 1].split(",")) if "--methods" in words else set()
-        if methods and methods <= {"planner", "oracle", "planning"}:  # rows of their own beside the record's: kept
-            return []
         scenarios = words[words.index("--scenario") + 1].split() if "--scenario" in words else ["network_aware"]
+        if methods and methods <= {"planner", "oracle", "planning"}:  # rows of their own beside the record's:
+            planners = {"planner", "oracle"} if "planning" in methods else methods  # theirs, and the statistics
+            return [Path(out) / s / f for s in scenarios for f in ("stats.csv", *(f"runs/{m}" for m in sorted(planners)))]
         return [Path(out) / s for s in scenarios]
     return [Path(out)]
+
+
+def _record_report(words: list[str]) -> list[Path]:
+    """The committed record's folders a ``--report-only --out reports`` command rebuilds its report from. Such a
+    command trains nothing: it runs on the record as committed, at the record's settings (without the caps)."""
+    if words[1:2] != ["experiments/ablation.py"] or "--report-only" not in words or "--out" not in words:
+        return []
+    out = words[words.index("--out") + 1]
+    if out != "reports":
+        return []
+    scenarios = words[words.index("--scenario") + 1].split() if "--scenario" in words else ["network_aware"]
+    return [Path(out) / sc for sc in scenarios]
 
 
 def _pyproject_extras() -> dict[str, str]:
@@ -257,18 +275,41 @@ def _check(cmd: Command, work: Path) -> str | None:
     return f"no rule for the program {prog!r}: mark its block <!-- docs-test: skip REASON --> or add it to SKIP"
 
 
-def _run(cmd: Command, work: Path) -> tuple[int, str, float]:
+def _command_env(env_vars: dict[str, str], work: Path) -> dict[str, str]:
+    return {**os.environ, **env_vars, "FV_SB3_TINY": "1", "PYTHONPATH": str(work), "MPLBACKEND": "Agg",
+            "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
+
+
+def _preloadable(env_vars: dict[str, str], words: list[str]) -> bool:
+    """Whether a command runs in a child of a :class:`preloaded.Server` as in a fresh interpreter: a ``python SCRIPT``
+    whose environment asks nothing of the libraries' loading (:func:`preloaded.preloadable`)."""
+    return (words[0] == "python" and preloaded.preloadable(words[1:], env_vars)
+            and set(env_vars) <= {"FV_SB3_TINY", "PYTHONPATH"} and env_vars.get("PYTHONPATH", ".") == ".")
+
+
+def _run(cmd: Command, work: Path, server: preloaded.Server | None = None) -> tuple[int, str, float]:
+    """Run ``cmd`` in ``work``: in a child of ``server`` when it can (:func:`_preloadable`), else as a subprocess."""
     env_vars, words = _program(list(cmd.words))
     words = [_substitute(w) for w in words]
+    for target in map(work.joinpath, _record_target(words)):
+        shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
+    env = _command_env(env_vars, work)
+    for folder in _record_report(words):
+        shutil.rmtree(work / folder, ignore_errors=True)
+        shutil.copytree(ROOT / folder, work / folder)
+        env.pop("FV_SB3_TINY")
+    t0 = time.perf_counter()
+    if server is not None and _preloadable(env_vars, words):
+        with tempfile.NamedTemporaryFile("r", suffix=".out", dir=work.parent, errors="replace") as out:
+            status = server.run(words[1:], work, env, Path(out.name), timeout=TIMEOUT_S)
+            text = out.read()
+        if status is None:
+            return -1, f"timed out after {TIMEOUT_S} s\n{text[-3000:]}", time.perf_counter() - t0
+        return status, text[-4000:], time.perf_counter() - t0
     if words[0].startswith(".venv/bin/"):
         words[0] = str(Path(sys.executable).parent / words[0].removeprefix(".venv/bin/"))
     elif words[0] == "python":
         words[0] = sys.executable
-    for target in _record_target(words):
-        shutil.rmtree(work / target, ignore_errors=True)
-    env = {**os.environ, **env_vars, "FV_SB3_TINY": "1", "PYTHONPATH": str(work), "MPLBACKEND": "Agg",
-           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
-    t0 = time.perf_counter()
     try:
         p = subprocess.run(words, cwd=work, env=env, capture_output=True, text=True, timeout=TIMEOUT_S,
                            stdin=subprocess.DEVNULL)
@@ -292,9 +333,24 @@ def prepare(work: Path) -> None:
     (work / "mypkg" / "policies.py").write_text(USER_POLICY)
 
 
-def run_all(commands: list[Command], work: Path, workers: int = 2) -> list[tuple[Command, int, str, float]]:
+def run_all(commands: list[Command], work: Path, workers: int = 2, fresh: bool = False) -> list[tuple[Command, int, str, float]]:
     """Run ``commands`` in order in ``work``; a command waits for every earlier one sharing a path with it.
+    ``fresh``: each in its own interpreter (else in children of :class:`preloaded.Server` processes, one per worker).
     Returns (command, exit status, output tail, seconds) for each command run."""
+    servers: queue.Queue[preloaded.Server | None] = queue.Queue()
+    for _ in range(workers):
+        servers.put(None if fresh else preloaded.Server(_command_env({}, work), cwd=work))
+    try:
+        return _run_all(commands, work, workers, servers)
+    finally:
+        while not servers.empty():
+            server = servers.get()
+            if server is not None:
+                server.close()
+
+
+def _run_all(commands: list[Command], work: Path, workers: int,
+             servers: queue.Queue[preloaded.Server | None]) -> list[tuple[Command, int, str, float]]:
     todo = [c for c in commands if c.skip is None]
     paths = [_paths(c, work) for c in todo]
     deps = [{j for j in range(i) if _overlap(paths[i], paths[j])} for i in range(len(todo))]
@@ -309,7 +365,11 @@ def run_all(commands: list[Command], work: Path, workers: int = 2) -> list[tuple
             problem = _check(cmd, work)
             res = (cmd, 0 if problem is None else 1, problem or "", 0.0)
         else:
-            res = (cmd, *_run(cmd, work))
+            server = servers.get()
+            try:
+                res = (cmd, *_run(cmd, work, server))
+            finally:
+                servers.put(server)
         with lock:
             results[i] = res
             print(f"[{len(results)}/{len(todo)}] exit {res[1]} in {res[3]:.1f} s: {cmd.where} {cmd.text}", flush=True)
@@ -394,31 +454,11 @@ def test_a_vanished_flag_and_a_path_no_command_makes_fail(tmp_path):
     assert "--no-such-flag" in results[0][2] and "runs/nowhere" in results[1][2] and "no earlier" in results[2][2]
 
 
-GRID_SCRIPTS = ("experiments/ablation.py", "experiments/fleet_size.py", "experiments/tradeoff.py",
-                "experiments/planning_front.py", "hpo/tune_reward.py", "hpo/compare_tuned.py")
-"""The scripts of grids and studies: their commands, and those reading what they write, run in the slow test."""
-
-
-def _script(cmd: Command) -> str:
-    words = _program(list(cmd.words))[1]
-    return words[1] if words[0] == "python" and len(words) > 1 else ""
-
-
-def grid_commands(commands: list[Command]) -> list[Command]:
-    """The commands of :data:`GRID_SCRIPTS`, and every later one that names a path one of them names."""
-    out, touched = [], set()
-    for c in commands:
-        if c.skip is None and (_script(c) in GRID_SCRIPTS or _overlap(_paths(c, ROOT), touched)):
-            touched |= _paths(c, ROOT) - {Path("reports")}
-            out.append(c)
-    return out
-
-
-def _run_and_report(commands: list[Command], tmp_path: Path) -> None:
+def _run_and_report(commands: list[Command], tmp_path: Path, fresh: bool = False) -> None:
     work = tmp_path / "repo"
     prepare(work)
     t0, cpu0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
-    results = run_all(commands, work)
+    results = run_all(commands, work, fresh=fresh)
     wall, cpu1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = cpu1.ru_utime + cpu1.ru_stime - cpu0.ru_utime - cpu0.ru_stime
     failed = [(c, rc, tail) for c, rc, tail, _ in results if rc != 0 and c.text not in EXPECTED_TO_FAIL]
@@ -428,17 +468,15 @@ def _run_and_report(commands: list[Command], tmp_path: Path) -> None:
     assert not failed, "\n\n".join(f"{c.where}: {c.text}\nexit status {rc}\n{tail}" for c, rc, tail in failed)
 
 
-def test_the_documented_commands_outside_the_grids_run(tmp_path):
-    """Training, evaluation, export, rendering, the checks: the commands that take seconds each."""
-    commands = unique(documented())
-    grid = {c.text for c in grid_commands(commands)}
-    _run_and_report([c for c in commands if c.text not in SLOW and c.text not in grid], tmp_path)
+def test_every_documented_command_runs(tmp_path):
+    """All of them, in the docs' order, each in a child of a preloaded interpreter (``tests/preloaded.py``)."""
+    _run_and_report([c for c in unique(documented()) if c.text not in SLOW], tmp_path)
 
 
 @pytest.mark.slow
-def test_every_documented_command_runs(tmp_path):
-    """All of them in order, the grids' and studies' commands and :data:`SLOW` included (``pytest -m slow``)."""
-    _run_and_report(unique(documented()), tmp_path)
+def test_every_documented_command_runs_in_a_fresh_interpreter(tmp_path):
+    """The same, each command its own ``python`` process as a reader runs it, :data:`SLOW` included (``pytest -m slow``)."""
+    _run_and_report(unique(documented()), tmp_path, fresh=True)
 
 
 if __name__ == "__main__":  # python tests/test_docs_commands.py: list the commands and how each is treated

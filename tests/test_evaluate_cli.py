@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import preloaded
 import pytest
 from user_policies import EdgeWhenConnected
 
@@ -21,7 +22,7 @@ TESTS = Path(__file__).resolve().parent
 
 def _run(*args: str) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(TESTS), os.environ.get("PYTHONPATH", "")])}
-    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, cwd=ROOT, env=env,
+    return preloaded.run([sys.executable, str(SCRIPT), *args], cwd=ROOT, env=env,
                           timeout=120)
 
 

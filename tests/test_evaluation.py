@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import preloaded
 import pytest
 from test_models import save_models
 
@@ -68,7 +69,7 @@ def test_episode_i_runs_on_seed_plus_i():
 
 
 def _run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    return preloaded.run([sys.executable, str(SCRIPT), *args], cwd=ROOT, timeout=120)
 
 
 def test_cli_writes_the_kpis(tmp_path):

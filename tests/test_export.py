@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import preloaded
 import pytest
 import torch as th
 from tuning_fakes import load_script
@@ -179,8 +180,7 @@ def test_recurrent_graph_resets_the_state_where_an_episode_starts(runs, actors):
 
 
 def _evaluate_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "experiments/evaluate.py", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=300)
+    return preloaded.run([sys.executable, "experiments/evaluate.py", *args], cwd=ROOT, timeout=300)
 
 
 def test_evaluate_from_the_onnx_file_gives_the_kpis_of_the_zip(runs, actors, tmp_path):
@@ -206,8 +206,7 @@ def test_sampled_actions_follow_the_zip_policy_seed_for_seed(method, runs, actor
 
 
 def _export_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "experiments/export.py", *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=300)
+    return preloaded.run([sys.executable, "experiments/export.py", *args], cwd=ROOT, timeout=300)
 
 
 def test_export_refuses_cppo_with_one_line_and_exit_2(runs, tmp_path):
@@ -269,8 +268,8 @@ def test_evaluate_refuses_an_onnx_file_that_is_not_an_actor(content, needle, tmp
 
 
 def test_decision_latency_benchmark_prints_its_json_lines():
-    res = subprocess.run([sys.executable, "benchmarks/decision_latency.py", "--n", "200", "--warmup", "20"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    res = preloaded.run([sys.executable, "benchmarks/decision_latency.py", "--n", "200", "--warmup", "20"],
+                         cwd=ROOT, timeout=300)
     assert res.returncode == 0, res.stderr
     rows = [json.loads(line) for line in res.stdout.splitlines()]
     latency = {r["runtime"]: r for r in rows if r["name"] == "decision_latency_us"}

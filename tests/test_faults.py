@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import optuna
+import preloaded
 import pytest
 
 from fv_sb3.analysis.figures import learning_curves
@@ -378,8 +379,7 @@ def test_a_bad_output_or_model_file_is_one_line_exit_2_before_any_work(tmp_path,
     args = [names.get(a, a.replace("FILE/", f"{tmp_path}/FILE/").replace("RO/", f"{_read_only_folder(tmp_path)}/"))
             for a in argv[1:]]
     before = sorted(p.name for p in tmp_path.rglob("*"))
-    out = subprocess.run([PY, f"experiments/{argv[0]}.py", *args], cwd=ROOT, env=_env(), capture_output=True,
-                         text=True, timeout=300)
+    out = preloaded.run([PY, f"experiments/{argv[0]}.py", *args], cwd=ROOT, env=_env(), timeout=300)
     assert out.returncode == 2, out.stdout + out.stderr
     assert "Traceback" not in out.stderr and named in out.stderr, out.stderr
     error = [line for line in out.stderr.splitlines() if "error:" in line]
@@ -390,8 +390,8 @@ def test_a_bad_output_or_model_file_is_one_line_exit_2_before_any_work(tmp_path,
 
 def test_render_into_a_missing_folder_makes_it(tmp_path):
     out = tmp_path / "new" / "sub" / "episode.gif"
-    done = subprocess.run([PY, "experiments/render.py", "--policy", "mmde", "--set", "max_steps=3", "--out", str(out)],
-                          cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
+    done = preloaded.run([PY, "experiments/render.py", "--policy", "mmde", "--set", "max_steps=3", "--out", str(out)],
+                          cwd=ROOT, env=_env(), timeout=300)
     assert done.returncode == 0 and f"wrote {out}: 3 frames" in done.stdout, done.stdout + done.stderr
     assert out.read_bytes()[:6] == b"GIF89a"
 
@@ -432,8 +432,8 @@ def test_command_txt_quotes_each_argument(tmp_path):
 def test_an_empty_env_config_is_refused_in_one_line(tmp_path):
     empty = tmp_path / "env.yml"
     empty.write_text("# nothing\n")
-    out = subprocess.run([PY, "experiments/train.py", "--env-config", str(empty), "--run-dir", str(tmp_path / "r")],
-                         cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=120)
+    out = preloaded.run([PY, "experiments/train.py", "--env-config", str(empty), "--run-dir", str(tmp_path / "r")],
+                         cwd=ROOT, env=_env(), timeout=120)
     assert out.returncode == 2 and "holds no options" in out.stderr and "Traceback" not in out.stderr
     assert not (tmp_path / "r").exists()
 
@@ -441,8 +441,7 @@ def test_an_empty_env_config_is_refused_in_one_line(tmp_path):
 @pytest.mark.parametrize("script", ["train", "evaluate"])
 def test_an_unknown_env_option_names_the_script_s_own_help(script, tmp_path):
     args = ["--set", "no_such_option=1"] + (["--run-dir", str(tmp_path / "r")] if script == "train" else [])
-    out = subprocess.run([PY, f"experiments/{script}.py", *args], cwd=ROOT, env=_env(), capture_output=True,
-                         text=True, timeout=120)
+    out = preloaded.run([PY, f"experiments/{script}.py", *args], cwd=ROOT, env=_env(), timeout=120)
     assert out.returncode == 2 and f"experiments/{script}.py --help" in out.stderr, out.stderr
 
 

@@ -6,10 +6,10 @@ from __future__ import annotations
 import csv
 import json
 import os
-import subprocess
 import sys
 from pathlib import Path
 
+import preloaded
 import pytest
 from pettingzoo.test import parallel_api_test
 from tuning_fakes import load_script
@@ -243,7 +243,7 @@ def test_the_fleet_report_refuses_bad_input_in_one_line(argv, words, tmp_path, c
 
 def test_the_fleet_report_refuses_in_a_subprocess_without_a_traceback(tmp_path):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    res = subprocess.run([sys.executable, str(ROOT / "experiments" / "fleet_size.py"), "--from", str(tmp_path / "none"),
-                          "--out", str(tmp_path / "r")], capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)
+    res = preloaded.run([sys.executable, str(ROOT / "experiments" / "fleet_size.py"), "--from", str(tmp_path / "none"),
+                          "--out", str(tmp_path / "r")], cwd=ROOT, env=env, timeout=120)
     assert res.returncode == 2 and res.stdout == "" and "Traceback" not in res.stderr
     assert "fleet_size.py: error: --from" in res.stderr

@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import preloaded
 import pytest
 
 from fv_sb3.analysis.record import CellDiff, compare_to_record
@@ -26,7 +27,7 @@ OPTS = ["--jobs", "2", "--no-progress", "--no-figures"]
 
 def _run(*args: str, timeout: int = 300) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(TESTS), os.environ.get("PYTHONPATH", "")])}
-    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, cwd=ROOT, env=env,
+    return preloaded.run([sys.executable, str(SCRIPT), *args], cwd=ROOT, env=env,
                           timeout=timeout)
 
 

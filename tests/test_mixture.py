@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import csv
 import pickle
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
+import preloaded
 import pytest
 from pettingzoo.test import parallel_api_test
 
@@ -111,7 +111,7 @@ def test_a_mixture_grid_evaluates_on_every_member(tmp_path):
            "--env-steps", "1024", "--episodes", "2", "--heuristic-episodes", "2", "--eval-freq", "1024",
            "--bootstrap-reps", "50", "--jobs", "0", "--no-progress", "--no-figures", "--compare-to", "none",
            "--out", str(tmp_path)]
-    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    p = preloaded.run(cmd, cwd=ROOT, timeout=300)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
     root = tmp_path / "mix_easy+hard"
     with (root / "generalization.csv").open() as f:
@@ -124,7 +124,7 @@ def test_a_mixture_grid_evaluates_on_every_member(tmp_path):
 
 @pytest.mark.parametrize("spec, named", [("mix:easy", "at least two presets"), ("mix:easy,nowhere", "'nowhere'")])
 def test_the_ablation_refuses_a_bad_mixture_in_one_line(tmp_path, spec, named):
-    p = subprocess.run([sys.executable, "experiments/ablation.py", "--scenario", spec, "--out", str(tmp_path / "o")],
-                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    p = preloaded.run([sys.executable, "experiments/ablation.py", "--scenario", spec, "--out", str(tmp_path / "o")],
+                       cwd=ROOT, timeout=120)
     assert p.returncode == 2 and named in p.stderr and "Traceback" not in p.stderr
     assert not (tmp_path / "o").exists()

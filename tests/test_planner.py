@@ -5,11 +5,11 @@ planner (within stated tolerances), their place in the grid and the reports, and
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
+import preloaded
 import pytest
 from tuning_fakes import load_script
 
@@ -183,8 +183,8 @@ def test_run_front_refuses_an_unknown_method(tmp_path):
 
 
 def test_the_benchmark_prints_json_lines_naming_the_cpu():
-    proc = subprocess.run([sys.executable, "benchmarks/planner.py", "--scenarios", "network_aware", "--episodes", "1",
-                           "--horizon", "2", "--copies", "2"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    proc = preloaded.run([sys.executable, "benchmarks/planner.py", "--scenarios", "network_aware", "--episodes", "1",
+                           "--horizon", "2", "--copies", "2"], cwd=ROOT, timeout=300)
     assert proc.returncode == 0, proc.stderr
     lines = [json.loads(x) for x in proc.stdout.splitlines()]
     assert {(x["name"], x["method"]) for x in lines} >= {("env_copy_us", "clone"), ("env_copy_us", "deepcopy"),

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import preloaded
 import pytest
 from PIL import Image
 
@@ -93,8 +94,7 @@ def test_a_pickled_env_draws_its_own_frames():
 
 
 def run_script(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "experiments/render.py", *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=300)
+    return preloaded.run([sys.executable, "experiments/render.py", *args], cwd=ROOT, timeout=300)
 
 
 def test_render_script_writes_a_gif_with_a_frame_per_step(tmp_path):

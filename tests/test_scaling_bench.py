@@ -8,14 +8,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import preloaded
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "benchmarks/scaling.py", *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=300)
+    return preloaded.run([sys.executable, "benchmarks/scaling.py", *args], cwd=ROOT, timeout=300)
 
 
 def test_scaling_prints_per_drone_rates_and_the_32_vs_4_ratios():

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import preloaded
 import pytest
 import torch as th
 
@@ -189,14 +189,14 @@ def test_invalid_config_is_refused_before_any_work(tmp_path, cfg, match):
 
 
 def test_cli_smoke_and_help(tmp_path):
-    out = subprocess.run([sys.executable, "experiments/train.py", "--help"], cwd=ROOT, capture_output=True, text=True)
+    out = preloaded.run([sys.executable, "experiments/train.py", "--help"], cwd=ROOT)
     assert "SB3's total_timesteps = env_steps x N" in out.stdout
     run = tmp_path / "cli"
-    out = subprocess.run(
+    out = preloaded.run(
         [sys.executable, "experiments/train.py", "--method", "ippo", "--scenario", "easy", "--env-steps", "512",
          "--run-dir", str(run), "--n-envs", "2", "--hp", "n_steps=16", "--hp", "batch_size=64", "--eval-freq", "0",
          "--eval-episodes", "1", "--no-progress-bar"],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
+        cwd=ROOT, timeout=120,
     )
     assert out.returncode == 0, out.stderr
     assert (run / "final_model.zip").exists() and "--method ippo" in (run / "command.txt").read_text()

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import preloaded
 import pytest
 from tuning_fakes import FakeObjective, load_script
 
@@ -73,7 +74,7 @@ def test_quick_alone_sets_every_preset_and_without_it_none_applies():
 
 
 def test_a_mistyped_option_prints_one_error_line_and_a_short_usage():
-    r = subprocess.run([sys.executable, str(SCRIPT), "--trails", "5"], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    r = preloaded.run([sys.executable, str(SCRIPT), "--trails", "5"], timeout=120, cwd=ROOT)
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     lines = r.stderr.strip().splitlines()
@@ -125,8 +126,8 @@ def test_a_bad_storage_url_is_rejected_in_one_line_before_any_work(tmp_path, cap
 
 
 def test_a_bad_storage_url_exits_2_without_a_traceback_from_the_command_line(tmp_path):
-    r = subprocess.run([sys.executable, str(SCRIPT), "--storage", "redis://localhost/0", "--out", str(tmp_path / "o")],
-                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+    r = preloaded.run([sys.executable, str(SCRIPT), "--storage", "redis://localhost/0", "--out", str(tmp_path / "o")],
+                       timeout=120, cwd=ROOT)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "--storage 'redis://localhost/0'" in r.stderr and len(r.stderr.strip().splitlines()) <= 6
 

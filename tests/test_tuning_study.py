@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import optuna
+import preloaded
 import pytest
 import sqlalchemy.exc
 import yaml
@@ -271,8 +272,8 @@ def test_create_study_does_not_retry_an_unreachable_database(tmp_path, monkeypat
 
 
 def test_quick_run_of_the_real_script(tmp_path):
-    r = subprocess.run([sys.executable, str(SCRIPT), "--quick", "--trials", "2", "--out", str(tmp_path)],
-                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    r = preloaded.run([sys.executable, str(SCRIPT), "--quick", "--trials", "2", "--out", str(tmp_path)],
+                       timeout=300, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     for name in ("best.yaml", "summary.md", "history.png", "importances.png", "trials.csv", "invocations.json"):
         assert (tmp_path / name).exists(), name

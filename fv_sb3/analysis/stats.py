@@ -140,7 +140,13 @@ def t_interval(values: Any, confidence: float = 0.95) -> tuple[np.ndarray, np.nd
 
 
 def _trim_mean(v: np.ndarray) -> float:
-    return float(trim_mean(v, 0.25))
+    """``scipy.stats.trim_mean(v, 0.25)`` of a 1-D sample, by the same operations (a partition around the cuts,
+    then the mean of the middle) without scipy's per-call argument handling: the bootstrap calls it per replication."""
+    n = v.size
+    if n == 0:
+        return float("nan")
+    low = int(0.25 * n)
+    return float(np.partition(v, (low, n - low - 1))[low:n - low].mean())
 
 
 # The suite keeps its own bootstrap because ``rliable.library`` does not import with current ``arch`` / ``pandas``.
