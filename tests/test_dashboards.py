@@ -22,6 +22,7 @@ from fv_sb3.dashboards.study import write_study_board
 from fv_sb3.training.session import TrainConfig, resume, train
 
 ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.xdist_group("dashboards")  # one worker builds the module's runs, studies and grid once
 TINY = dict(n_envs=2, eval_freq=512, eval_episodes=2, checkpoint_freq=0, progress_bar=False, torch_threads=1)
 
 

@@ -9,9 +9,9 @@ How (docs/README.md, "The docs' commands are tested"):
   command makes fails, as it would for a reader. Commands that share no path run two at a time.
 - ``FV_SB3_TINY=1`` (:func:`fv_sb3.cli.apply_tiny`) caps every budget: env steps, env copies, episodes,
   seeds, trials, bootstrap replications, the benchmarks' repeats.
-- The default suite runs every command (but :data:`SLOW`), each in a forked child of an interpreter that has
+- The default suite runs every command, each in a forked child of an interpreter that has
   imported the libraries once (``tests/preloaded.py``: the script runs as ``python SCRIPT`` would, minus the
-  imports); the slow test (``pytest -m slow``, ``make test-slow``) runs them all, :data:`SLOW` included, each in
+  imports); the slow test (``pytest -m slow``, ``make test-slow``) runs them all again, each in
   a fresh ``python`` process. A command needing a fresh interpreter (the portable math mode) is one in both.
 - Not run: a block preceded by ``<!-- docs-test: skip REASON -->`` (a cluster, a batch script), and the
   lines of :data:`SKIP`, each with its reason. ``make`` targets are dry-run (``make -n``: they set up
@@ -53,18 +53,6 @@ SKIP = {
     "make test": "the test suite itself",
 }
 """Documented commands not run, with the reason (an exact command, comments and spacing aside)."""
-SLOW = {
-    "python benchmarks/launchers.py": "starts a Ray cluster of two nodes; tests/test_ray_launcher.py runs the same grid on "
-    "both launchers by default",
-    "python benchmarks/decision_latency.py": "tests/test_export.py runs it by default",
-    "python benchmarks/decision_latency.py --model runs/mappo_s0/final_model.zip --n 50000": "tests/test_export.py runs "
-    "decision_latency.py by default",
-    "python benchmarks/train_throughput.py --skip-vecenv": "tests/test_benchmarks.py runs it by default",
-    "python benchmarks/update_profile.py --warmup 20": "tests/test_benchmarks.py runs it by default",
-    "python benchmarks/train_ab.py SWITCH --pairs 3": "tests/test_benchmarks.py runs it by default, for every switch",
-    "python benchmarks/planner.py": "tests/test_planner.py runs it by default",
-}
-"""Documented commands run only by the slow test (``pytest -m slow``), with the reason: each is run by a default test too."""
 EXPECTED_TO_FAIL: dict[str, str] = {}
 """Documented commands known to fail, with the reason: run and reported, not a failure of this test."""
 PLACEHOLDERS = {
@@ -433,7 +421,7 @@ def test_the_docs_commands_are_found_and_every_skip_names_one():
     texts = {c.text for c in commands}
     assert len(commands) > 50
     assert {c.doc for c in commands} >= {"README.md", "docs/training.md", "docs/ablation.md", "docs/tuning.md", "docs/deploy.md"}
-    for listed in (*SKIP, *SLOW, *EXPECTED_TO_FAIL):
+    for listed in (*SKIP, *EXPECTED_TO_FAIL):
         assert listed in texts, f"{listed!r} is listed in this test but documented nowhere: remove it"
     assert all(c.skip for c in commands if c.words[0] in ("ray", "kubectl", "docker"))
 
@@ -470,12 +458,12 @@ def _run_and_report(commands: list[Command], tmp_path: Path, fresh: bool = False
 
 def test_every_documented_command_runs(tmp_path):
     """All of them, in the docs' order, each in a child of a preloaded interpreter (``tests/preloaded.py``)."""
-    _run_and_report([c for c in unique(documented()) if c.text not in SLOW], tmp_path)
+    _run_and_report(unique(documented()), tmp_path)
 
 
 @pytest.mark.slow
 def test_every_documented_command_runs_in_a_fresh_interpreter(tmp_path):
-    """The same, each command its own ``python`` process as a reader runs it, :data:`SLOW` included (``pytest -m slow``)."""
+    """The same, each command its own ``python`` process as a reader runs it (``pytest -m slow``)."""
     _run_and_report(unique(documented()), tmp_path, fresh=True)
 
 
