@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import functools
 import subprocess
 import sys
 from pathlib import Path
@@ -54,6 +55,7 @@ def _imports(path: Path) -> list[tuple[str, bool]]:
     return out
 
 
+@functools.cache
 def _graph() -> dict[str, set[str]]:
     return {m: {i for i, _ in _imports(p) if i in MODULES and i != m} for m, p in MODULES.items()}
 
