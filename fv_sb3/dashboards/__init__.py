@@ -13,7 +13,7 @@ The room may import :mod:`fv_sb3.training`, :mod:`fv_sb3.study`, :mod:`fv_sb3.an
 and the rooms below them; only the training session, the study's reports and tuning's outputs import it.
 """
 
-from fv_sb3.dashboards.hparams import end_run_session, start_run_session
+from fv_sb3.dashboards.hparams import end_run_session, log_run_start, start_run_session
 from fv_sb3.dashboards.layout import RUN_LAYOUT, eval_band, tensorboard_writer
 
-__all__ = ["RUN_LAYOUT", "end_run_session", "eval_band", "start_run_session", "tensorboard_writer"]
+__all__ = ["RUN_LAYOUT", "end_run_session", "eval_band", "log_run_start", "start_run_session", "tensorboard_writer"]

@@ -25,6 +25,7 @@ from typing import Any
 from tensorboard.compat.proto.summary_pb2 import Summary, SummaryMetadata
 from tensorboard.plugins.hparams import api_pb2, metadata, plugin_data_pb2
 
+from fv_sb3.dashboards.layout import RUN_LAYOUT, tensorboard_writer
 from fv_sb3.env import make_config
 
 RUN_METRICS = ("completion_rate", "on_time_rate", "battery_usage", "episode_reward_mean", "mean_latency",
@@ -142,7 +143,23 @@ def end_run_session(writer: Any, final_eval: Mapping[str, Any] | None, env_steps
     writer.flush()
 
 
+def log_run_start(model: Any, cfg: Any, hp: Any, hparams: bool = True) -> None:
+    """At the start of a new run: the hyperparameters as a TensorBoard text table (CleanRL style), the
+    Custom Scalars layout (:data:`fv_sb3.dashboards.RUN_LAYOUT`) and, with ``hparams``, the HParams
+    experiment and session start (:func:`start_run_session`); nothing when the run writes no TensorBoard events."""
+    writer = tensorboard_writer(model.logger)
+    if writer is None:
+        return
+    rows = {**{f"train.{k}": v for k, v in dataclasses.asdict(cfg).items()}, **{f"hp.{k}": v for k, v in dataclasses.asdict(hp).items()}}
+    table = "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in rows.items())
+    writer.add_text("hyperparameters", table, 0)
+    writer.add_custom_scalars(RUN_LAYOUT)
+    if hparams:
+        start_run_session(writer, cfg, hp)
+    writer.flush()
+
+
 __all__ = [
-    "RUN_METRICS", "STATUS", "end_run_session", "experiment_summary", "hparam_value", "run_hparams", "run_metrics",
+    "RUN_METRICS", "STATUS", "end_run_session", "experiment_summary", "hparam_value", "log_run_start", "run_hparams", "run_metrics",
     "session_end_summary", "session_start_summary", "start_run_session",
 ]

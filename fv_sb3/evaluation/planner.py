@@ -39,7 +39,7 @@ from fv_sb3.env.fieldvision import FieldVisionEnv
 from fv_sb3.env.snapshot import clone, resample_future
 from fv_sb3.evaluation.heuristics import HEURISTICS, MMDEPolicy, make_policy
 
-__all__ = ["OBJECTIVES", "PLANNERS", "PlannerPolicy", "PlannerSettings", "make_planner"]
+__all__ = ["OBJECTIVES", "PLANNERS", "PlannerPolicy", "PlannerSettings", "make_planner", "must_decide"]
 
 PLANNERS: tuple[str, ...] = ("planner", "oracle")
 """Names of the planning references, in table order."""
@@ -136,7 +136,7 @@ class PlannerPolicy:
         env = self.env
         agents = list(env.agents)
         acts = [int(base_acts[a]) for a in agents]
-        deciders = [i for i in range(len(agents)) if _must_decide(env, i)]
+        deciders = [i for i in range(len(agents)) if must_decide(env, i)]
         if not deciders:
             return dict(zip(agents, acts))
         t0 = time.perf_counter()
@@ -192,8 +192,9 @@ class PlannerPolicy:
         return completion - st.weight * battery
 
 
-def _must_decide(env: FieldVisionEnv, i: int) -> bool:
-    """Drone ``i`` has a chunk at the head of its queue at the next step's actions (queued, or arriving then)."""
+def must_decide(env: FieldVisionEnv, i: int) -> bool:
+    """Drone ``i`` has a chunk at the head of its queue at the next step's actions (queued, or arriving then): its
+    action there dispatches a chunk (elsewhere the env ignores it)."""
     if env._queues[i]:
         return True
     pending = env._pending[i]

@@ -63,6 +63,7 @@ from fv_sb3.study.jobs import (
 from fv_sb3.study.progress import WorkBar
 from fv_sb3.study.results import CorruptResult, is_finished, read_result
 from fv_sb3.training.checkpoints import has_state
+from fv_sb3.training.imitation import BC_DEFAULTS
 from fv_sb3.training.run_folder import EVAL_CSV, FINAL_MODEL, RunFileError, read_eval_csv
 from fv_sb3.training.session import TrainConfig, resolve, resume, train
 
@@ -113,9 +114,17 @@ def training_settings(method: str, scenario: str, st: AblationSettings) -> dict[
             "env_overrides": dict(cfg.env_overrides), "env_steps": cfg.env_steps, "n_envs": cfg.n_envs,
             "hyperparams": dict(cfg.hyperparams) if custom else dataclasses.asdict(hp), "fast": bool(cfg.fast),
             "hyperparams_file": file, "hyperparams_sha256": _sha256(source),
-            **({"method_spec": trains} if custom else {}),
+            **({"method_spec": trains} if custom else {}), **_imitation_setting(dataclasses.asdict(cfg)),
         })
     return dict(_TRAINING_CACHE[key])
+
+
+def _imitation_setting(train: Mapping[str, Any]) -> dict[str, Any]:
+    """``{"imitation": {bc_teacher, bc_episodes, ...}}`` of a run that clones a teacher before PPO, ``{}`` for one that does
+    not (left out, so that the settings of results made before cloning existed compare alike)."""
+    if train.get("bc_teacher") is None:
+        return {}
+    return {"imitation": {k: train.get(k) for k in ("bc_teacher", *BC_DEFAULTS)}}
 
 
 def job_settings(job: Job, st: AblationSettings) -> dict[str, Any]:
@@ -149,7 +158,7 @@ def _settings_from_run_dir(run_dir: Path) -> dict[str, Any] | None:
             "env_overrides": t.get("env_overrides") or {}, "env_steps": t["env_steps"], "n_envs": t["n_envs"],
             "hyperparams": hp, "fast": t.get("fast"), "eval_freq": t["eval_freq"],
             "eval_episodes_during_training": t["eval_episodes"], "eval_seed_base": t["eval_seed_base"],
-            "hyperparams_file": t.get("hyperparams_file"), "hyperparams_sha256": None,
+            "hyperparams_file": t.get("hyperparams_file"), "hyperparams_sha256": None, **_imitation_setting(t),
         })
     except (InputError, KeyError, TypeError):
         return None
@@ -177,7 +186,7 @@ def recorded_settings(job: Job, data: Mapping[str, Any]) -> dict[str, Any]:
         raise CorruptResult(f"{Path(job.folder) / RESULT}: records no settings and {run_dir / 'config.yml'} "
                             "is unreadable, so they cannot be derived")
     out = {**base, "seed": rec["seed"], "episodes": k["episodes"], "eval_seed_base": k["seed"],
-           **{key: trained[key] for key in (*TRAINING_KEYS, *RECORDED_ONLY)}}
+           **{key: trained[key] for key in (*TRAINING_KEYS, *RECORDED_ONLY, "imitation") if key in trained}}
     if rec["kind"] == "transfer":
         return _plain({**out, "eval_scenario": rec.get("eval_scenario")})
     return _plain({**out, **{key: trained[key] for key in CURVE_KEYS}})
@@ -209,8 +218,8 @@ def _recorded_code(job: Job, data: Mapping[str, Any]) -> dict[str, Any]:
 
 
 _UNRECORDED = "<unrecorded>"
-_ABSENT = {"math_mode": "fast"}
-"""what a setting that a job's settings leave out stands for (the fast math mode is not written)"""
+_ABSENT = {"math_mode": "fast", "imitation": None}
+"""what a setting that a job's settings leave out stands for (the fast math mode and no cloning are not written)"""
 
 
 def settings_diff(recorded: Mapping[str, Any], asked: Mapping[str, Any], partial: bool = False) -> list[tuple[str, Any, Any]]:
@@ -221,7 +230,7 @@ def settings_diff(recorded: Mapping[str, Any], asked: Mapping[str, Any], partial
     """
     diffs: list[tuple[str, Any, Any]] = []
     for k in dict.fromkeys([*asked, *recorded]):
-        if k in RECORDED_ONLY or (partial and (k not in recorded or k not in asked)):
+        if k in RECORDED_ONLY or (partial and k != "imitation" and (k not in recorded or k not in asked)):
             continue
         absent = _ABSENT.get(k, _UNRECORDED)
         r, a = recorded.get(k, absent), asked.get(k, absent)

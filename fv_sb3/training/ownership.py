@@ -18,11 +18,13 @@ import yaml
 
 from fv_sb3.training.callbacks import BEST_MODEL, BEST_MODEL_JSON
 from fv_sb3.training.checkpoints import CHECKPOINTS
+from fv_sb3.training.imitation import BC_MODEL, IMITATION_JSON
 from fv_sb3.training.run_folder import COMMAND, CONFIG, EVAL_CSV, FINAL_MODEL, PROGRESS, RESULT, VERSIONS, prepare_run_dir
 
 __all__ = ["RUN_FILES", "check_new_run", "clear_run_dir", "run_env_problem", "run_files"]
 
-RUN_FILES = (CONFIG, COMMAND, VERSIONS, PROGRESS, EVAL_CSV, RESULT, FINAL_MODEL, BEST_MODEL, BEST_MODEL_JSON, CHECKPOINTS)
+RUN_FILES = (CONFIG, COMMAND, VERSIONS, PROGRESS, EVAL_CSV, RESULT, FINAL_MODEL, BEST_MODEL, BEST_MODEL_JSON, CHECKPOINTS,
+             IMITATION_JSON, BC_MODEL)
 """What makes a folder hold a run (with TensorBoard's ``events.out.tfevents.*``): a new run is refused there."""
 
 

@@ -54,7 +54,7 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import CallbackList
 
-from fv_sb3.dashboards import RUN_LAYOUT, end_run_session, start_run_session, tensorboard_writer
+from fv_sb3.dashboards import end_run_session, log_run_start, tensorboard_writer
 from fv_sb3.deploy.model_policy import policy_from_model
 from fv_sb3.env import list_presets, make_config
 from fv_sb3.env.layout import EVAL_SEED_BASE, TRAIN_SEED_START
@@ -98,6 +98,15 @@ from fv_sb3.training.checkpoints import (
     set_model_state,
     set_rng_state,
 )
+from fv_sb3.training.imitation import (
+    BC_DEFAULTS,
+    BC_MODEL,
+    IMITATION_JSON,
+    clone_teacher,
+    imitation_block,
+    imitation_record,
+    teacher_problem,
+)
 from fv_sb3.training.locks import folder_lock
 from fv_sb3.training.model_builder import build_model
 from fv_sb3.training.ownership import check_new_run, clear_run_dir
@@ -125,7 +134,8 @@ RESUME_CHANGES = ("env_steps", "progress_bar", "verbose")
 # ---- the training config -----------------------------------------------------------------------
 
 
-RUN, EVALUATION, RESUMING, EXECUTION = "the run", "held-out evaluation", "checkpoints and resume", "execution"
+RUN, EVALUATION, RESUMING, EXECUTION, IMITATION = ("the run", "held-out evaluation", "checkpoints and resume", "execution",
+                                                "behaviour cloning before PPO")
 """The groups of TrainConfig's options in ``experiments/train.py --help``."""
 
 
@@ -184,6 +194,17 @@ class TrainConfig:
                                 check="bool")
     tensorboard: bool = option(True, "write TensorBoard events in run_dir", check="bool")
     verbose: int = option(0, "SB3 verbosity (1: print the logger's tables)", check="int>=0", group=EXECUTION)
+    bc_teacher: str | None = option(None, "clone this policy into the actor before PPO (fv_sb3.training.imitation): a "
+                                    "heuristic (mmde, ...), planner, oracle or package.module:Name; None: the hyperparameter "
+                                    "file's imitation: block, else no cloning", check="str", none="no cloning", group=IMITATION)
+    bc_episodes: int | None = option(None, "teacher episodes to clone, on training seeds of the run (None: the file's, else "
+                                     f"{BC_DEFAULTS['bc_episodes']})", check="int>=1", none="default", group=IMITATION)
+    bc_epochs: int | None = option(None, "passes of the actor (and critic) over the teacher's steps (None: the file's, else "
+                                   f"{BC_DEFAULTS['bc_epochs']})", check="int>=1", none="default", group=IMITATION)
+    bc_lr: float | None = option(None, f"Adam learning rate of the cloning (None: the file's, else {BC_DEFAULTS['bc_lr']})",
+                                 check="number>0", none="default", group=IMITATION)
+    bc_value: bool | None = option(None, "also fit the critic to the teacher episodes' discounted returns (None: the "
+                                   "file's, else true)", check="bool", none="default", group=IMITATION)
 
 
 def validate_config(cfg: TrainConfig) -> None:
@@ -201,10 +222,14 @@ def _validate_options(cfg: TrainConfig) -> None:
         raise ValueError(not_allowed("method", cfg.method, FIELDS["method"].metadata["allowed"]))
     if cfg.eval_seed_base > TRAIN_SEED_START - cfg.eval_episodes:
         raise ValueError(not_allowed("eval_seed_base", cfg.eval_seed_base, FIELDS["eval_seed_base"].metadata["allowed"]))
+    if problem := teacher_problem(cfg.bc_teacher, cfg.method):
+        raise ValueError(problem)
 
 
 FIELDS = {f.name: f for f in dataclasses.fields(TrainConfig)}
 """TrainConfig's fields by name (each one's declaration in its ``metadata``)."""
+BC_FIELDS = tuple(f for f in FIELDS if f.startswith("bc_"))
+"""The cloning options (None in a run's config: no cloning)."""
 
 
 def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
@@ -213,7 +238,12 @@ def resolve(cfg: TrainConfig) -> tuple[TrainConfig, Hyperparams]:
     hp, hyperparams = _hyperparams(cfg)
     # the YAML's env_overrides (tuned reward weights) apply to training; explicit ones win
     env_overrides = {**load_env_overrides(cfg.hyperparams_file), **dict(cfg.env_overrides)}
-    cfg = dataclasses.replace(cfg, env_overrides=env_overrides, hyperparams=hyperparams)
+    block = {**imitation_block(cfg.hyperparams_file), **{k: v for k in BC_FIELDS if (v := getattr(cfg, k)) is not None}}
+    if block.get("bc_teacher") is None and (given := [k for k in block if k != "bc_teacher"]):
+        raise ValueError(f"{', '.join(given)} given without bc_teacher: name the policy to clone (--bc-teacher) or leave them out")
+    imitation = {**BC_DEFAULTS, **block} if block.get("bc_teacher") is not None else {}
+    cfg = dataclasses.replace(cfg, env_overrides=env_overrides, hyperparams=hyperparams, **imitation)
+    _validate_options(cfg)  # the file's imitation: block, checked as the options are
     if cfg.env_steps is None:
         cfg.env_steps = hp.env_steps
     if cfg.n_envs is None:
@@ -298,7 +328,7 @@ def read_run_config(run_dir: str | Path) -> tuple[TrainConfig, Hyperparams]:
             raise ValueError(f"run config {path}: no '{section}:' section" if block is None
                              else f"run config {path}: '{section}:' must be a mapping of field: value")
         names = [f.name for f in dataclasses.fields(cls)]
-        missing = [k for k in names if k not in block]
+        missing = [k for k in names if k not in block and not (section == "train" and k in BC_FIELDS)]  # no cloning
         unknown = [k for k in block if k not in names]
         if missing or unknown:
             what = "; ".join(x for x in (f"missing {', '.join(missing)}" if missing else "",
@@ -490,12 +520,15 @@ def _session(cfg: TrainConfig, hp: Hyperparams, start: tuple[Path, dict[str, Any
         n_agents = env.num_envs // n_envs
         total = int(cfg.env_steps or hp.env_steps) * n_agents
         model = build_model(cfg, hp, env) if start is None else load_model(start[0], env=env, device=cfg.device, fast=cfg.fast)
+        if start is None and cfg.bc_teacher is not None:  # before the first checkpoint, so a resume never clones again
+            clone_teacher(model, cfg, hp.batch_size, hp.gamma, lambda m: evaluate(
+                policy_from_model(m), cfg.scenario, cfg.eval_episodes, cfg.eval_seed_base, evaluation_overrides(cfg.env_overrides)))
         logger = run_logger = make_logger(run_dir, cfg.tensorboard, bool(cfg.verbose),
                                           resume=state["logger"] if state else None,
                                           timesteps=state["timesteps"] if state else 0, agents_per_step=n_agents)
         model.set_logger(run_logger)
         if cfg.tensorboard and state is None:
-            _log_hparams(model, cfg, hp, hparams)
+            log_run_start(model, cfg, hp, hparams)
         kpi = KPICallback()
         held_out = None
         if cfg.eval_freq > 0:
@@ -552,7 +585,7 @@ def _prepare_run_dir(run_dir: Path, cfg: TrainConfig, hp: Hyperparams, state: Ma
         write_config(run_dir, dataclasses.asdict(cfg), dataclasses.asdict(hp))
         append_command(run_dir, command)
         write_versions(run_dir)
-        for name in (EVAL_CSV, BEST_MODEL, BEST_MODEL_JSON):  # a previous attempt's, if any
+        for name in (EVAL_CSV, BEST_MODEL, BEST_MODEL_JSON, IMITATION_JSON, BC_MODEL):  # a previous attempt's, if any
             with contextlib.suppress(FileNotFoundError):
                 (run_dir / name).unlink()
     else:
@@ -616,6 +649,8 @@ def _session_result(cfg: TrainConfig, run_dir: Path, model: Any, status: str, n_
     }
     if start is not None:
         result["resumed_from"] = int(state["env_steps"]) if state else 0
+    if cfg.bc_teacher is not None:
+        result["imitation"] = imitation_record(run_dir)
     if status == "finished":
         fault_point("train_end")
         final_state = run_state()  # the run's state at its end: extendable
@@ -654,22 +689,6 @@ def _restore_run_files(run_dir: Path, state: Mapping[str, Any], evaluating: bool
             atomic_write_bytes(run_dir / name, value)
         else:
             atomic_write_text(run_dir / name, value)
-
-
-def _log_hparams(model, cfg: TrainConfig, hp: Hyperparams, hparams: bool = True) -> None:
-    """At the start of a new run: the hyperparameters as a TensorBoard text table (CleanRL style), the
-    Custom Scalars layout (:data:`fv_sb3.dashboards.RUN_LAYOUT`) and, with ``hparams``, the HParams
-    experiment and session start."""
-    writer = tensorboard_writer(model.logger)
-    if writer is None:
-        return
-    rows = {**{f"train.{k}": v for k, v in dataclasses.asdict(cfg).items()}, **{f"hp.{k}": v for k, v in dataclasses.asdict(hp).items()}}
-    table = "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in rows.items())
-    writer.add_text("hyperparameters", table, 0)
-    writer.add_custom_scalars(RUN_LAYOUT)
-    if hparams:
-        start_run_session(writer, cfg, hp)
-    writer.flush()
 
 
 __all__ = [

@@ -1,0 +1,30 @@
+# As bc_planner.yml, but only the actor is cloned: the critic starts untrained, as PPO's would (bc_value: false).
+# Rerun: see bc_planner.yml.
+method: mappo
+default:
+  # rollout: n_envs env copies x n_steps simulator steps; each copy has N drone slots
+  n_envs: 8
+  n_steps: 128
+  batch_size: 256       # minibatch, in agent-steps (slots)
+  n_epochs: 4
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.02
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  actor_lr: 3.0e-4      # the algorithm learning_rate
+  critic_lr: 5.0e-4     # applied as critic_lr / actor_lr on the critic parameter group
+  lr_schedule: constant # constant | linear (both rates follow it)
+  normalize_advantage: true
+  normalize_value: true  # running mean/std of returns for the critic (MAPPO paper); without it the ~1e4 value loss dominates the shared grad-norm clip
+  actor_net: [128, 128]
+  critic_net: [256, 256]
+  env_steps: 200000     # simulator steps (all drones act once), summed over env copies
+  reward_mode: team     # team | own
+imitation:
+  bc_teacher: planner
+  bc_episodes: 20
+  bc_epochs: 50
+  bc_lr: 1.0e-3
+  bc_value: false
