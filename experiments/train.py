@@ -176,6 +176,12 @@ def _interrupted(run_dir: str) -> int:
 def _report(result: dict) -> int:
     print(f"{result['status']}: {result['env_steps']} env steps ({result['timesteps']} SB3 timesteps) "
           f"in {result['wall_s']:.1f} s; run folder {result['run_dir']}")
+    if im := result.get("imitation"):
+        ho = im.get("held_out") or {}
+        print(f"cloned {im['teacher']} before PPO ({im['episodes']} episodes, {im['teacher_env_steps']} env steps): the actor "
+              f"agrees with it on {im['after']['accuracy']:.1f}% of its {im['samples']} decisions; the cloned actor's held-out "
+              f"completion {ho.get('completion_rate', float('nan')):.1f}%, battery {ho.get('battery_usage', float('nan')):.1f}% "
+              "(imitation.json)")
     fe = result.get("final_eval")
     if fe:
         print(f"held-out evaluation of the final model ({fe['episodes']} episodes from seed {fe['seed']}, sampled actions; "

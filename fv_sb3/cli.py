@@ -74,7 +74,7 @@ def add_dataclass_args(
     exclude: Iterable[str] = (),
     rename: Mapping[str, str] | None = None,
 ) -> None:
-    """Add one flag per field of ``cls``: bools are switches (``--x/--no-x`` when on by default), ``list``
+    """Add one flag per field of ``cls``: bools are switches (``--x/--no-x`` when on by default or unset by default), ``list``
     fields take several values (or one per flag, for the fields named in ``append``), ``int``/``float``
     fields are converted. A field declared with a ``group`` (:func:`fv_sb3.inputs.option`) goes to that
     section of ``--help``, the sections in the order the fields first name them.
@@ -101,8 +101,8 @@ def add_dataclass_args(
         doc = docs.get(f.name, "")
         shown = doc if default is None else f"{doc} (default: {default})"
         kind = str(f.type)
-        if kind == "bool" or f.type is bool:
-            action = argparse.BooleanOptionalAction if default is True else "store_true"
+        if kind in ("bool", "bool | None") or f.type is bool:  # a bool that may stay unset (None): --x / --no-x
+            action = argparse.BooleanOptionalAction if default is True or kind == "bool | None" else "store_true"
             where.add_argument(*flags, dest=f.name, action=action, default=default, help=doc)
         elif f.name in append:
             where.add_argument(*flags, dest=f.name, action="append", default=default, metavar="KEY=VALUE", help=doc)
@@ -228,7 +228,7 @@ def options_table(cls: type, flags: Mapping[str, str] | None = None) -> str:
         if "help" not in meta:
             continue
         flag = flags.get(f.name, f"--{f.name.replace('_', '-')}")
-        if f.type in (bool, "bool") and _default(f) is True and f.name not in flags:
+        if (f.type in (bool, "bool") and _default(f) is True or f.type == "bool | None") and f.name not in flags:
             flag += f", --no-{flag[2:]}"
         cells = [f"`{f.name}`", f"`{flag}`" if flag else "", f"`{_default(f)!r}`", allowed_words(meta), meta["help"]]
         rows.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
@@ -242,7 +242,7 @@ TINY_CAPS: dict[str, int | float] = {
     "eval_episodes_during_training": 2, "eval_freq": 256, "checkpoint_freq": 128, "n_evaluations": 1,
     "seeds": 2, "seeds_per_trial": 1, "trials": 2, "bootstrap_reps": 100,
     "seconds": 0.05, "repeats": 1, "pairs": 1, "rounds": 1, "steps": 200, "n": 200, "warmup": 1, "updates": 1,
-    "jobs": 0, "n_jobs": 1, "planner_horizon": 2, "planner_samples": 1,
+    "jobs": 0, "n_jobs": 1, "planner_horizon": 2, "planner_samples": 1, "bc_episodes": 1, "bc_epochs": 2,
 }
 """Each budget option (by its ``dest``) -> its largest value under ``FV_SB3_TINY=1``. An unset budget (None: the
 YAML's, or the evaluation protocol's) takes the cap; a disabled one (0) stays disabled; a seed list keeps its first seed. Worker processes

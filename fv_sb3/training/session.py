@@ -196,7 +196,8 @@ class TrainConfig:
     verbose: int = option(0, "SB3 verbosity (1: print the logger's tables)", check="int>=0", group=EXECUTION)
     bc_teacher: str | None = option(None, "clone this policy into the actor before PPO (fv_sb3.training.imitation): a "
                                     "heuristic (mmde, ...), planner, oracle or package.module:Name; None: the hyperparameter "
-                                    "file's imitation: block, else no cloning", check="str", none="no cloning", group=IMITATION)
+                                    "file's imitation: block, else no cloning", check="str", group=IMITATION, allowed="a heuristic, "
+                                    "planner, oracle, package.module:Name, or None (no cloning)", none="no cloning")
     bc_episodes: int | None = option(None, "teacher episodes to clone, on training seeds of the run (None: the file's, else "
                                      f"{BC_DEFAULTS['bc_episodes']})", check="int>=1", none="default", group=IMITATION)
     bc_epochs: int | None = option(None, "passes of the actor (and critic) over the teacher's steps (None: the file's, else "
