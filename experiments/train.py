@@ -178,7 +178,7 @@ def _report(result: dict) -> int:
           f"in {result['wall_s']:.1f} s; run folder {result['run_dir']}")
     if im := result.get("imitation"):
         ho = im.get("held_out") or {}
-        print(f"cloned {im['teacher']} before PPO ({im['episodes']} episodes, {im['teacher_env_steps']} env steps): the actor "
+        print(f"cloned {im['teacher']} before PPO (teacher: {im['episodes']} episodes, {im['teacher_env_steps']} env steps): the actor "
               f"agrees with it on {im['after']['accuracy']:.1f}% of its {im['samples']} decisions; the cloned actor's held-out "
               f"completion {ho.get('completion_rate', float('nan')):.1f}%, battery {ho.get('battery_usage', float('nan')):.1f}% "
               "(imitation.json)")
