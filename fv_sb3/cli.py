@@ -240,9 +240,10 @@ TINY_ENV = "FV_SB3_TINY"
 TINY_CAPS: dict[str, int | float] = {
     "env_steps": 256, "n_envs": 2, "episodes": 2, "eval_episodes": 2, "heuristic_episodes": 2,
     "eval_episodes_during_training": 2, "eval_freq": 256, "checkpoint_freq": 128, "n_evaluations": 1,
+    "bc_episodes": 1, "bc_epochs": 2,
     "seeds": 2, "seeds_per_trial": 1, "trials": 2, "bootstrap_reps": 100,
     "seconds": 0.05, "repeats": 1, "pairs": 1, "rounds": 1, "steps": 200, "n": 200, "warmup": 1, "updates": 1,
-    "jobs": 0, "n_jobs": 1, "planner_horizon": 2, "planner_samples": 1, "bc_episodes": 1, "bc_epochs": 2,
+    "jobs": 0, "n_jobs": 1, "planner_horizon": 2, "planner_samples": 1,
 }
 """Each budget option (by its ``dest``) -> its largest value under ``FV_SB3_TINY=1``. An unset budget (None: the
 YAML's, or the evaluation protocol's) takes the cap; a disabled one (0) stays disabled; a seed list keeps its first seed. Worker processes
