@@ -205,6 +205,10 @@ class EnvConfig:
     obs_battery_chunks: bool = _opt(
         False, "append to each drone's local features the chunks of the scenario's mean size the battery can still compute / 10", "episode"
     )
+    obs_context: bool = _opt(
+        False, "append to each drone's local features the scenario's one-hot over the ten reference presets, all zeros for "
+        "another scenario; under a mixture, the member each episode plays (docs/simulator.md#observation-options)", "episode"
+    )
 
     # ---- repairs of the released simulator (docs/simulator.md#repairs) -----------------------
     deadline_mode: str = _opt(
