@@ -17,12 +17,15 @@ from fv_sb3.deploy.actor import DroneActor
 from fv_sb3.deploy.onnx_policy import OnnxPolicy
 from fv_sb3.env import parallel_env
 from fv_sb3.env.layout import GLOBAL_EXTRA_DIM, LOCAL_FEATURES, LOCAL_OBS_DIM, ctde_feature_names, ctde_obs_dim, obs_slices
-from fv_sb3.env.obs_options import OBS_OPTIONS, extra_dim, extra_names, mean_chunk_mb
+from fv_sb3.env.obs_options import OBS_OPTIONS, context_index, extra_dim, extra_names, mean_chunk_mb
+from fv_sb3.env.presets import REFERENCE_PRESETS, make_config
 from fv_sb3.evaluation.protocol import evaluate
 from fv_sb3.marl.vec_env import make_vec_env
 
 ALL = dict.fromkeys(OBS_OPTIONS, True)
 K_ALL = sum(len(names) for names in OBS_OPTIONS.values())
+THREE = dict.fromkeys(("obs_head_chunk", "obs_steps_left", "obs_battery_chunks"), True)  # docs/training.md's command
+K_THREE = 5
 
 
 def test_off_by_default_and_each_option_appends_its_features():
@@ -52,6 +55,77 @@ def test_the_features_read_the_state_and_leave_the_episode_alone(scenario):
     assert np.array_equal(obs["LPD_0"][:LOCAL_OBS_DIM], parallel_env(scenario).reset(seed=1)[0]["LPD_0"])
     with_options = evaluate("mmde", scenario=scenario, episodes=2, seed=42, env_overrides=ALL)["per_episode"]
     assert with_options == evaluate("mmde", scenario=scenario, episodes=2, seed=42)["per_episode"]
+
+
+def _context(obs: dict) -> np.ndarray:
+    """Every drone's context features (the last ten of its local features, obs_context on alone)."""
+    return np.stack([o[LOCAL_OBS_DIM : LOCAL_OBS_DIM + len(REFERENCE_PRESETS)] for o in obs.values()])
+
+
+def test_the_context_names_the_ten_reference_presets_in_order():
+    assert OBS_OPTIONS["obs_context"] == tuple(f"preset_{p}" for p in REFERENCE_PRESETS)
+    assert extra_names({"obs_context": "true"}) == OBS_OPTIONS["obs_context"] and len(REFERENCE_PRESETS) == 10
+    assert extra_dim(make_config("hard", obs_context=True)) == 10
+
+
+@pytest.mark.parametrize("preset", REFERENCE_PRESETS)
+@pytest.mark.parametrize("layout", ["local", "ctde"])
+def test_the_context_of_a_preset_is_its_one_hot_all_episode(preset, layout):
+    env = parallel_env(preset, obs_layout=layout, obs_context=True, n_drones=6)  # the fleet is not the scenario
+    want = np.zeros((6, 10), dtype=np.float32)
+    want[:, REFERENCE_PRESETS.index(preset)] = 1.0
+    obs, _ = env.reset(seed=2)
+    for _ in range(3):
+        assert np.array_equal(_context(obs), want)
+        obs = env.step({a: 1 for a in env.agents})[0]
+    assert np.array_equal(env.state()[: 26 * 6].reshape(6, 26)[:, LOCAL_OBS_DIM:], want)
+
+
+@pytest.mark.parametrize("scenario, overrides", [("paper_network_aware", {}), ("network_markov", {}),
+                                                 ("hard", {"edge_busy_prob": 0.3}), ("easy", {"max_steps": 151})])
+def test_the_context_of_another_scenario_is_all_zeros(scenario, overrides):
+    cfg = make_config(scenario, obs_context=True, **overrides)
+    assert context_index(cfg) is None
+    obs, _ = parallel_env(scenario, obs_context=True, **overrides).reset(seed=0)
+    assert not _context(obs).any()
+
+
+def test_under_the_mixture_each_episode_names_its_member_and_plays_as_without_it():
+    """Over resets of ``mix:reference`` every member comes up, each episode's context is the member drawn for it, and
+    the steps, rewards and KPIs are those of the mixture without the context, whose observations are the first 16."""
+    on, off = parallel_env("mix:reference", obs_context=True), parallel_env("mix:reference")
+    rng = np.random.default_rng(0)
+    seen = set()
+    for seed in range(40):  # seeds 0-39 draw every member
+        o_on, o_off = on.reset(seed=seed)[0], off.reset(seed=seed)[0]
+        assert on.scenario == off.scenario
+        seen.add(on.scenario)
+        want = np.eye(10, dtype=np.float32)[REFERENCE_PRESETS.index(on.scenario)]
+        for _ in range(8 if seed > 2 else 500):  # three whole episodes, KPIs included
+            assert np.array_equal(_context(o_on), np.tile(want, (4, 1)))
+            assert all(np.array_equal(o_on[a][:LOCAL_OBS_DIM], o_off[a]) for a in o_off)
+            acts = {a: int(rng.integers(3)) for a in on.agents}
+            (o_on, r_on, t_on, u_on, i_on), (o_off, r_off, t_off, u_off, i_off) = on.step(acts), off.step(acts)
+            assert (r_on, t_on, u_on) == (r_off, t_off, u_off)
+            if not on.agents:
+                assert i_on["MPD_0"]["episode"] == i_off["MPD_0"]["episode"]
+                break
+    assert seen == set(REFERENCE_PRESETS)
+
+
+@pytest.mark.parametrize("backend", ["native", "supersuit"])
+def test_both_backends_carry_each_copys_member_under_the_mixture(backend):
+    venv = make_vec_env("mix:reference", n_envs=3, seed=4, backend=backend, env_overrides={"obs_context": True}, monitor=False)
+    obs = venv.reset()
+    rng = np.random.default_rng(2)
+    drawn = set()
+    for _ in range(400):  # across episode ends: the context follows the member each copy draws
+        members = [e.scenario for e in venv.envs]
+        drawn.update(members)
+        want = np.repeat(np.eye(10, dtype=np.float32)[[REFERENCE_PRESETS.index(m) for m in members]], 4, axis=0)
+        assert np.array_equal(obs[:, LOCAL_OBS_DIM : LOCAL_OBS_DIM + 10], want)
+        obs = venv.step(rng.integers(3, size=venv.num_envs))[0]
+    assert len(drawn) > 3
 
 
 def test_the_ctde_layout_carries_them_in_the_local_part_and_the_global_state():
@@ -127,8 +201,8 @@ def test_documented_commands_train_resume_evaluate_and_export_with_the_options(t
                   "runs/mappo_obs", "--no-progress-bar"]) in (0, None)
     assert train(["--resume", "--run-dir", "runs/mappo_obs", "--env-steps", "2048", "--extend", "--no-progress-bar"]) in (0, None)
     model = load_model("runs/mappo_obs/final_model.zip")
-    assert model.num_timesteps == 2048 * 4 and model.policy.obs_extra == K_ALL
-    assert extra_dim(parallel_env(model.fv_scenario, **model.fv_env_overrides).config) == K_ALL
+    assert model.num_timesteps == 2048 * 4 and model.policy.obs_extra == K_THREE
+    assert extra_dim(parallel_env(model.fv_scenario, **model.fv_env_overrides).config) == K_THREE
     result = json.loads((tmp_path / "runs/mappo_obs/result.json").read_text())
     assert result["status"] == "finished" and result["resumed_from"] == 1024 and 0 < result["final_eval"]["completion_rate"] <= 100
     evaluate_main = load_script("experiments/evaluate.py").main
@@ -139,8 +213,8 @@ def test_documented_commands_train_resume_evaluate_and_export_with_the_options(t
     assert load_script("experiments/export.py").main(["runs/mappo_obs/final_model.zip", "--out", "actor.onnx"]) in (0, None)
     assert evaluate_main(["--policy", "actor.onnx", "--episodes", "2", "--deterministic"]) == 0
     onnx, actor = OnnxPolicy("actor.onnx"), DroneActor.from_model(model)
-    assert onnx.metadata["observation_features"] == [*LOCAL_FEATURES, *extra_names(ALL)]
-    obs = np.stack(list(parallel_env("paper_network_aware", **ALL).reset(seed=3)[0].values()))
+    assert onnx.metadata["observation_features"] == [*LOCAL_FEATURES, *extra_names(THREE)]
+    obs = np.stack(list(parallel_env("paper_network_aware", **THREE).reset(seed=3)[0].values()))
     assert np.allclose(onnx.logits(obs), actor.logits(obs), atol=1e-5)
     assert evaluate_main(["--policy", "user_policies:EdgeWhenConnected", "--episodes", "1", "--set", "obs_head_chunk=true"]) == 0
 
