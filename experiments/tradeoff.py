@@ -15,8 +15,7 @@ import sys
 
 from fv_sb3.analysis.tradeoff import TradeoffError, build_tradeoff_report
 from fv_sb3.cli import ShortUsageParser, apply_tiny, bad_option, output_dir_problem
-from fv_sb3.env import list_presets
-from fv_sb3.env.presets import mixture_members
+from fv_sb3.env.presets import scenario_problem
 from fv_sb3.lifecycle import ignore_interrupts
 from fv_sb3.study.jobs import study_dir
 
@@ -35,13 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     a = apply_tiny(parser.parse_args(argv))
-    presets = list_presets()
-    try:
-        mixture = mixture_members(a.scenario)
-    except ValueError as exc:
-        parser.error(f"--scenario: {exc}")
-    if mixture is None and a.scenario not in presets:
-        parser.error(bad_option("scenario", a.scenario, f"{', '.join(presets)}, or a mixture mix:NAME,..."))
+    problem = scenario_problem(a.scenario)
+    if problem:
+        parser.error(problem)
     if a.bootstrap_reps < 1:
         parser.error(bad_option("bootstrap-reps", a.bootstrap_reps, "an integer >= 1"))
     root = study_dir(a.src, a.scenario)

@@ -91,6 +91,20 @@ MIX_GROUPS = {"reference": REFERENCE_PRESETS}
 """Named groups a mixture may stand for: ``mix:reference`` is the ten reference presets."""
 
 
+def scenario_problem(scenario: str) -> str | None:
+    """Why ``scenario`` is neither a preset (:func:`list_presets`) nor a mixture spec (:func:`mixture_members`): a
+    message naming it and what is allowed, for a ``--scenario`` option; None when it is one of them."""
+    try:
+        if mixture_members(scenario) is not None:
+            return None
+    except ConfigError as exc:
+        return f"--scenario: {exc}"
+    presets = list_presets()
+    if scenario in presets:
+        return None
+    return f"--scenario {scenario!r} is not allowed; allowed: {', '.join(presets)}, or a mixture mix:NAME,..."
+
+
 def mixture_members(scenario: str) -> tuple[str, ...] | None:
     """The member presets of a mixture spec ``mix:NAME,NAME,...`` (or ``mix:reference``); None for a preset name.
 
