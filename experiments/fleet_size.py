@@ -14,7 +14,7 @@ import argparse
 import sys
 
 from fv_sb3.analysis.fleet_size import FleetReportError, build_fleet_report, fleet_studies
-from fv_sb3.cli import ShortUsageParser, apply_tiny, bad_option, output_dir_problem
+from fv_sb3.cli import ShortUsageParser, add_bootstrap_reps, apply_tiny, bad_option, bootstrap_reps_problem, output_dir_problem
 from fv_sb3.env import list_presets
 from fv_sb3.lifecycle import ignore_interrupts
 
@@ -26,7 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the fleet-size study's --out folder, holding n<N>/<scenario>/ (default: runs/fleet)")
     p.add_argument("--out", default="reports/fleet_size", help="folder the report is written to (default: reports/fleet_size)")
     p.add_argument("--scenario", default="network_aware", help="the studies' scenario (default: network_aware)")
-    p.add_argument("--bootstrap-reps", type=int, default=2000, help="bootstrap replications of the CIs (default: 2000)")
+    add_bootstrap_reps(p)
     p.add_argument("--no-figure", action="store_true", help="write the tables only, not fleet_size.png")
     return p
 
@@ -37,8 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     presets = list_presets()
     if a.scenario not in presets:
         parser.error(bad_option("scenario", a.scenario, ", ".join(presets)))
-    if a.bootstrap_reps < 1:
-        parser.error(bad_option("bootstrap-reps", a.bootstrap_reps, "an integer >= 1"))
+    problem = bootstrap_reps_problem(a.bootstrap_reps)
+    if problem:
+        parser.error(problem)
     if not fleet_studies(a.src, a.scenario):
         parser.error(f"--from {a.src!r} holds no fleet-size study of {a.scenario} (n<N>/{a.scenario}/runs/*/result.json); "
                      "allowed: the --out of experiments/ablation.py --fleet-sizes")

@@ -17,7 +17,7 @@ import argparse
 import sys
 
 from fv_sb3.analysis.intervals import IntervalError, interval_rows, intervals_table
-from fv_sb3.cli import ShortUsageParser, apply_tiny, bad_option, output_file_problem
+from fv_sb3.cli import ShortUsageParser, add_bootstrap_reps, apply_tiny, bootstrap_reps_problem, output_file_problem
 from fv_sb3.commands.ablation import OptionError, parse_seeds
 from fv_sb3.env.presets import scenario_problem
 from fv_sb3.io import atomic_write_text
@@ -38,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--methods", default=None, help="comma list of the record's heuristic and planning rows, or none "
                    "(default: mmde, mmde_bw, mmde_urgent and the planning rows recorded)")
     p.add_argument("--cloned", action="store_true", help="add the cloned actors before PPO (train/imitation.json)")
-    p.add_argument("--bootstrap-reps", type=int, default=2000, help="bootstrap replications of the CIs (default: 2000)")
+    add_bootstrap_reps(p)
     p.add_argument("--out", default=None, help="also write the table to this file")
     return p
 
@@ -53,8 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     problem = scenario_problem(a.scenario)
     if problem:
         parser.error(problem)
-    if a.bootstrap_reps < 1:
-        parser.error(bad_option("bootstrap-reps", a.bootstrap_reps, "an integer >= 1"))
+    problem = bootstrap_reps_problem(a.bootstrap_reps)
+    if problem:
+        parser.error(problem)
     problem = output_file_problem(a.out) if a.out else None
     if problem:
         parser.error(f"--out {a.out!r} {problem}; allowed: a file this user can write")

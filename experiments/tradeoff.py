@@ -14,7 +14,7 @@ import argparse
 import sys
 
 from fv_sb3.analysis.tradeoff import TradeoffError, build_tradeoff_report
-from fv_sb3.cli import ShortUsageParser, apply_tiny, bad_option, output_dir_problem
+from fv_sb3.cli import ShortUsageParser, add_bootstrap_reps, apply_tiny, bootstrap_reps_problem, output_dir_problem
 from fv_sb3.env.presets import scenario_problem
 from fv_sb3.lifecycle import ignore_interrupts
 from fv_sb3.study.jobs import study_dir
@@ -26,7 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--from", dest="src", default="reports", help="the ablation's --out folder (default: reports)")
     p.add_argument("--scenario", default="paper_network_aware", help="the study's scenario (default: paper_network_aware)")
     p.add_argument("--out", default=None, help="folder the report is written to (default: <from>/<scenario>/)")
-    p.add_argument("--bootstrap-reps", type=int, default=2000, help="bootstrap replications of the CIs (default: 2000)")
+    add_bootstrap_reps(p)
     p.add_argument("--no-figure", action="store_true", help="write the tables only, not tradeoff.png")
     return p
 
@@ -37,8 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     problem = scenario_problem(a.scenario)
     if problem:
         parser.error(problem)
-    if a.bootstrap_reps < 1:
-        parser.error(bad_option("bootstrap-reps", a.bootstrap_reps, "an integer >= 1"))
+    problem = bootstrap_reps_problem(a.bootstrap_reps)
+    if problem:
+        parser.error(problem)
     root = study_dir(a.src, a.scenario)
     if not root.is_dir():
         parser.error(f"--from {a.src!r} holds no study of {a.scenario} ({root} is not a folder); "

@@ -129,6 +129,21 @@ def bad_option(option: str, value: Any, allowed: str) -> str:
     return f"--{option.lstrip('-').replace('_', '-')} {value!r} is not allowed; allowed: {allowed}"
 
 
+BOOTSTRAP_REPS = 2000
+"""The report scripts' default bootstrap replications (``--bootstrap-reps``)."""
+
+
+def add_bootstrap_reps(parser: argparse.ArgumentParser) -> None:
+    """A report script's ``--bootstrap-reps`` option (checked by :func:`bootstrap_reps_problem`)."""
+    parser.add_argument("--bootstrap-reps", type=int, default=BOOTSTRAP_REPS,
+                        help=f"bootstrap replications of the CIs (default: {BOOTSTRAP_REPS})")
+
+
+def bootstrap_reps_problem(reps: int) -> str | None:
+    """The message for a ``--bootstrap-reps`` below 1, or None."""
+    return bad_option("bootstrap-reps", reps, "an integer >= 1") if reps < 1 else None
+
+
 def usage_error(prog: str, message: str) -> int:
     """Print the exit-2 message of the script ``prog`` on stderr: ``usage: PROG [options]``, the message and a
     pointer to ``--help`` (three lines, no traceback), as :class:`ShortUsageParser` does; return 2."""
