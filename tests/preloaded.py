@@ -164,7 +164,7 @@ class Server:
         return json.loads(line)
 
     def run(self, argv: Sequence[str], cwd: str | Path, env: Mapping[str, str], out: Path, err: Path | None = None,
-            timeout: float | None = None) -> int:
+            timeout: float | None = None) -> int | None:
         """Run ``python *argv`` in ``cwd`` with ``env``, stdout in ``out`` and stderr in ``err`` (default: ``out``).
 
         :return: its exit status; None when ``timeout`` seconds passed first (the child's group is killed)
@@ -191,7 +191,7 @@ class Server:
         finally:
             if timer:
                 timer.cancel()
-        return None if expired.is_set() else status  # type: ignore[return-value]
+        return None if expired.is_set() else status
 
     def close(self) -> None:
         if self.proc.stdin is not None:

@@ -195,18 +195,23 @@ def _overlap(a: set[Path], b: set[Path]) -> bool:
     return any(x == y or x in y.parents or y in x.parents for x in a for y in b)
 
 
+def _option(words: list[str], flag: str, default: str = "") -> str:
+    """The value a command gives ``flag`` (the next word), or ``default``."""
+    return words[words.index(flag) + 1] if flag in words else default
+
+
 def _record_target(words: list[str]) -> list[Path]:
     """The folders and files of the committed record that a record-writing command (``--out reports...``) makes anew."""
-    if "--out" not in words or _record_report(words):  # a report rebuilt from what is there
+    out = _option(words, "--out")
+    if not out or _record_report(words):  # a report rebuilt from what is there
         return []
-    out = words[words.index("--out") + 1]
     if out != "reports" and not out.startswith("reports/"):
         return []
     if out == "reports" and words[1] != "experiments/ablation.py":  # a script adding to the studies (a front, a figure)
         return []
     if words[1] == "experiments/ablation.py":
-        methods = set(words[words.index("--methods") + 1].split(",")) if "--methods" in words else set()
-        scenarios = words[words.index("--scenario") + 1].split() if "--scenario" in words else ["network_aware"]
+        methods = set(_option(words, "--methods", "").split(",")) - {""}
+        scenarios = _option(words, "--scenario", "network_aware").split()
         if methods and methods <= {"planner", "oracle", "planning"}:  # rows of their own beside the record's:
             planners = {"planner", "oracle"} if "planning" in methods else methods  # theirs, and the statistics
             return [Path(out) / s / f for s in scenarios for f in ("stats.csv", *(f"runs/{m}" for m in sorted(planners)))]
@@ -217,13 +222,9 @@ def _record_target(words: list[str]) -> list[Path]:
 def _record_report(words: list[str]) -> list[Path]:
     """The committed record's folders a ``--report-only --out reports`` command rebuilds its report from. Such a
     command trains nothing: it runs on the record as committed, at the record's settings (without the caps)."""
-    if words[1:2] != ["experiments/ablation.py"] or "--report-only" not in words or "--out" not in words:
+    if words[1:2] != ["experiments/ablation.py"] or "--report-only" not in words or _option(words, "--out") != "reports":
         return []
-    out = words[words.index("--out") + 1]
-    if out != "reports":
-        return []
-    scenarios = words[words.index("--scenario") + 1].split() if "--scenario" in words else ["network_aware"]
-    return [Path(out) / sc for sc in scenarios]
+    return [Path("reports") / sc for sc in _option(words, "--scenario", "network_aware").split()]
 
 
 def _pyproject_extras() -> dict[str, str]:
@@ -256,9 +257,9 @@ def _check(cmd: Command, work: Path) -> str | None:
             return f"{prog} is in no extra of pyproject.toml"
         if prog == "tensorboard" and shutil.which("tensorboard", path=str(Path(sys.executable).parent)) is None:
             return "tensorboard is not installed beside this Python"
-        for p in _paths(cmd, work):
-            if not (work / p).exists():
-                return f"{p} does not exist: no earlier documented command makes it"
+        for path in _paths(cmd, work):
+            if not (work / path).exists():
+                return f"{path} does not exist: no earlier documented command makes it"
         return None
     return f"no rule for the program {prog!r}: mark its block <!-- docs-test: skip REASON --> or add it to SKIP"
 
